@@ -1,0 +1,78 @@
+#!/usr/bin/env python3
+"""Quick-start driver: sets up a virtual environment and runs the workbench.
+
+Usage::
+
+    python3 tasks.py main      # build the model and run the main job with defaults
+    python3 tasks.py test      # run the whole test suite
+
+Each command creates ``.venv`` next to this file on first use and installs the
+workbench (editable, with its test extras) into it. The install is redone only
+when ``pyproject.toml`` changes. Only the standard library is used here, so the
+script runs on any Python >= 3.11 with pip.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+MARKER = VENV / ".workbench-installed"
+EXTRAS = "test"
+
+
+def _venv_python() -> Path:
+    if os.name == "nt":
+        return VENV / "Scripts" / "python.exe"
+    return VENV / "bin" / "python"
+
+
+def _install_key() -> str:
+    text = (ROOT / "pyproject.toml").read_bytes() + EXTRAS.encode()
+    return hashlib.sha256(text).hexdigest()
+
+
+def ensure_env() -> Path:
+    """Create the virtual environment and install the package if needed."""
+    py = _venv_python()
+    if not py.exists():
+        print(f"[tasks] creating virtual environment in {VENV}", flush=True)
+        venv.EnvBuilder(with_pip=True).create(VENV)
+    key = _install_key()
+    if not MARKER.exists() or MARKER.read_text().strip() != key:
+        print("[tasks] installing the workbench and its dependencies", flush=True)
+        subprocess.check_call(
+            [str(py), "-m", "pip", "install", "--quiet", "--upgrade", "pip"],
+            cwd=ROOT,
+        )
+        subprocess.check_call(
+            [str(py), "-m", "pip", "install", "--quiet", "-e", f".[{EXTRAS}]"],
+            cwd=ROOT,
+        )
+        MARKER.write_text(key)
+    return py
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] not in {"main", "test", "env"}:
+        print(__doc__)
+        return 2
+    py = ensure_env()
+    cmd, rest = argv[0], argv[1:]
+    if cmd == "env":
+        return 0
+    if cmd == "main":
+        return subprocess.call([str(py), "-m", "workbench", "demo", *rest], cwd=ROOT)
+    # pytest's exit code 5 ("no tests ran") is a failure here too.
+    rc = subprocess.call([str(py), "-m", "pytest", *rest], cwd=ROOT)
+    return 1 if rc == 5 else rc
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

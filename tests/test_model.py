@@ -1,0 +1,88 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from workbench import FlexibleBoom, PlatformParams
+
+angles = st.floats(-np.pi, np.pi, allow_nan=False)
+small = st.floats(-0.05, 0.05, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(th1=angles, th2=angles, d=st.tuples(small, small, small, small),
+       load=st.floats(0.0, 400.0))
+def test_mass_matrix_symmetric_positive_definite(boom, th1, th2, d, load):
+    x = np.zeros(12)
+    x[:6] = [th1, th2, *d]
+    H = boom.mass(x, PlatformParams(load_mass=load))
+    assert np.allclose(H, H.T, rtol=0, atol=1e-9 * np.abs(H).max())
+    assert np.linalg.eigvalsh(H).min() > 0
+
+
+def test_mass_matrix_blocks_as_erratum_1(boom):
+    """Hbar = [[M, V], [V^T, H]] with H = diag(m1/2, m1/2, m2/2, m2/2) (eq. 2, 5)."""
+    p = boom.params
+    x = np.zeros(12)
+    x[:2] = [1.0, 0.3]
+    Hb = boom.mass(x)
+    assert np.allclose(np.diag(Hb[2:, 2:]), [325, 325, 275, 275])
+    assert Hb[0, 2] == pytest.approx(p.beam1_mass * p.beam1_length / np.pi)
+    assert Hb[2, 0] == pytest.approx(p.beam1_mass * p.beam1_length / np.pi)
+    assert Hb[1, 4] == pytest.approx(p.beam2_mass * p.beam2_length / np.pi)
+    assert Hb[0, 0] == pytest.approx((650 / 3 + 550 + 200) * 7.5**2)
+
+
+def test_erratum_2_modal_acceleration_enters_theta_rows(boom):
+    """The theta rows hold V q'' (a force), not V q': with zero rates, Hbar dx2 = Q - bias."""
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.normal(size=6) * [1, 1, 1e-3, 1e-3, 1e-3, 1e-3], np.zeros(6)])
+    u = rng.normal(size=6) * 1e3
+    acc = boom.rhs(x, u)[6:]
+    bias = np.asarray(boom.bias(x, boom.param_vector())).ravel()
+    assert np.allclose(boom.mass(x) @ acc, u - bias, rtol=1e-10, atol=1e-6)
+
+
+@pytest.mark.parametrize("th1,th2", [(2 * np.pi / 3, 0.0), (0.5, -0.4), (1.2, 1.0)])
+@pytest.mark.parametrize("load", [0.0, 200.0, 300.0])
+def test_equilibrium_residual(boom, th1, th2, load):
+    p = PlatformParams(load_mass=load)
+    eq = boom.equilibrium(th1, th2, p)
+    assert np.max(np.abs(boom.rhs(eq.x, eq.u, p))) < 1e-9
+    # holding torques are the gravity moments of eq. (4)
+    g = 9.81
+    assert eq.u[1] == pytest.approx((550 / 2 + load) * g * 8.5 * np.cos(th2))
+    assert eq.u[0] == pytest.approx((650 / 2 + 550 + load) * g * 7.5 * np.cos(th1))
+    assert np.allclose(eq.u[2:], 0.0)
+
+
+def test_platform_position(boom):
+    x = np.zeros(12)
+    x[:2] = [np.pi / 2, 0.0]
+    assert np.allclose(boom.platform_position(x), [8.5, 7.5])
+    xs = np.tile(x, (3, 1))
+    assert boom.platform_position(xs).shape == (3, 2)
+
+
+def test_bad_inputs_are_reported(boom):
+    with pytest.raises(ValueError, match=r"x must have shape \(12,\)"):
+        boom.rhs(np.zeros(11), np.zeros(6))
+    with pytest.raises(ValueError, match=r"u\[2\]"):
+        boom.rhs(np.zeros(12), [0, 0, np.nan, 0, 0, 0])
+    with pytest.raises(ValueError, match="theta1"):
+        boom.equilibrium(np.inf, 0.0)
+    with pytest.raises(ValueError, match="model"):
+        FlexibleBoom(model="rigid")
+    with pytest.raises(TypeError, match="PlatformParams"):
+        FlexibleBoom(params={"load_mass": 1})
+
+
+def test_one_function_serves_every_parameter_set(boom):
+    x = np.zeros(12)
+    x[:2] = [1.0, 0.2]
+    u = np.zeros(6)
+    heavy = PlatformParams(load_mass=300.0)
+    a = boom.rhs(x, u, heavy)
+    b = FlexibleBoom(heavy).rhs(x, u)
+    assert np.allclose(a, b)
+    assert not np.allclose(a, boom.rhs(x, u))

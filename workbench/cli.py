@@ -1,0 +1,89 @@
+"""The ``workbench`` command-line interface."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+__all__ = ["main"]
+
+
+def _jsonable(obj):
+    """Replace non-finite floats by None so the output is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    return obj
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(_jsonable(obj), indent=2, allow_nan=False))
+
+
+def _cmd_modal(args) -> int:
+    from . import FlexibleBoom, PlatformParams, modal_analysis
+
+    params = PlatformParams(load_mass=args.load_mass)
+    boom = FlexibleBoom(params, model=args.model)
+    res = modal_analysis(boom, args.theta1, args.theta2)
+    if args.json:
+        _print_json(res.to_dict())
+    else:
+        print(res.table())
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from . import FlexibleBoom, linear, simulate
+
+    boom = FlexibleBoom()
+    print(f"Model: {boom!r}\n")
+    print(linear.modal_analysis(boom).table())
+    eq = boom.equilibrium(2 * np.pi / 3, 0.0)
+    u = eq.u.copy()
+    u[1] += 1000.0  # a 1 kN m step on the beam-2 joint torque
+    res = simulate(boom, x0=eq.x, u=u, t_final=1.0, dt=0.01)
+    print(f"\nOpen-loop step of +1 kN m on Q2 from the holding input, 1 s: {res!r}")
+    print(f"  status: {res.status.value} ({res.message})")
+    print(f"  theta2(1 s) = {res.state('theta2')[-1]:.5f} rad, "
+          f"max |delta21| = {np.max(np.abs(res.state('delta21'))):.3e} m, "
+          f"solver steps: {res.stats.get('nsteps')}")
+    return 0 if res.ok else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="workbench", description="Control-design workbench for the folding-boom platform"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("modal", help="modal table of the linearized boom at an equilibrium")
+    p.add_argument("--theta1", type=float, default=2 * math.pi / 3, help="rad (default 2 pi/3)")
+    p.add_argument("--theta2", type=float, default=0.0, help="rad (default 0)")
+    p.add_argument("--load-mass", type=float, default=200.0, help="kg (default 200)")
+    p.add_argument("--model", default="paper", choices=["paper"])
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_modal)
+
+    p = sub.add_parser("demo", help="the main job with defaults")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, TypeError) as err:
+        print(f"workbench: error: {err}", file=sys.stderr)
+        return 2

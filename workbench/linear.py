@@ -1,0 +1,291 @@
+"""Exact linearization and modal vibration analysis of the boom.
+
+:func:`linearize` returns a :class:`control.StateSpace` from CasADi's exact Jacobians of
+the model's ``dynamics`` function (eq. 5). :func:`modal_analysis` linearizes at a static
+equilibrium, takes natural frequencies and damping from python-control's ``damp`` and
+identifies the coordinate that dominates each mode by its share of the modal kinetic
+energy ``|v_i (Hbar v)_i|``, beside the pinned-pinned Euler-Bernoulli beam frequencies
+``omega_k = (k pi)^2 sqrt(EI / (m d^3))``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+
+from .model.boom import COORDINATE_NAMES, FlexibleBoom, _check_vector
+from .params import PlatformParams
+
+__all__ = ["linearize", "modal_analysis", "ModalAnalysis", "Mode", "beam_frequencies"]
+
+
+def linearize(
+    plant: FlexibleBoom,
+    x,
+    u,
+    params: PlatformParams | None = None,
+    *,
+    outputs: str = "states",
+) -> control.StateSpace:
+    """Exact linearization ``d(dx) = A dx + B du`` of the plant at ``(x, u)``.
+
+    Parameters
+    ----------
+    plant : FlexibleBoom
+    x : array_like, shape (12,)
+        Operating state.
+    u : array_like, shape (6,)
+        Operating input.
+    params : PlatformParams, optional
+        Parameters to linearize with (default: the plant's).
+    outputs : {"states", "platform"}
+        ``"states"``: C = I (every state is an output); ``"platform"``: the
+        linearized platform position ``[x_p, y_p]``.
+
+    Returns
+    -------
+    control.StateSpace
+        With named states (``plant.state_names``) and inputs (``Q1..Q6``). The point need
+        not be an equilibrium; the system is then the local deviation model.
+    """
+    x = _check_vector("x", x, plant.n_states)
+    u = _check_vector("u", u, plant.n_inputs)
+    A, B = plant.jacobians(x, u, params)
+    if outputs == "states":
+        C = np.eye(plant.n_states)
+        out_names = [f"y_{n}" for n in plant.state_names]
+    elif outputs == "platform":
+        import casadi as ca
+
+        xs = ca.SX.sym("x", plant.n_states)
+        ps = ca.SX.sym("p", plant.n_params)
+        jac = ca.Function("jp", [xs, ps], [ca.jacobian(plant.platform(xs, ps), xs)])
+        C = np.asarray(jac(x, plant.param_vector(params)))
+        out_names = ["platform_x", "platform_y"]
+    else:
+        raise ValueError(f"outputs must be 'states' or 'platform', got {outputs!r}")
+    D = np.zeros((C.shape[0], plant.n_inputs))
+    return control.ss(
+        A,
+        B,
+        C,
+        D,
+        states=list(plant.state_names),
+        inputs=list(plant.input_names),
+        outputs=out_names,
+        name="boom_linearized",
+    )
+
+
+def beam_frequencies(params: PlatformParams | None = None) -> dict[str, float]:
+    """Pinned-pinned Euler-Bernoulli beam frequencies in Hz of the four modes.
+
+    ``omega_k = (k pi)^2 sqrt(EI / (m d^3))`` with ``m`` the beam's total mass, for
+    k = 1, 2 of each beam; keyed by the modal coordinate (``delta11`` ... ``delta22``).
+    """
+    p = params or PlatformParams()
+    out = {}
+    for beam, (ei, m, d) in enumerate(
+        [
+            (p.beam1_EI, p.beam1_mass, p.beam1_length),
+            (p.beam2_EI, p.beam2_mass, p.beam2_length),
+        ],
+        start=1,
+    ):
+        for k in (1, 2):
+            omega = (k * np.pi) ** 2 * np.sqrt(ei / (m * d**3))
+            out[f"delta{beam}{k}"] = float(omega / (2 * np.pi))
+    return out
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One mode of the linearized boom (a complex pole pair or a real pole pair).
+
+    Attributes
+    ----------
+    frequency_hz : float
+        Natural frequency ``|lambda| / (2 pi)``.
+    damping_ratio : float
+        ``-Re(lambda) / |lambda|`` (python-control ``damp``).
+    dominant_coordinate : str
+        The generalized coordinate with the largest kinetic-energy share.
+    participation : dict
+        Kinetic-energy share of each coordinate (sums to 1).
+    poles : tuple of complex
+    kind : {"elastic", "rigid"}
+        ``"elastic"`` if a modal deflection dominates, else ``"rigid"``.
+    beam_theory_hz : float or None
+        Pinned-pinned beam frequency of the dominant modal coordinate.
+    """
+
+    frequency_hz: float
+    damping_ratio: float
+    dominant_coordinate: str
+    participation: dict
+    poles: tuple
+    kind: str
+    beam_theory_hz: float | None
+
+    def to_dict(self) -> dict:
+        return {
+            "frequency_hz": self.frequency_hz,
+            "damping_ratio": self.damping_ratio,
+            "dominant_coordinate": self.dominant_coordinate,
+            "kind": self.kind,
+            "beam_theory_hz": self.beam_theory_hz,
+            "participation": dict(self.participation),
+            "poles": [[float(p.real), float(p.imag)] for p in self.poles],
+        }
+
+
+@dataclass(frozen=True)
+class ModalAnalysis:
+    """Result of :func:`modal_analysis`: elastic and rigid modes at one configuration."""
+
+    theta1: float
+    theta2: float
+    load_mass: float
+    modes: tuple = field(default_factory=tuple)
+    rigid_modes: tuple = field(default_factory=tuple)
+    constrained: bool = False
+
+    def to_dict(self) -> dict:
+        return {
+            "theta1": self.theta1,
+            "theta2": self.theta2,
+            "load_mass": self.load_mass,
+            "constrained_rigid_coordinates": self.constrained,
+            "modes": [m.to_dict() for m in self.modes],
+            "rigid_modes": [m.to_dict() for m in self.rigid_modes],
+        }
+
+    def table(self) -> str:
+        """A plain-text table of the modes (elastic, then rigid)."""
+        lines = [
+            f"Modal analysis at theta1 = {self.theta1:.4f} rad, theta2 = {self.theta2:.4f} rad, "
+            f"load = {self.load_mass:g} kg"
+            + (" (rigid coordinates clamped)" if self.constrained else ""),
+            f"{'kind':<8}{'dominant':<10}{'f (Hz)':>10}{'zeta':>10}{'beam theory (Hz)':>18}",
+        ]
+        for m in (*self.modes, *self.rigid_modes):
+            bt = f"{m.beam_theory_hz:18.2f}" if m.beam_theory_hz is not None else f"{'-':>18}"
+            lines.append(
+                f"{m.kind:<8}{m.dominant_coordinate:<10}{m.frequency_hz:10.2f}"
+                f"{m.damping_ratio:10.4f}{bt}"
+            )
+        return "\n".join(lines)
+
+
+def _clean_damping(z: float) -> float:
+    """Damping ratio with round-off below 1e-12 shown as 0 (undamped paper modes)."""
+    if not np.isfinite(z):
+        return float("nan")
+    return 0.0 if abs(z) < 1e-12 else float(z)
+
+
+def modal_analysis(
+    plant: FlexibleBoom,
+    theta1: float = 2 * np.pi / 3,
+    theta2: float = 0.0,
+    params: PlatformParams | None = None,
+    *,
+    constrain_rigid: bool = False,
+) -> ModalAnalysis:
+    """Modal vibration analysis of the linearized boom at a static equilibrium.
+
+    Parameters
+    ----------
+    plant : FlexibleBoom
+    theta1, theta2 : float
+        Beam angles of the equilibrium in rad (default: the paper's 2 pi/3, 0).
+    params : PlatformParams, optional
+        Parameters (default: the plant's).
+    constrain_rigid : bool
+        Clamp the beam angles (remove the rigid coordinates): the remaining modal
+        subsystem is the uncoupled beams, whose frequencies are the beam-theory ones.
+
+    Returns
+    -------
+    ModalAnalysis
+    """
+    p = params or plant.params
+    eq = plant.equilibrium(theta1, theta2, p)
+    sys = linearize(plant, eq.x, eq.u, p)
+    A = sys.A
+    n = plant.n_coordinates
+    keep = list(range(n))
+    if constrain_rigid:
+        # clamped beam angles: M_qq q'' + D_qq q' + K_qq q = 0 from the sub-blocks of the
+        # mass matrix and of the bias Jacobians (not a sub-block of A = Hbar^-1 ...)
+        keep = list(range(2, n))
+        K, D = plant.bias_jacobians(eq.x, p)
+        Mq = plant.mass(eq.x, p)[np.ix_(keep, keep)]
+        Kq, Dq = K[np.ix_(keep, keep)], D[np.ix_(keep, keep)]
+        nq = len(keep)
+        A = np.block(
+            [
+                [np.zeros((nq, nq)), np.eye(nq)],
+                [-np.linalg.solve(Mq, Kq), -np.linalg.solve(Mq, Dq)],
+            ]
+        )
+        sys = control.ss(A, np.zeros((2 * nq, 1)), np.eye(2 * nq), 0)
+    names = [COORDINATE_NAMES[i] for i in keep]
+    nk = len(keep)
+    Hbar = plant.mass(eq.x, p)[np.ix_(keep, keep)]
+    with warnings.catch_warnings():
+        # damp divides by |lambda|, which is 0 for the neutral rigid mode of theta2
+        warnings.simplefilter("ignore", RuntimeWarning)
+        wn, zeta, poles = control.damp(sys, doprint=False)
+    evals, evecs = np.linalg.eig(A)
+    theory = beam_frequencies(p)
+
+    modes, rigid = [], []
+    used = np.zeros(len(evals), dtype=bool)
+    for k in range(len(evals)):
+        if used[k]:
+            continue
+        lam = evals[k]
+        # its partner: the conjugate for a complex pole, the mirror -lam (or a
+        # repeated zero) for the real poles of the rigid coordinates
+        partner = None
+        cand = np.flatnonzero(~used)
+        cand = cand[cand != k]
+        if cand.size:
+            target = np.conj(lam) if abs(lam.imag) > 1e-9 * max(1.0, abs(lam)) else -lam
+            j = cand[np.argmin(np.abs(evals[cand] - target))]
+            partner = j
+        used[k] = True
+        if partner is not None:
+            used[partner] = True
+        v = evecs[:nk, k]
+        if np.linalg.norm(v) < 1e-14:
+            v = evecs[nk:, k]
+        energy = np.abs(np.conj(v) * (Hbar @ v))
+        share = energy / energy.sum() if energy.sum() > 0 else np.full(nk, 1.0 / nk)
+        dom = names[int(np.argmax(share))]
+        pole_pair = (lam,) if partner is None else (lam, evals[partner])
+        i_wn = int(np.argmin(np.abs(poles - lam)))
+        mode = Mode(
+            frequency_hz=float(wn[i_wn] / (2 * np.pi)),
+            damping_ratio=_clean_damping(zeta[i_wn]),
+            dominant_coordinate=dom,
+            participation={nm: float(s) for nm, s in zip(names, share, strict=True)},
+            poles=tuple(complex(z) for z in pole_pair),
+            kind="elastic" if dom.startswith("delta") else "rigid",
+            beam_theory_hz=theory.get(dom),
+        )
+        (modes if mode.kind == "elastic" else rigid).append(mode)
+    modes.sort(key=lambda m: m.frequency_hz)
+    rigid.sort(key=lambda m: m.frequency_hz)
+    return ModalAnalysis(
+        theta1=float(theta1),
+        theta2=float(theta2),
+        load_mass=float(p.load_mass),
+        modes=tuple(modes),
+        rigid_modes=tuple(rigid),
+        constrained=constrain_rigid,
+    )

@@ -1,0 +1,85 @@
+"""Reference trajectories ``x_d(t)`` with their first two derivatives (eqs. 6-7).
+
+A reference is written with CasADi operations on a symbolic time, so a continuous
+controller that tracks it joins the closed-loop ODE; the same expression is evaluated
+numerically for plots and metrics.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["Reference", "PaperReference", "ConstantReference"]
+
+
+class Reference(ABC):
+    """A reference ``x_d(t)`` for the six generalized coordinates."""
+
+    @abstractmethod
+    def signals(self, t):
+        """Return ``(x_d, dx_d/dt, d2x_d/dt2)``, each a 6-vector, at time ``t``.
+
+        ``t`` is a CasADi symbol (or number); use CasADi operations only.
+        """
+
+    def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Numeric ``(x_d, dx_d, ddx_d)`` on a time grid, each of shape ``(len(t), 6)``."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        ts = ca.SX.sym("t")
+        f = ca.Function("ref", [ts], list(self.signals(ts)))
+        fm = f.map(t.size)
+        return tuple(np.asarray(v).T.reshape(t.size, 6) for v in fm(t.reshape(1, -1)))
+
+
+@dataclass(frozen=True)
+class PaperReference(Reference):
+    """The paper's reference ``x_d = [2 pi/3, sin t, 0, 0, 0, 0]`` (Section 4).
+
+    Parameters
+    ----------
+    theta1 : float
+        Constant angle of beam 1 in rad (2 pi/3).
+    amplitude : float
+        Amplitude of the sine on theta2 in rad (1).
+    frequency : float
+        Angular frequency of the sine in rad/s (1).
+    """
+
+    theta1: float = 2 * math.pi / 3
+    amplitude: float = 1.0
+    frequency: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("theta1", "amplitude", "frequency"):
+            v = getattr(self, name)
+            if not math.isfinite(float(v)):
+                raise ValueError(f"PaperReference.{name} must be finite, got {v!r}")
+
+    def signals(self, t):
+        a, w = self.amplitude, self.frequency
+        z = ca.DM.zeros(4)
+        xd = ca.vertcat(self.theta1, a * ca.sin(w * t), z)
+        dxd = ca.vertcat(0, a * w * ca.cos(w * t), z)
+        ddxd = ca.vertcat(0, -a * w**2 * ca.sin(w * t), z)
+        return xd, dxd, ddxd
+
+
+@dataclass(frozen=True)
+class ConstantReference(Reference):
+    """A constant set point for the six coordinates (zero rate and acceleration)."""
+
+    value: tuple = (2 * math.pi / 3, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        v = np.asarray(self.value, dtype=float)
+        if v.shape != (6,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"ConstantReference.value must be 6 finite numbers, got {self.value!r}")
+
+    def signals(self, t):
+        xd = ca.DM(list(self.value)) + 0 * t
+        return xd, ca.DM.zeros(6) + 0 * t, ca.DM.zeros(6) + 0 * t

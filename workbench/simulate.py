@@ -1,0 +1,492 @@
+"""Simulation of the boom, open loop or in closed loop with a controller.
+
+:func:`simulate` integrates with CasADi's SUNDIALS integrators (CVODES or IDAS) on an
+output time grid. A continuous controller's law (CasADi) joins the plant in one
+closed-loop ODE over ``[x; z]``; a sampled controller is stepped once per period with a
+zero-order hold while the plant is integrated in between. An integrator failure or a
+diverging state never raises out of :func:`simulate`: the result says so, with the time
+reached and the trajectory up to there.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .controllers.base import Controller, ReferenceSignals
+from .model.boom import FlexibleBoom, _check_vector
+from .params import PlatformParams
+from .reference import PaperReference, Reference
+from .result import SimResult, Status
+
+__all__ = ["simulate", "SolverOptions", "INTEGRATORS"]
+
+INTEGRATORS = ("cvodes", "idas")
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Settings of the SUNDIALS integrator.
+
+    Parameters
+    ----------
+    integrator : {"cvodes", "idas"}
+        CVODES (BDF or Adams) or IDAS (BDF on the ODE written as a DAE).
+    rtol, atol : float
+        Relative and absolute tolerances.
+    method : {"bdf", "adams"}
+        Linear multistep method of CVODES (IDAS is always BDF).
+    max_num_steps : int
+        Maximum internal steps between two output times.
+    max_step : float or None
+        Largest internal step in s (None: no limit).
+    divergence_bound : float
+        A state entry larger in magnitude than this marks the run as diverged.
+    """
+
+    integrator: str = "cvodes"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    method: str = "bdf"
+    max_num_steps: int = 100_000
+    max_step: float | None = None
+    divergence_bound: float = 1e6
+
+    def __post_init__(self) -> None:
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(
+                f"SolverOptions.integrator must be one of {INTEGRATORS}, got {self.integrator!r}"
+            )
+        if self.method not in ("bdf", "adams"):
+            raise ValueError(f"SolverOptions.method must be 'bdf' or 'adams', got {self.method!r}")
+        for name in ("rtol", "atol", "divergence_bound"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"SolverOptions.{name} must be finite and > 0, got {v!r}")
+        if int(self.max_num_steps) < 1:
+            raise ValueError(f"SolverOptions.max_num_steps must be >= 1, got {self.max_num_steps!r}")
+        if self.max_step is not None and not (np.isfinite(self.max_step) and self.max_step > 0):
+            raise ValueError(f"SolverOptions.max_step must be > 0 or None, got {self.max_step!r}")
+
+    def casadi_options(self) -> dict:
+        opts = {
+            "abstol": float(self.atol),
+            "reltol": float(self.rtol),
+            "max_num_steps": int(self.max_num_steps),
+        }
+        if self.integrator == "cvodes":
+            opts["linear_multistep_method"] = self.method
+        if self.max_step is not None:
+            opts["max_step_size"] = float(self.max_step)
+        return opts
+
+
+def _time_grid(t) -> np.ndarray:
+    t = np.asarray(t, dtype=float).ravel()
+    if t.size < 2:
+        raise ValueError(f"t must hold at least two output times, got {t.size}")
+    if not np.all(np.isfinite(t)):
+        raise ValueError("t must be finite")
+    if np.any(np.diff(t) <= 0):
+        k = int(np.flatnonzero(np.diff(t) <= 0)[0])
+        raise ValueError(f"t must be strictly increasing, got t[{k}]={t[k]} >= t[{k + 1}]={t[k + 1]}")
+    return t
+
+
+def _input_expression(u, t_sym, n_inputs: int):
+    """Open-loop input as a CasADi expression of time."""
+    if u is None:
+        return ca.DM.zeros(n_inputs)
+    if callable(u):
+        expr = ca.vertcat(*[u_i for u_i in [u(t_sym)]])
+        expr = ca.reshape(expr, -1, 1)
+        if expr.shape != (n_inputs, 1):
+            raise ValueError(f"u(t) must return {n_inputs} values, got shape {expr.shape}")
+        return expr
+    return ca.DM(_check_vector("u", u, n_inputs))
+
+
+def _saturate(u, limits):
+    if limits is None:
+        return u
+    lim = ca.DM(np.asarray(limits, dtype=float))
+    return ca.fmin(ca.fmax(u, -lim), lim)
+
+
+def _check_limits(limits, n: int):
+    if limits is None:
+        return None
+    lim = np.asarray(limits, dtype=float)
+    if lim.ndim == 0:
+        lim = np.full(n, float(lim))
+    if lim.shape != (n,) or not np.all(lim > 0):
+        raise ValueError(f"input_limits must be {n} positive values (or one), got {limits!r}")
+    return lim
+
+
+def simulate(
+    plant: FlexibleBoom,
+    controller: Controller | None = None,
+    *,
+    t=None,
+    t_final: float = 10.0,
+    dt: float = 0.01,
+    x0=None,
+    u=None,
+    reference: Reference | None = None,
+    params: PlatformParams | None = None,
+    solver: SolverOptions | None = None,
+    sample_period: float | None = None,
+    input_limits=None,
+    disturbance: Callable | None = None,
+) -> SimResult:
+    """Simulate the boom open loop or in closed loop.
+
+    Parameters
+    ----------
+    plant : FlexibleBoom
+        The plant (its parameters are the truth unless ``params`` is given).
+    controller : Controller, optional
+        None for open loop.
+    t : array_like, optional
+        Output time grid (strictly increasing). Default ``arange(0, t_final + dt/2, dt)``.
+    t_final, dt : float
+        Used when ``t`` is not given.
+    x0 : array_like (12,), optional
+        Initial plant state. Default: the paper's (Table 1: theta1 = 2 pi/3,
+        theta2 = 0, dtheta2 = 1 rad/s, everything else 0).
+    u : array_like (6,) or callable, optional
+        Open-loop input: a constant vector, or ``u(t)`` returning 6 CasADi-compatible
+        expressions of the symbolic time. Ignored in closed loop. Default zero.
+    reference : Reference, optional
+        Reference for the controller (default: :class:`PaperReference`).
+    params : PlatformParams, optional
+        True plant parameters (default ``plant.params``).
+    solver : SolverOptions, optional
+    sample_period : float, optional
+        Run a continuous controller sampled-data with this period (zero-order hold).
+        A natively sampled controller uses its own ``sample_period``.
+    input_limits : float or array_like (6,), optional
+        Actuator saturation ``|u_i| <= limit_i`` applied to the controller's output.
+    disturbance : callable, optional
+        ``disturbance(t)`` returning 6 generalized forces (CasADi expressions of
+        time) added to the plant input.
+
+    Returns
+    -------
+    SimResult
+    """
+    if not isinstance(plant, FlexibleBoom):
+        raise TypeError(f"plant must be a FlexibleBoom, got {type(plant).__name__}")
+    if controller is not None and not isinstance(controller, Controller):
+        raise TypeError(f"controller must be a Controller, got {type(controller).__name__}")
+    solver = solver or SolverOptions()
+    if t is None:
+        if not (np.isfinite(t_final) and t_final > 0):
+            raise ValueError(f"t_final must be finite and > 0, got {t_final!r}")
+        if not (np.isfinite(dt) and 0 < dt <= t_final):
+            raise ValueError(f"dt must be in (0, t_final], got {dt!r}")
+        n = int(round(t_final / dt))
+        t = np.linspace(0.0, n * dt, n + 1)
+    tgrid = _time_grid(t)
+    if x0 is None:
+        x0 = np.zeros(plant.n_states)
+        x0[0], x0[7] = 2 * np.pi / 3, 1.0
+    x0 = _check_vector("x0", x0, plant.n_states)
+    p_true = plant.param_vector(params)
+    limits = _check_limits(input_limits, plant.n_inputs)
+    reference = reference or PaperReference()
+
+    sampled = controller is not None and (
+        sample_period is not None or not controller.is_continuous
+    )
+    if sampled:
+        period = sample_period if sample_period is not None else controller.sample_period
+        if period is None or not (np.isfinite(period) and period > 0):
+            raise ValueError(f"sample_period must be finite and > 0, got {period!r}")
+        return _simulate_sampled(
+            plant, controller, tgrid, x0, reference, p_true, solver, float(period), limits,
+            disturbance,
+        )
+    return _simulate_continuous(
+        plant, controller, tgrid, x0, u, reference, p_true, solver, limits, disturbance
+    )
+
+
+# ---------------------------------------------------------------------- continuous
+def _simulate_continuous(plant, controller, tgrid, x0, u, reference, p_true, solver, limits,
+                         disturbance):
+    build_start = time.perf_counter()
+    nx = plant.n_states
+    nz = controller.n_states if controller is not None else 0
+    xs = ca.SX.sym("x", nx)
+    zs = ca.SX.sym("z", nz)
+    ts = ca.SX.sym("t")
+    ps = ca.SX.sym("p", plant.n_params)
+    t_off = ca.SX.sym("t_off")
+    tt = ts + t_off
+    monitors: dict = {}
+    if controller is None:
+        u_expr = _input_expression(u, tt, plant.n_inputs)
+        dz = ca.SX.zeros(0)
+        z0 = np.zeros(0)
+        ref_expr = None
+    else:
+        ref = ReferenceSignals(*reference.signals(tt))
+        u_ctrl, dz = controller.law(tt, xs, zs, ref)
+        u_expr = _saturate(ca.reshape(u_ctrl, -1, 1), limits)
+        monitors = controller.monitors(tt, xs, zs, ref)
+        z0 = np.asarray(controller.initial_state(x0), dtype=float).ravel()
+        if z0.shape != (nz,):
+            raise ValueError(f"{controller.name}: initial_state must have {nz} entries")
+        ref_expr = ref.xd
+    u_plant = u_expr
+    if disturbance is not None:
+        u_plant = u_plant + ca.reshape(ca.vertcat(disturbance(tt)), -1, 1)
+    dx = plant.dynamics(xs, u_plant, ps)
+    w = ca.vertcat(xs, zs)
+    pw = ca.vertcat(ps, t_off)
+    dae = {"x": w, "p": pw, "t": ts, "ode": ca.vertcat(dx, dz)}
+    opts = solver.casadi_options()
+    rel = tgrid - tgrid[0]
+    F = ca.integrator("closed_loop", solver.integrator, dae, 0.0, rel, opts)
+    out_list = [u_expr, plant.platform(xs, ps)]
+    out_names = ["u", "platform"]
+    if ref_expr is not None:
+        out_list.append(ref_expr)
+        out_names.append("reference")
+    for k, v in monitors.items():
+        out_list.append(ca.reshape(v, -1, 1))
+        out_names.append(k)
+    out_fn = ca.Function("outputs", [ts, w, pw], out_list).map(len(tgrid))
+    w0 = np.concatenate([x0, z0])
+    build_time = time.perf_counter() - build_start
+
+    pnum = np.concatenate([p_true, [tgrid[0]]])
+    wall_start = time.perf_counter()
+    status, message = Status.OK, "integrated to the final time"
+    try:
+        W = np.asarray(F(x0=w0, p=pnum)["xf"])
+        stats = _stats(F)
+    except RuntimeError as err:
+        # redo interval by interval to keep the trajectory up to the failure
+        W, message, stats = _march_until_failure(dae, solver, tgrid, w0, pnum, str(err))
+        status = Status.FAILED
+    wall = time.perf_counter() - wall_start
+    n_ok = W.shape[1]
+    W, status, message = _check_divergence(W, tgrid, status, message, solver.divergence_bound)
+    n_ok = W.shape[1]
+    tg = tgrid[:n_ok]
+    outs = out_fn(
+        np.concatenate([rel[:n_ok], np.zeros(len(tgrid) - n_ok)]).reshape(1, -1),
+        np.hstack([W, np.zeros((W.shape[0], len(tgrid) - n_ok))]),
+        pnum,
+    )
+    if not isinstance(outs, (list, tuple)):
+        outs = [outs]
+    outs = {name: np.asarray(o)[:, :n_ok].T for name, o in zip(out_names, outs, strict=True)}
+    return _make_result(
+        plant, controller, tg, W[:nx].T, outs, W[nx:].T, status, message, wall, build_time,
+        stats, solver, p_true, reference,
+    )
+
+
+def _stats(F) -> dict:
+    s = F.stats()
+    keep = ("nsteps", "nfevals", "nlinsetups", "netfails", "nniters", "nncfails")
+    return {k: int(s[k]) for k in keep if k in s}
+
+
+def _march_until_failure(dae, solver, tgrid, w0, pnum, first_error: str):
+    """Integrate output interval by output interval up to the first failing one."""
+    cache: dict = {}
+    cols = [np.asarray(w0, dtype=float)]
+    message = first_error
+    stats = {"nsteps": 0, "nfevals": 0}
+    for k in range(len(tgrid) - 1):
+        h = round(float(tgrid[k + 1] - tgrid[k]), 12)
+        if h not in cache:
+            cache[h] = ca.integrator("step", solver.integrator, dae, 0.0, h, solver.casadi_options())
+        p = np.array(pnum, dtype=float)
+        p[-1] = tgrid[k]
+        try:
+            wn = np.asarray(cache[h](x0=cols[-1], p=p)["xf"]).ravel()
+        except RuntimeError as err:
+            message = _short(str(err))
+            break
+        for key, v in _stats(cache[h]).items():
+            if key in stats:
+                stats[key] += v
+        cols.append(wn)
+        if not np.all(np.isfinite(wn)):
+            break
+    t_fail = tgrid[len(cols) - 1]
+    msg = (
+        f"integrator failed after t = {t_fail:g} s: {message}. "
+        "The system may be diverging; check the controller gains and input limits, or "
+        "loosen the tolerances / raise max_num_steps."
+    )
+    return np.column_stack(cols), msg, stats
+
+
+def _short(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    return lines[-1][:300] if lines else err[:300]
+
+
+def _check_divergence(W, tgrid, status, message, bound):
+    bad = ~np.all(np.isfinite(W) & (np.abs(W) <= bound), axis=0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        W = W[:, :k]
+        t_last = tgrid[k - 1] if k > 0 else tgrid[0]
+        status = Status.DIVERGED
+        message = (
+            f"state left the divergence bound {bound:g} (or became non-finite) at "
+            f"t = {tgrid[k]:g} s; data kept up to t = {t_last:g} s"
+        )
+    return W, status, message
+
+
+def _make_result(plant, controller, tg, X, outs, Z, status, message, wall, build_time, stats,
+                 solver, p_true, reference, integrator_name=None):
+    nz = Z.shape[1] if Z.ndim == 2 else 0
+    ref = outs.get("reference")
+    ref_platform = None
+    if ref is not None:
+        xr = np.zeros((ref.shape[0], plant.n_states))
+        xr[:, :6] = ref
+        ref_platform = plant.platform_position(xr, p_true) if len(xr) else np.zeros((0, 2))
+    signals = {k: v for k, v in outs.items() if k not in ("u", "platform", "reference")}
+    t_reached = float(tg[-1]) if len(tg) else float("nan")
+    return SimResult(
+        t=tg,
+        x=X,
+        u=outs["u"],
+        z=Z if nz else np.zeros((len(tg), 0)),
+        platform=outs["platform"],
+        state_names=plant.state_names,
+        input_names=plant.input_names,
+        controller_state_names=controller.state_names if controller is not None else (),
+        reference=ref,
+        reference_platform=ref_platform,
+        signals=signals,
+        status=status,
+        message=message,
+        t_reached=t_reached,
+        wall_time_s=wall,
+        build_time_s=build_time,
+        stats=stats,
+        controller=controller.name if controller is not None else "open-loop",
+        integrator=integrator_name or solver.integrator,
+        params=dict(zip(plant.param_names, map(float, p_true), strict=True)),
+    )
+
+
+# ---------------------------------------------------------------------- sampled-data
+def _simulate_sampled(plant, controller, tgrid, x0, reference, p_true, solver, period, limits,
+                      disturbance):
+    build_start = time.perf_counter()
+    nx, nu = plant.n_states, plant.n_inputs
+    ratio = (tgrid - tgrid[0]) / period
+    if np.any(np.abs(ratio - np.round(ratio)) > 1e-6):
+        raise ValueError(
+            f"with sample_period={period:g} every output time must be a sample instant "
+            f"(t - t[0] a multiple of the period)"
+        )
+    idx_out = np.round(ratio).astype(int)
+    n_samples = int(idx_out[-1])
+    xs = ca.SX.sym("x", nx)
+    ts = ca.SX.sym("t")
+    ps = ca.SX.sym("p", plant.n_params)
+    us = ca.SX.sym("u", nu)
+    t_off = ca.SX.sym("t_off")
+    u_plant = us
+    if disturbance is not None:
+        u_plant = u_plant + ca.reshape(ca.vertcat(disturbance(ts + t_off)), -1, 1)
+    dae = {"x": xs, "p": ca.vertcat(ps, t_off, us), "t": ts,
+           "ode": plant.dynamics(xs, u_plant, ps)}
+    F = ca.integrator("plant_zoh", solver.integrator, dae, 0.0, period, solver.casadi_options())
+    z = np.asarray(controller.initial_state(x0), dtype=float).ravel()
+    mon_fn = None
+    ts2, zs2 = ca.SX.sym("t"), ca.SX.sym("z", controller.n_states)
+    ref_sig = ReferenceSignals(*reference.signals(ts2))
+    mons = controller.monitors(ts2, xs, zs2, ref_sig) if controller.is_continuous else {}
+    mon_names = list(mons)
+    mon_fn = ca.Function("monitors", [ts2, xs, zs2], [ca.vec(ca.vertcat(ref_sig.xd))]
+                         + [ca.reshape(v, -1, 1) for v in mons.values()])
+    build_time = time.perf_counter() - build_start
+
+    X = [x0.copy()]
+    Z = [z.copy()]
+    U = []
+    infos = []
+    x = x0.copy()
+    status, message = Status.OK, "integrated to the final time"
+    stats = {"nsteps": 0, "nfevals": 0, "samples": 0, "failed_steps": 0}
+    wall_start = time.perf_counter()
+    for k in range(n_samples):
+        tk = tgrid[0] + k * period
+        uk, zn, info = controller.discrete_step(tk, x, z, reference, period)
+        uk = np.asarray(uk, dtype=float).ravel()
+        if limits is not None:
+            uk = np.clip(uk, -limits, limits)
+        infos.append(info)
+        if not info.success:
+            stats["failed_steps"] += 1
+        U.append(uk)
+        p = np.concatenate([p_true, [tk], uk])
+        try:
+            x = np.asarray(F(x0=x, p=p)["xf"]).ravel()
+        except RuntimeError as err:
+            status = Status.FAILED
+            message = (
+                f"integrator failed between samples at t = {tk:g} s: {_short(str(err))}. "
+                "The loop may be diverging; check the gains, period and input limits."
+            )
+            break
+        for key, v in _stats(F).items():
+            if key in stats:
+                stats[key] += v
+        z = zn
+        X.append(x.copy())
+        Z.append(np.asarray(z, dtype=float).copy())
+        stats["samples"] += 1
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > solver.divergence_bound:
+            status = Status.DIVERGED
+            message = f"state left the divergence bound {solver.divergence_bound:g} at t = {tk + period:g} s"
+            X.pop()
+            Z.pop()
+            break
+    wall = time.perf_counter() - wall_start
+    n_done = len(X)
+    if U:
+        U.append(U[-1])
+    else:
+        U.append(np.zeros(nu))
+    keep = idx_out[idx_out < n_done]
+    Xa = np.array(X)[keep]
+    Za = np.array(Z)[keep].reshape(len(keep), -1)
+    Ua = np.array(U)[keep]
+    tg = tgrid[: len(keep)]
+    outs = {"u": Ua, "platform": plant.platform_position(Xa, p_true) if len(Xa) else np.zeros((0, 2))}
+    if len(keep):
+        mres = mon_fn.map(len(keep))(tg.reshape(1, -1), Xa.T, Za.T)
+        if not isinstance(mres, (list, tuple)):
+            mres = [mres]
+        outs["reference"] = np.asarray(mres[0]).T
+        for name, v in zip(mon_names, mres[1:], strict=True):
+            outs[name] = np.asarray(v).T
+    solve_times = [i.solve_time_s for i in infos]
+    if solve_times:
+        stats["solve_time_median_s"] = float(np.median(solve_times))
+        stats["solve_time_max_s"] = float(np.max(solve_times))
+    stats["sample_period"] = period
+    return _make_result(
+        plant, controller, tg, Xa, outs, Za, status, message, wall, build_time, stats, solver,
+        p_true, reference,
+    )
