@@ -4,17 +4,40 @@ One symbolic CasADi model of the flexible two-beam boom drives simulation (SUNDI
 exact linearization, modal analysis and the controllers' nominal models.
 """
 
-from .controllers.base import Controller, ReferenceSignals, StepInfo
+from .controllers import (
+    CONTROLLERS,
+    Backstepping,
+    Controller,
+    NNBackstepping,
+    RBFNetwork,
+    ReferenceSignals,
+    StepInfo,
+    make_controller,
+    spread_centers,
+)
+from .metrics import tracking_metrics
 from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
 from .model import COORDINATE_NAMES, INPUT_NAMES, STATE_NAMES, Equilibrium, FlexibleBoom
 from .params import PARAM_NAMES, PlatformParams
 from .reference import ConstantReference, PaperReference, Reference
 from .result import SimResult, Status
+from .scenarios import SCENARIOS, Scenario, get_scenario, paper_initial_state
 from .simulate import SolverOptions, simulate
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Backstepping",
+    "CONTROLLERS",
+    "NNBackstepping",
+    "RBFNetwork",
+    "SCENARIOS",
+    "Scenario",
+    "get_scenario",
+    "make_controller",
+    "paper_initial_state",
+    "spread_centers",
+    "tracking_metrics",
     "COORDINATE_NAMES",
     "ConstantReference",
     "Controller",

@@ -60,6 +60,43 @@ def _cmd_demo(args) -> int:
     return 0 if res.ok else 1
 
 
+def run_case(controller_name: str, scenario_name: str, **sim_options) -> dict:
+    """Run one controller on one scenario; the JSON-ready summary of the CLI."""
+    import time
+
+    from . import get_scenario, make_controller, tracking_metrics
+
+    scenario = get_scenario(scenario_name)
+    t0 = time.perf_counter()
+    controller = make_controller(controller_name, nominal=scenario.nominal)
+    construct = time.perf_counter() - t0
+    res = scenario.simulate(controller, **sim_options)
+    out = {
+        "controller": controller_name,
+        "scenario": scenario_name,
+        "status": res.status.value,
+        "message": res.message,
+        "wall_time_s": res.wall_time_s,
+        "build_time_s": res.build_time_s + construct,
+        "t_reached_s": res.t_reached,
+        "stats": dict(res.stats),
+        "metrics": tracking_metrics(res) if len(res.t) else {},
+    }
+    return out
+
+
+def _cmd_simulate(args) -> int:
+    out = run_case(args.controller, args.scenario)
+    if args.json:
+        _print_json(out)
+    else:
+        print(f"{out['controller']} on '{out['scenario']}': {out['status']} ({out['message']})")
+        print(f"  build {out['build_time_s']:.3f} s, integration {out['wall_time_s']:.3f} s")
+        for k, v in out["metrics"].items():
+            print(f"  {k:<28}{v:.6g}")
+    return 0 if out["status"] == "ok" else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench", description="Control-design workbench for the folding-boom platform"
@@ -73,6 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="paper", choices=["paper"])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_modal)
+
+    from .controllers import CONTROLLERS
+    from .scenarios import SCENARIOS
+
+    p = sub.add_parser("simulate", help="run a controller on a scenario")
+    p.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
+    p.add_argument("--scenario", default="paper", choices=sorted(SCENARIOS))
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("demo", help="the main job with defaults")
     p.set_defaults(func=_cmd_demo)

@@ -87,6 +87,8 @@ class FlexibleBoom:
         ``mass_matrix(x[12], p[8]) -> Hbar[6x6]`` (depends on x1 only).
     bias : casadi.Function
         ``bias(x[12], p[8]) -> Kbar x2^2 + Cbar x1 + Nbar [6]``.
+    g : casadi.Function
+        ``g(x[12], p[8]) -> -Hbar^-1 bias [6]``, the paper's nonlinear function (eq. 12).
     platform : casadi.Function
         ``platform(x[12], p[8]) -> [x_p, y_p]``, the work-basket position at the tip
         of beam 2: ``(d1 cos th1 + d2 cos th2, d1 sin th1 + d2 sin th2)``.
@@ -138,6 +140,8 @@ class FlexibleBoom:
         self.mass_matrix = ca.Function("mass_matrix", [x, p], [Hbar], ["x", "p"], ["Hbar"])
         self.bias = ca.Function("bias", [x, p], [bias], ["x", "p"], ["bias"])
         self.platform = ca.Function("platform", [x, p], [platform], ["x", "p"], ["position"])
+        # eq. (12): g(x) = -Hbar^-1 (Kbar x2^2 + Cbar x1 + Nbar), so that x2' = Hbar^-1 Q + g
+        self.g = ca.Function("g", [x, p], [-ca.solve(Hbar, bias)], ["x", "p"], ["g"])
         self._jac = ca.Function(
             "jac_dynamics",
             [x, u, p],

@@ -1,0 +1,51 @@
+"""One shared test that runs over every controller of the workbench."""
+
+import numpy as np
+import pytest
+
+from workbench import CONTROLLERS, Controller, get_scenario, make_controller, tracking_metrics
+
+
+@pytest.fixture(scope="module", params=CONTROLLERS)
+def controller_name(request):
+    return request.param
+
+
+def test_registry_has_the_paper_controllers():
+    assert {"backstepping", "nn-backstepping"} <= set(CONTROLLERS)
+
+
+def test_controller_interface(controller_name):
+    sc = get_scenario("paper-exact")
+    c = make_controller(controller_name, sc.nominal)
+    assert isinstance(c, Controller)
+    assert c.name == controller_name
+    z0 = np.asarray(c.initial_state(np.array(sc.x0)))
+    assert z0.shape == (c.n_states,) == (len(c.state_names),)
+
+
+def test_tracks_the_paper_reference_exact_model(controller_name):
+    sc = get_scenario("paper-exact")
+    c = make_controller(controller_name, sc.nominal)
+    res = sc.simulate(c, t_final=3.0)
+    assert res.ok, res.message
+    assert res.x.shape == (len(res.t), 12) and res.u.shape == (len(res.t), 6)
+    m = tracking_metrics(res)
+    assert np.isfinite(list(m.values())).all()
+    assert m["max_abs_error_theta2_rad"] < 0.05
+    assert m["max_platform_error_m"] < 0.5
+
+
+def test_sampled_data_runs_and_stays_close(controller_name):
+    sc = get_scenario("paper-exact")
+    c = make_controller(controller_name, sc.nominal)
+    period = c.sample_period or 1e-3
+    res = sc.simulate(c, t_final=1.0, sample_period=period)
+    assert res.ok, res.message
+    assert tracking_metrics(res)["max_abs_error_theta2_rad"] < 0.05
+
+
+def test_bad_configuration_names_the_field(controller_name):
+    sc = get_scenario("paper-exact")
+    with pytest.raises((ValueError, TypeError), match="nominal"):
+        make_controller(controller_name, nominal="200 kg")

@@ -1,0 +1,52 @@
+"""Controllers by name, built with a scenario's nominal model.
+
+Each controller lives in its own module and is imported when first asked for.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+
+from ..params import PlatformParams
+from .base import Controller
+
+__all__ = ["CONTROLLERS", "controller_class", "make_controller"]
+
+_REGISTRY: dict[str, tuple[str, str]] = {
+    "backstepping": ("backstepping", "Backstepping"),
+    "nn-backstepping": ("nn_backstepping", "NNBackstepping"),
+    "fuzzy-pid": ("fuzzy_pid", "FuzzyPID"),
+    "nmpc": ("nmpc", "NMPC"),
+}
+
+
+def _available() -> tuple[str, ...]:
+    names = []
+    for name, (module, _) in _REGISTRY.items():
+        if importlib.util.find_spec(f"{__package__}.{module}") is not None:
+            names.append(name)
+    return tuple(names)
+
+
+CONTROLLERS: tuple[str, ...] = _available()
+"""Names of the controllers this installation has."""
+
+
+def controller_class(name: str) -> type:
+    """The class of the controller called ``name``."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; choose from {sorted(CONTROLLERS)}")
+    module, cls = _REGISTRY[name]
+    return getattr(importlib.import_module(f"{__package__}.{module}"), cls)
+
+
+def make_controller(name: str, nominal: PlatformParams | None = None, **options) -> Controller:
+    """Build the controller called ``name`` with nominal model ``nominal``.
+
+    Extra keyword arguments are the controller's own configuration fields.
+    """
+    cls = controller_class(name)
+    if nominal is not None:
+        options["nominal"] = nominal
+    return cls(**options)
