@@ -3,7 +3,7 @@
 
 Usage::
 
-    python3 tasks.py main      # build the model and run the main job with defaults
+    python3 tasks.py main      # modal table and the paper reproduction study (out/)
     python3 tasks.py test      # run the whole test suite
 
 Each command creates ``.venv`` next to this file on first use and installs the
@@ -68,7 +68,12 @@ def main(argv: list[str]) -> int:
     if cmd == "env":
         return 0
     if cmd == "main":
-        return subprocess.call([str(py), "-m", "workbench", "demo", *rest], cwd=ROOT)
+        # the main job: modal table, then the paper reproduction study
+        rc = subprocess.call([str(py), "-m", "workbench", "modal"], cwd=ROOT)
+        if rc:
+            return rc
+        out = rest or ["--out", "out/paper_reproduction"]
+        return subprocess.call([str(py), "-m", "workbench", "study", "paper", *out], cwd=ROOT)
     # pytest's exit code 5 ("no tests ran") is a failure here too.
     rc = subprocess.call([str(py), "-m", "pytest", *rest], cwd=ROOT)
     return 1 if rc == 5 else rc

@@ -97,6 +97,18 @@ def _cmd_simulate(args) -> int:
     return 0 if out["status"] == "ok" else 1
 
 
+STUDIES = {"paper": "studies.paper_reproduction"}
+
+
+def _cmd_study(args) -> int:
+    import importlib
+
+    module = importlib.import_module(STUDIES[args.name])
+    print(f"study {args.name!r} -> {args.out}", flush=True)
+    module.run(args.out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench", description="Control-design workbench for the folding-boom platform"
@@ -119,6 +131,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="paper", choices=sorted(SCENARIOS))
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("study", help="run a study and write its figures and tables")
+    p.add_argument("name", choices=sorted(STUDIES))
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=_cmd_study)
 
     p = sub.add_parser("demo", help="the main job with defaults")
     p.set_defaults(func=_cmd_demo)

@@ -1,0 +1,1 @@
+"""Studies: scripts that run the workbench through its public API."""
