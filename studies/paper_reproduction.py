@@ -42,8 +42,12 @@ def _true_g(result: wb.SimResult, plant: wb.FlexibleBoom) -> np.ndarray:
     return np.asarray(g).T
 
 
-def _required_ghat(result: wb.SimResult, plant: wb.FlexibleBoom, nominal: wb.PlatformParams,
-                   reference: wb.Reference) -> np.ndarray:
+def _required_ghat(
+    result: wb.SimResult,
+    plant: wb.FlexibleBoom,
+    nominal: wb.PlatformParams,
+    reference: wb.Reference,
+) -> np.ndarray:
     """What ghat must equal for the plant to follow ``ddx_d`` exactly.
 
     With ``Q = Hbar_nom (v - ghat)`` and ``x2' = Hbar^-1 Q + g`` (eq. 13), ``x2' = v``
@@ -210,12 +214,20 @@ def run(out: str | Path, *, ablation: bool = True, verbose: bool = True) -> dict
     bs_p, _, bs_late = d21(bs)
     extra = {
         "delta21": {
-            "nn_peak": nn_p, "nn_t_peak": nn_tp, "nn_late_max": nn_late,
-            "bs_peak": bs_p, "bs_late_max": bs_late, "ideal_peak": d21(ideal)[0],
+            "nn_peak": nn_p,
+            "nn_t_peak": nn_tp,
+            "nn_late_max": nn_late,
+            "bs_peak": bs_p,
+            "bs_late_max": bs_late,
+            "ideal_peak": d21(ideal)[0],
         },
         "q2": q2,
-        "g2": {"corr": corr, "rel_rms": rel, "corr_required": corr_req,
-               "rel_rms_required": rel_req},
+        "g2": {
+            "corr": corr,
+            "rel_rms": rel,
+            "corr_required": corr_req,
+            "rel_rms_required": rel_req,
+        },
     }
 
     # Figures 4-12: (a) backstepping, (b) NN backstepping, ideal dashed
@@ -260,13 +272,22 @@ def run(out: str | Path, *, ablation: bool = True, verbose: bool = True) -> dict
     (out / "claims.json").write_text(json.dumps(claims, indent=2))
     if verbose:
         print(summary)
-    return {"figures": written, "metrics": str(out / "metrics.csv"), "claims": claims,
-            "summary": str(out / "summary.md")}
+    return {
+        "figures": written,
+        "metrics": str(out / "metrics.csv"),
+        "claims": claims,
+        "summary": str(out / "summary.md"),
+    }
 
 
 def _summary(metrics: pd.DataFrame, claims: list[dict], abl: pd.DataFrame | None, runs) -> str:
-    cols = ["max_abs_error_theta2_rad", "rms_error_theta2_rad", "max_platform_error_m",
-            "max_abs_delta21_m", "peak_abs_Q2"]
+    cols = [
+        "max_abs_error_theta2_rad",
+        "rms_error_theta2_rad",
+        "max_platform_error_m",
+        "max_abs_delta21_m",
+        "peak_abs_Q2",
+    ]
     lines = [
         "# Paper reproduction (Section 4, Figures 4-12)",
         "",

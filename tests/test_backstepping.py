@@ -31,8 +31,13 @@ def test_exact_backstepping_follows_the_designed_error_dynamics(c1, c2):
     x0 = paper_initial_state()
     x0[:6] += [0.05, -0.03, 1e-4, -2e-5, 3e-4, 1e-5]
     x0[6:] += [0.1, -0.2, 0.0, 1e-3, -2e-3, 0.0]
-    res = sc.simulate(Backstepping(sc.nominal, c1=c1, c2=c2), x0=x0, t_final=1.0, dt=0.005,
-                      solver=SolverOptions(rtol=1e-10, atol=1e-12))
+    res = sc.simulate(
+        Backstepping(sc.nominal, c1=c1, c2=c2),
+        x0=x0,
+        t_final=1.0,
+        dt=0.005,
+        solver=SolverOptions(rtol=1e-10, atol=1e-12),
+    )
     assert res.ok
     xd, dxd, _ = PaperReference().evaluate(0.0)
     e0, de0 = x0[:6] - xd[0], x0[6:] - dxd[0]
@@ -50,8 +55,11 @@ def test_closed_loop_poles_of_exact_backstepping():
     u, _ = c.law(ts, xs, ca.SX.zeros(0), ReferenceSignals(*PaperReference().signals(ts)))
     f = boom.dynamics(xs, u, boom.param_vector())
     J = ca.Function("J", [ts, xs], [ca.jacobian(f, xs)])
-    ev = np.linalg.eigvals(np.asarray(J(0.3, np.r_[2 * np.pi / 3, np.sin(0.3), 0, 0, 0, 0,
-                                                    0, np.cos(0.3), 0, 0, 0, 0])))
+    ev = np.linalg.eigvals(
+        np.asarray(
+            J(0.3, np.r_[2 * np.pi / 3, np.sin(0.3), 0, 0, 0, 0, 0, np.cos(0.3), 0, 0, 0, 0])
+        )
+    )
     assert np.allclose(np.sort(ev.real), -20.0, atol=1e-6)
     assert np.allclose(np.sort(np.abs(ev.imag)), 1.0, atol=1e-6)
 

@@ -46,6 +46,6 @@ def test_sampled_data_runs_and_stays_close(controller_name):
 
 
 def test_bad_configuration_names_the_field(controller_name):
-    sc = get_scenario("paper-exact")
+
     with pytest.raises((ValueError, TypeError), match="nominal"):
         make_controller(controller_name, nominal="200 kg")

@@ -44,7 +44,10 @@ def test_coupled_modes_at_the_paper_configuration(boom):
         assert m.frequency_hz >= m.beam_theory_hz
         assert m.damping_ratio == pytest.approx(0.0, abs=1e-9)
     assert {m.dominant_coordinate for m in res.modes} == {
-        "delta11", "delta12", "delta21", "delta22"
+        "delta11",
+        "delta12",
+        "delta21",
+        "delta22",
     }
 
 

@@ -10,8 +10,7 @@ small = st.floats(-0.05, 0.05, allow_nan=False)
 
 
 @settings(max_examples=60, deadline=None)
-@given(th1=angles, th2=angles, d=st.tuples(small, small, small, small),
-       load=st.floats(0.0, 400.0))
+@given(th1=angles, th2=angles, d=st.tuples(small, small, small, small), load=st.floats(0.0, 400.0))
 def test_mass_matrix_symmetric_positive_definite(boom, th1, th2, d, load):
     x = np.zeros(12)
     x[:6] = [th1, th2, *d]

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -38,7 +39,7 @@ def test_zero_is_invalid_except_load(name):
 
 def test_frozen_and_wrong_vector():
     p = PlatformParams()
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         p.load_mass = 1.0  # type: ignore[misc]
     with pytest.raises(ValueError, match="8 entries"):
         PlatformParams.from_vector(np.ones(3))

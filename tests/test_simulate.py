@@ -19,16 +19,24 @@ def radau_reference(boom):
     eq = boom.equilibrium(2 * np.pi / 3, 0.0)
     u = eq.u + np.array([0.0, 1000.0, 0, 0, 0, 0])
     t = np.linspace(0, 0.05, 11)
-    ref = solve_ivp(lambda _t, x: boom.rhs(x, u), (0, t[-1]), eq.x, method="Radau", t_eval=t,
-                    rtol=1e-10, atol=1e-12)
+    ref = solve_ivp(
+        lambda _t, x: boom.rhs(x, u),
+        (0, t[-1]),
+        eq.x,
+        method="Radau",
+        t_eval=t,
+        rtol=1e-10,
+        atol=1e-12,
+    )
     return eq.x, u, t, ref.y.T
 
 
 @pytest.mark.parametrize("integrator", ["cvodes", "idas"])
 def test_open_loop_matches_scipy_radau(boom, integrator, radau_reference):
     x0, u, t, ref = radau_reference
-    res = simulate(boom, x0=x0, u=u, t=t,
-                   solver=SolverOptions(integrator=integrator, rtol=1e-10, atol=1e-12))
+    res = simulate(
+        boom, x0=x0, u=u, t=t, solver=SolverOptions(integrator=integrator, rtol=1e-10, atol=1e-12)
+    )
     assert res.ok and res.integrator == integrator
     assert np.max(np.abs(res.x[:, :2] - ref[:, :2])) < 1e-9
     assert np.max(np.abs(res.x[:, 2:6] - ref[:, 2:6])) < 1e-10
@@ -61,8 +69,7 @@ def test_failed_run_keeps_partial_trajectory(boom):
         kick = ca.if_else(t > 0.2, 1e4, 0.0)
         return ca.DM(eq.u) + ca.vertcat(0, 0, 0, 0, kick, 0)
 
-    res = simulate(boom, x0=eq.x, u=u, t_final=0.5, dt=0.01,
-                   solver=SolverOptions(max_num_steps=30))
+    res = simulate(boom, x0=eq.x, u=u, t_final=0.5, dt=0.01, solver=SolverOptions(max_num_steps=30))
     assert res.status is Status.FAILED
     assert 0.15 <= res.t_reached < 0.5
     assert len(res.t) == res.x.shape[0] and res.t[-1] == res.t_reached

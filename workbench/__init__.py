@@ -15,8 +15,8 @@ from .controllers import (
     make_controller,
     spread_centers,
 )
-from .metrics import tracking_metrics
 from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
+from .metrics import tracking_metrics
 from .model import COORDINATE_NAMES, INPUT_NAMES, STATE_NAMES, Equilibrium, FlexibleBoom
 from .params import PARAM_NAMES, PlatformParams
 from .reference import ConstantReference, PaperReference, Reference

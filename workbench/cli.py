@@ -54,9 +54,11 @@ def _cmd_demo(args) -> int:
     res = simulate(boom, x0=eq.x, u=u, t_final=1.0, dt=0.01)
     print(f"\nOpen-loop step of +1 kN m on Q2 from the holding input, 1 s: {res!r}")
     print(f"  status: {res.status.value} ({res.message})")
-    print(f"  theta2(1 s) = {res.state('theta2')[-1]:.5f} rad, "
-          f"max |delta21| = {np.max(np.abs(res.state('delta21'))):.3e} m, "
-          f"solver steps: {res.stats.get('nsteps')}")
+    print(
+        f"  theta2(1 s) = {res.state('theta2')[-1]:.5f} rad, "
+        f"max |delta21| = {np.max(np.abs(res.state('delta21'))):.3e} m, "
+        f"solver steps: {res.stats.get('nsteps')}"
+    )
     return 0 if res.ok else 1
 
 

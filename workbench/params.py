@@ -73,10 +73,10 @@ class PlatformParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise ValueError(
-                    f"PlatformParams.{f.name} must be a real number, got {value!r}"
-                )
+            if isinstance(value, bool) or not isinstance(
+                value, (int, float, np.floating, np.integer)
+            ):
+                raise ValueError(f"PlatformParams.{f.name} must be a real number, got {value!r}")
             value = float(value)
             if f.name == "load_mass":
                 if not (math.isfinite(value) and value >= 0.0):

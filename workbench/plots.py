@@ -75,8 +75,9 @@ def paired_figure(
     extra : mapping of label to callable, optional
         Further curves per panel, ``f(result) -> (t, y)`` (e.g. the true g2 beside ghat2).
     """
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.4), sharey=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(5.2 * len(panels), 3.4), sharey=True, squeeze=False
+    )
     for k, (ax, (label, res)) in enumerate(zip(axes[0], panels, strict=True)):
         if reference is not None:
             ax.plot(*reference(res), label="reference", **STYLE["reference"])

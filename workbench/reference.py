@@ -78,7 +78,9 @@ class ConstantReference(Reference):
     def __post_init__(self) -> None:
         v = np.asarray(self.value, dtype=float)
         if v.shape != (6,) or not np.all(np.isfinite(v)):
-            raise ValueError(f"ConstantReference.value must be 6 finite numbers, got {self.value!r}")
+            raise ValueError(
+                f"ConstantReference.value must be 6 finite numbers, got {self.value!r}"
+            )
 
     def signals(self, t):
         xd = ca.DM(list(self.value)) + 0 * t

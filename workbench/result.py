@@ -12,7 +12,7 @@ import numpy as np
 __all__ = ["SimResult", "Status"]
 
 
-class Status(str, enum.Enum):
+class Status(enum.StrEnum):
     """Outcome of a simulation."""
 
     OK = "ok"
@@ -93,7 +93,9 @@ class SimResult:
             if v is not None:
                 object.__setattr__(self, name, _frozen(v))
         object.__setattr__(
-            self, "signals", MappingProxyType({k: _frozen(v) for k, v in dict(self.signals).items()})
+            self,
+            "signals",
+            MappingProxyType({k: _frozen(v) for k, v in dict(self.signals).items()}),
         )
         object.__setattr__(self, "stats", MappingProxyType(dict(self.stats)))
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
@@ -161,7 +163,10 @@ class SimResult:
             "t_reached": float(self.t_reached),
             "wall_time_s": float(self.wall_time_s),
             "build_time_s": float(self.build_time_s),
-            "stats": {k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in self.stats.items()},
+            "stats": {
+                k: (v if isinstance(v, (int, float, str)) else str(v))
+                for k, v in self.stats.items()
+            },
         }
 
     def __repr__(self) -> str:

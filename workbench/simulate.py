@@ -10,14 +10,18 @@ reached and the trajectory up to there.
 
 from __future__ import annotations
 
+import dataclasses
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from .codegen import compiled_ode
 from .controllers.base import Controller, ReferenceSignals
+from .dopri import DOPRI_STATUS, compile_dopri
 from .model.boom import FlexibleBoom, _check_vector
 from .params import PlatformParams
 from .reference import PaperReference, Reference
@@ -25,7 +29,7 @@ from .result import SimResult, Status
 
 __all__ = ["simulate", "SolverOptions", "INTEGRATORS"]
 
-INTEGRATORS = ("cvodes", "idas")
+INTEGRATORS = ("dopri5", "cvodes", "idas")
 
 
 @dataclass(frozen=True)
@@ -34,27 +38,46 @@ class SolverOptions:
 
     Parameters
     ----------
-    integrator : {"cvodes", "idas"}
-        CVODES (BDF or Adams) or IDAS (BDF on the ODE written as a DAE).
+    integrator : {"dopri5", "cvodes", "idas"}
+        ``"dopri5"`` (default): adaptive Dormand-Prince 5(4) with the whole stepping loop
+        compiled to C (:mod:`workbench.dopri`); the fastest on the paper model, whose
+        60-300 Hz modes bound the step of every method (falls back to CVODES with a
+        warning where no C compiler exists). ``"cvodes"``: SUNDIALS CVODES (Adams or BDF).
+        ``"idas"``: SUNDIALS IDAS (BDF on the ODE written as a DAE).
     rtol, atol : float
         Relative and absolute tolerances.
-    method : {"bdf", "adams"}
-        Linear multistep method of CVODES (IDAS is always BDF).
+    method : {"adams", "bdf"}
+        Linear multistep method of CVODES (IDAS is always BDF). The default, Adams with
+        functional iteration, is the fastest on the paper model: its 60-300 Hz modes
+        bound the step size of every method (BDF orders 3-5 are unstable for the lightly
+        damped modes unless the step resolves them), so the Newton iteration and the
+        dense LU of a stiff method cost without letting the steps grow. Use ``"bdf"``
+        with ``nonlinear_iteration="newton"`` for stiffer models (more modes).
+    nonlinear_iteration : {"functional", "newton"}
+        Corrector iteration of CVODES.
+    linear_solver : str
+        Dense linear solver of the Newton iteration (``"lapacklu"``, ``"qr"``, ``"csparse"``).
     max_num_steps : int
         Maximum internal steps between two output times.
     max_step : float or None
         Largest internal step in s (None: no limit).
     divergence_bound : float
         A state entry larger in magnitude than this marks the run as diverged.
+    compiled : bool
+        Compile the right-hand side and its Jacobian to C (cached on disk,
+        :mod:`workbench.codegen`); falls back with a warning where no compiler exists.
     """
 
-    integrator: str = "cvodes"
+    integrator: str = "dopri5"
     rtol: float = 1e-8
     atol: float = 1e-10
-    method: str = "bdf"
+    method: str = "adams"
+    nonlinear_iteration: str = "functional"
+    linear_solver: str = "lapacklu"
     max_num_steps: int = 100_000
     max_step: float | None = None
     divergence_bound: float = 1e6
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         if self.integrator not in INTEGRATORS:
@@ -63,12 +86,19 @@ class SolverOptions:
             )
         if self.method not in ("bdf", "adams"):
             raise ValueError(f"SolverOptions.method must be 'bdf' or 'adams', got {self.method!r}")
+        if self.nonlinear_iteration not in ("functional", "newton"):
+            raise ValueError(
+                "SolverOptions.nonlinear_iteration must be 'functional' or 'newton', "
+                f"got {self.nonlinear_iteration!r}"
+            )
         for name in ("rtol", "atol", "divergence_bound"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"SolverOptions.{name} must be finite and > 0, got {v!r}")
         if int(self.max_num_steps) < 1:
-            raise ValueError(f"SolverOptions.max_num_steps must be >= 1, got {self.max_num_steps!r}")
+            raise ValueError(
+                f"SolverOptions.max_num_steps must be >= 1, got {self.max_num_steps!r}"
+            )
         if self.max_step is not None and not (np.isfinite(self.max_step) and self.max_step > 0):
             raise ValueError(f"SolverOptions.max_step must be > 0 or None, got {self.max_step!r}")
 
@@ -80,6 +110,9 @@ class SolverOptions:
         }
         if self.integrator == "cvodes":
             opts["linear_multistep_method"] = self.method
+            opts["nonlinear_solver_iteration"] = self.nonlinear_iteration
+        if self.integrator == "idas" or self.nonlinear_iteration == "newton":
+            opts["linear_solver"] = self.linear_solver
         if self.max_step is not None:
             opts["max_step_size"] = float(self.max_step)
         return opts
@@ -93,7 +126,9 @@ def _time_grid(t) -> np.ndarray:
         raise ValueError("t must be finite")
     if np.any(np.diff(t) <= 0):
         k = int(np.flatnonzero(np.diff(t) <= 0)[0])
-        raise ValueError(f"t must be strictly increasing, got t[{k}]={t[k]} >= t[{k + 1}]={t[k + 1]}")
+        raise ValueError(
+            f"t must be strictly increasing, got t[{k}]={t[k]} >= t[{k + 1}]={t[k + 1]}"
+        )
     return t
 
 
@@ -201,15 +236,21 @@ def simulate(
     limits = _check_limits(input_limits, plant.n_inputs)
     reference = reference or PaperReference()
 
-    sampled = controller is not None and (
-        sample_period is not None or not controller.is_continuous
-    )
+    sampled = controller is not None and (sample_period is not None or not controller.is_continuous)
     if sampled:
         period = sample_period if sample_period is not None else controller.sample_period
         if period is None or not (np.isfinite(period) and period > 0):
             raise ValueError(f"sample_period must be finite and > 0, got {period!r}")
         return _simulate_sampled(
-            plant, controller, tgrid, x0, reference, p_true, solver, float(period), limits,
+            plant,
+            controller,
+            tgrid,
+            x0,
+            reference,
+            p_true,
+            solver,
+            float(period),
+            limits,
             disturbance,
         )
     return _simulate_continuous(
@@ -218,8 +259,9 @@ def simulate(
 
 
 # ---------------------------------------------------------------------- continuous
-def _simulate_continuous(plant, controller, tgrid, x0, u, reference, p_true, solver, limits,
-                         disturbance):
+def _simulate_continuous(
+    plant, controller, tgrid, x0, u, reference, p_true, solver, limits, disturbance
+):
     build_start = time.perf_counter()
     nx = plant.n_states
     nz = controller.n_states if controller is not None else 0
@@ -250,10 +292,8 @@ def _simulate_continuous(plant, controller, tgrid, x0, u, reference, p_true, sol
     dx = plant.dynamics(xs, u_plant, ps)
     w = ca.vertcat(xs, zs)
     pw = ca.vertcat(ps, t_off)
-    dae = {"x": w, "p": pw, "t": ts, "ode": ca.vertcat(dx, dz)}
-    opts = solver.casadi_options()
     rel = tgrid - tgrid[0]
-    F = ca.integrator("closed_loop", solver.integrator, dae, 0.0, rel, opts)
+    solver, stepper = _make_stepper(ts, w, pw, ca.vertcat(dx, dz), solver, rel, name="closed_loop")
     out_list = [u_expr, plant.platform(xs, ps)]
     out_names = ["u", "platform"]
     if ref_expr is not None:
@@ -268,14 +308,7 @@ def _simulate_continuous(plant, controller, tgrid, x0, u, reference, p_true, sol
 
     pnum = np.concatenate([p_true, [tgrid[0]]])
     wall_start = time.perf_counter()
-    status, message = Status.OK, "integrated to the final time"
-    try:
-        W = np.asarray(F(x0=w0, p=pnum)["xf"])
-        stats = _stats(F)
-    except RuntimeError as err:
-        # redo interval by interval to keep the trajectory up to the failure
-        W, message, stats = _march_until_failure(dae, solver, tgrid, w0, pnum, str(err))
-        status = Status.FAILED
+    W, status, message, stats = stepper.run(w0, pnum, tgrid)
     wall = time.perf_counter() - wall_start
     n_ok = W.shape[1]
     W, status, message = _check_divergence(W, tgrid, status, message, solver.divergence_bound)
@@ -290,9 +323,109 @@ def _simulate_continuous(plant, controller, tgrid, x0, u, reference, p_true, sol
         outs = [outs]
     outs = {name: np.asarray(o)[:, :n_ok].T for name, o in zip(out_names, outs, strict=True)}
     return _make_result(
-        plant, controller, tg, W[:nx].T, outs, W[nx:].T, status, message, wall, build_time,
-        stats, solver, p_true, reference,
+        plant,
+        controller,
+        tg,
+        W[:nx].T,
+        outs,
+        W[nx:].T,
+        status,
+        message,
+        wall,
+        build_time,
+        stats,
+        solver,
+        p_true,
+        reference,
     )
+
+
+class _SundialsStepper:
+    """CVODES / IDAS over a fixed relative output grid."""
+
+    def __init__(self, dae, solver: SolverOptions, rel) -> None:
+        self.dae, self.solver = dae, solver
+        opts = solver.casadi_options()
+        self.F = ca.integrator("sim", solver.integrator, dae, 0.0, list(rel), opts)
+
+    def run(self, w0, pnum, tgrid):
+        try:
+            W = np.asarray(self.F(x0=w0, p=pnum)["xf"])
+            return W, Status.OK, "integrated to the final time", _stats(self.F)
+        except RuntimeError as err:
+            # redo interval by interval to keep the trajectory up to the failure
+            W, message, stats = _march_until_failure(
+                self.dae, self.solver, tgrid, w0, pnum, str(err)
+            )
+            return W, Status.FAILED, message, stats
+
+    def step(self, x, p):
+        try:
+            xf = np.asarray(self.F(x0=x, p=p)["xf"])[:, -1]
+            return True, xf, "", _stats(self.F)
+        except RuntimeError as err:
+            return False, None, _short(str(err)), {}
+
+
+class _DopriStepper:
+    """Compiled DOPRI5 (:mod:`workbench.dopri`)."""
+
+    def __init__(self, lib, solver: SolverOptions, rel) -> None:
+        self.lib, self.solver, self.rel = lib, solver, np.asarray(rel, dtype=float)
+
+    def _call(self, w0, pnum, rel):
+        s = self.solver
+        return self.lib.integrate(
+            w0,
+            pnum,
+            rel,
+            rtol=s.rtol,
+            atol=s.atol,
+            max_step=s.max_step,
+            max_steps=int(s.max_num_steps) * max(1, len(rel) - 1),
+        )
+
+    def run(self, w0, pnum, tgrid):
+        X, code, t_reached, stats = self._call(w0, pnum, self.rel)
+        if code == 0:
+            return X.T, Status.OK, "integrated to the final time", stats
+        t_last = tgrid[len(X) - 1] if len(X) else tgrid[0]
+        reason = DOPRI_STATUS.get(code, f"code {code}")
+        message = (
+            f"integrator failed after t = {t_last:g} s (DOPRI5 stopped at "
+            f"t = {tgrid[0] + t_reached:g} s: {reason}). The system may be diverging or "
+            "stiff; check the controller gains and input limits, raise max_num_steps, or use "
+            "integrator='cvodes' with method='bdf', nonlinear_iteration='newton'."
+        )
+        status = Status.DIVERGED if code == 3 else Status.FAILED
+        return X.T, status, message, stats
+
+    def step(self, x, p):
+        X, code, t_reached, stats = self._call(x, p, self.rel)
+        if code != 0:
+            return False, None, f"DOPRI5: {DOPRI_STATUS.get(code)}", stats
+        return True, X[-1], "", stats
+
+
+def _make_stepper(t, x, p, ode, solver: SolverOptions, rel, *, name: str):
+    """The integrator for ``ode(t, x, p)`` on the relative grid ``rel``.
+
+    Returns ``(solver_used, stepper)``; ``dopri5`` falls back to CVODES without a compiler.
+    """
+    if solver.integrator == "dopri5":
+        lib = compile_dopri(t, x, p, ode, name=f"{name}_dopri5") if solver.compiled else None
+        if lib is not None:
+            return solver, _DopriStepper(lib, solver, rel)
+        if solver.compiled:
+            warnings.warn(
+                "integrator 'dopri5' needs a C compiler (none found, compilation failed, or "
+                "WORKBENCH_COMPILE=0): falling back to CVODES (Adams), same tolerances.",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+        solver = dataclasses.replace(solver, integrator="cvodes")
+    dae = compiled_ode(t, x, p, ode, name=name, compile=solver.compiled)
+    return solver, _SundialsStepper(dae, solver, rel)
 
 
 def _stats(F) -> dict:
@@ -310,7 +443,9 @@ def _march_until_failure(dae, solver, tgrid, w0, pnum, first_error: str):
     for k in range(len(tgrid) - 1):
         h = round(float(tgrid[k + 1] - tgrid[k]), 12)
         if h not in cache:
-            cache[h] = ca.integrator("step", solver.integrator, dae, 0.0, h, solver.casadi_options())
+            cache[h] = ca.integrator(
+                "step", solver.integrator, dae, 0.0, h, solver.casadi_options()
+            )
         p = np.array(pnum, dtype=float)
         p[-1] = tgrid[k]
         try:
@@ -352,8 +487,23 @@ def _check_divergence(W, tgrid, status, message, bound):
     return W, status, message
 
 
-def _make_result(plant, controller, tg, X, outs, Z, status, message, wall, build_time, stats,
-                 solver, p_true, reference, integrator_name=None):
+def _make_result(
+    plant,
+    controller,
+    tg,
+    X,
+    outs,
+    Z,
+    status,
+    message,
+    wall,
+    build_time,
+    stats,
+    solver,
+    p_true,
+    reference,
+    integrator_name=None,
+):
     nz = Z.shape[1] if Z.ndim == 2 else 0
     ref = outs.get("reference")
     ref_platform = None
@@ -388,8 +538,9 @@ def _make_result(plant, controller, tg, X, outs, Z, status, message, wall, build
 
 
 # ---------------------------------------------------------------------- sampled-data
-def _simulate_sampled(plant, controller, tgrid, x0, reference, p_true, solver, period, limits,
-                      disturbance):
+def _simulate_sampled(
+    plant, controller, tgrid, x0, reference, p_true, solver, period, limits, disturbance
+):
     build_start = time.perf_counter()
     nx, nu = plant.n_states, plant.n_inputs
     ratio = (tgrid - tgrid[0]) / period
@@ -408,17 +559,20 @@ def _simulate_sampled(plant, controller, tgrid, x0, reference, p_true, solver, p
     u_plant = us
     if disturbance is not None:
         u_plant = u_plant + ca.reshape(ca.vertcat(disturbance(ts + t_off)), -1, 1)
-    dae = {"x": xs, "p": ca.vertcat(ps, t_off, us), "t": ts,
-           "ode": plant.dynamics(xs, u_plant, ps)}
-    F = ca.integrator("plant_zoh", solver.integrator, dae, 0.0, period, solver.casadi_options())
+    ode = plant.dynamics(xs, u_plant, ps)
+    pz = ca.vertcat(ps, t_off, us)
+    solver, stepper = _make_stepper(ts, xs, pz, ode, solver, [0.0, period], name="plant_zoh")
     z = np.asarray(controller.initial_state(x0), dtype=float).ravel()
     mon_fn = None
     ts2, zs2 = ca.SX.sym("t"), ca.SX.sym("z", controller.n_states)
     ref_sig = ReferenceSignals(*reference.signals(ts2))
     mons = controller.monitors(ts2, xs, zs2, ref_sig) if controller.is_continuous else {}
     mon_names = list(mons)
-    mon_fn = ca.Function("monitors", [ts2, xs, zs2], [ca.vec(ca.vertcat(ref_sig.xd))]
-                         + [ca.reshape(v, -1, 1) for v in mons.values()])
+    mon_fn = ca.Function(
+        "monitors",
+        [ts2, xs, zs2],
+        [ca.vec(ca.vertcat(ref_sig.xd))] + [ca.reshape(v, -1, 1) for v in mons.values()],
+    )
     build_time = time.perf_counter() - build_start
 
     X = [x0.copy()]
@@ -440,16 +594,16 @@ def _simulate_sampled(plant, controller, tgrid, x0, reference, p_true, solver, p
             stats["failed_steps"] += 1
         U.append(uk)
         p = np.concatenate([p_true, [tk], uk])
-        try:
-            x = np.asarray(F(x0=x, p=p)["xf"]).ravel()
-        except RuntimeError as err:
+        ok, x_new, err, st = stepper.step(x, p)
+        if not ok:
             status = Status.FAILED
             message = (
-                f"integrator failed between samples at t = {tk:g} s: {_short(str(err))}. "
+                f"integrator failed between samples at t = {tk:g} s: {err}. "
                 "The loop may be diverging; check the gains, period and input limits."
             )
             break
-        for key, v in _stats(F).items():
+        x = x_new
+        for key, v in st.items():
             if key in stats:
                 stats[key] += v
         z = zn
@@ -458,7 +612,8 @@ def _simulate_sampled(plant, controller, tgrid, x0, reference, p_true, solver, p
         stats["samples"] += 1
         if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > solver.divergence_bound:
             status = Status.DIVERGED
-            message = f"state left the divergence bound {solver.divergence_bound:g} at t = {tk + period:g} s"
+            bound = solver.divergence_bound
+            message = f"state left the divergence bound {bound:g} at t = {tk + period:g} s"
             X.pop()
             Z.pop()
             break
@@ -473,7 +628,10 @@ def _simulate_sampled(plant, controller, tgrid, x0, reference, p_true, solver, p
     Za = np.array(Z)[keep].reshape(len(keep), -1)
     Ua = np.array(U)[keep]
     tg = tgrid[: len(keep)]
-    outs = {"u": Ua, "platform": plant.platform_position(Xa, p_true) if len(Xa) else np.zeros((0, 2))}
+    outs = {
+        "u": Ua,
+        "platform": plant.platform_position(Xa, p_true) if len(Xa) else np.zeros((0, 2)),
+    }
     if len(keep):
         mres = mon_fn.map(len(keep))(tg.reshape(1, -1), Xa.T, Za.T)
         if not isinstance(mres, (list, tuple)):
@@ -487,6 +645,18 @@ def _simulate_sampled(plant, controller, tgrid, x0, reference, p_true, solver, p
         stats["solve_time_max_s"] = float(np.max(solve_times))
     stats["sample_period"] = period
     return _make_result(
-        plant, controller, tg, Xa, outs, Za, status, message, wall, build_time, stats, solver,
-        p_true, reference,
+        plant,
+        controller,
+        tg,
+        Xa,
+        outs,
+        Za,
+        status,
+        message,
+        wall,
+        build_time,
+        stats,
+        solver,
+        p_true,
+        reference,
     )

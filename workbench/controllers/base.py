@@ -16,7 +16,6 @@ object. Two kinds exist:
 
 from __future__ import annotations
 
-from abc import ABC
 from dataclasses import dataclass
 
 import casadi as ca
@@ -43,7 +42,7 @@ class StepInfo:
     status: str = "ok"
 
 
-class Controller(ABC):
+class Controller:
     """Base class of all controllers.
 
     Subclasses set :attr:`name`, and either implement :meth:`law` (continuous, in

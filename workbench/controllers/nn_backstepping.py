@@ -158,7 +158,9 @@ class NNBackstepping(Controller):
         if s.size == 1:
             s = np.full(6, s[0])
         if s.shape != (6,) or not np.all(np.isfinite(s) & (s > 0)):
-            raise ValueError(f"NNBackstepping.sigma must be > 0 (one or 6 values), got {self.sigma!r}")
+            raise ValueError(
+                f"NNBackstepping.sigma must be > 0 (one or 6 values), got {self.sigma!r}"
+            )
         object.__setattr__(self, "sigma", tuple(float(v) for v in s))
         object.__setattr__(self, "_plant", FlexibleBoom(self.nominal, model=self.model))
 
@@ -184,7 +186,9 @@ class NNBackstepping(Controller):
         u = ca.mtimes(Hbar, v - ghat)  # eq. (18)
         eta_sq = ca.sumsqr(e1) + ca.sumsqr(e2)
         eta_norm = ca.sqrt(eta_sq + self.eps**2) - self.eps
-        dW = ca.mtimes(ca.mtimes(zeta, e2.T) - self.gamma * eta_norm * W, ca.diag(ca.DM(self.sigma)))
+        dW = ca.mtimes(
+            ca.mtimes(zeta, e2.T) - self.gamma * eta_norm * W, ca.diag(ca.DM(self.sigma))
+        )
         return u, ca.vec(dW)  # eq. (20)
 
     def monitors(self, t, x, z, ref):

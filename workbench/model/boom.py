@@ -68,6 +68,30 @@ def _check_vector(name: str, value, size: int) -> np.ndarray:
     return arr
 
 
+def block_solve(Hbar, rhs):
+    """Solve ``Hbar a = rhs`` for the 6x6 mass matrix ``[[M, V], [V^T, H]]``.
+
+    When the modal block ``H`` is diagonal (sine modes: always here) the solve is done by
+    block elimination, ``(M - V H^-1 V^T) a_theta = r_theta - V H^-1 r_q`` with the 2x2
+    Schur complement inverted explicitly, then ``a_q = H^-1 (r_q - V^T a_theta)``: about a
+    third of the operations of a general symbolic solve. Otherwise ``casadi.solve``.
+    """
+    H = Hbar[2:, 2:]
+    off = [H[i, j] for i in range(H.shape[0]) for j in range(H.shape[1]) if i != j]
+    if not all(ca.SX(e).is_zero() for e in off):
+        return ca.solve(Hbar, rhs)
+    M, V = Hbar[:2, :2], Hbar[:2, 2:]
+    hinv = ca.vertcat(*[1 / H[i, i] for i in range(H.shape[0])])
+    r_t, r_q = rhs[:2], rhs[2:]
+    VHi = V * ca.repmat(hinv.T, 2, 1)
+    S = M - ca.mtimes(VHi, V.T)
+    b = r_t - ca.mtimes(VHi, r_q)
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    a_t = ca.vertcat(S[1, 1] * b[0] - S[0, 1] * b[1], S[0, 0] * b[1] - S[1, 0] * b[0]) / det
+    a_q = hinv * (r_q - ca.mtimes(V.T, a_t))
+    return ca.vertcat(a_t, a_q)
+
+
 class FlexibleBoom:
     """Flexible two-beam boom of the folding-boom aerial work platform.
 
@@ -129,7 +153,7 @@ class FlexibleBoom:
         p = ca.SX.sym("p", self.n_params)
         x1, x2 = x[:6], x[6:]
         Hbar, bias = paper_terms(x1, x2, p)
-        accel = ca.solve(Hbar, u - bias)
+        accel = block_solve(Hbar, u - bias)
         dx = ca.vertcat(x2, accel)
         d1, d2 = p[0], p[1]
         platform = ca.vertcat(
@@ -141,7 +165,7 @@ class FlexibleBoom:
         self.bias = ca.Function("bias", [x, p], [bias], ["x", "p"], ["bias"])
         self.platform = ca.Function("platform", [x, p], [platform], ["x", "p"], ["position"])
         # eq. (12): g(x) = -Hbar^-1 (Kbar x2^2 + Cbar x1 + Nbar), so that x2' = Hbar^-1 Q + g
-        self.g = ca.Function("g", [x, p], [-ca.solve(Hbar, bias)], ["x", "p"], ["g"])
+        self.g = ca.Function("g", [x, p], [-block_solve(Hbar, bias)], ["x", "p"], ["g"])
         self._jac = ca.Function(
             "jac_dynamics",
             [x, u, p],
