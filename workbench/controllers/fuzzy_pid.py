@@ -1,0 +1,367 @@
+"""Self-tuning fuzzy PID, the baseline of the paper's references Miao et al. [1] and Meng [4].
+
+One PID channel per generalized coordinate (the paper's fully actuated setting), with
+gains tuned online by the Mamdani rule base of MODEL_NOTES.md ("Fuzzy PID",
+:mod:`.fuzzy_inference`: seven labels NB..PB, triangular memberships on [-3, 3], 49
+rules per gain, min/max inference, centroid):
+
+    e   = x1 - x_d,        ec = x2 - dx_d                      (the paper's e1, eq. 8)
+    e_n = clip(3 e / e_s, -3, 3),   ec_n = clip(3 ec / ec_s, -3, 3)
+    K   = K0 + dK,   dK = r K0 y(e_n, ec_n) / 3     for K = Kp, Ki, Kd (r per gain)
+    Q   = Q_ff(x) - (Kp e + I + Kd ec),    dI/dt = Ki e  (+ back-calculation)
+
+**Sign convention of the rule table.** The table is written for ``e = y - r``, i.e.
+``e = x - x_d`` as here: on a rising step the error starts at NB with ec about ZO,
+where the table raises Kp (PM) and lowers Ki (NM, against windup); as the output nears
+the target (e -> ZO, ec PB) it lowers Kp (NM) against overshoot: the textbook
+heuristics. With ``e = r - y`` the same table would do the opposite. The table is
+nearly *odd*, ``y(-e, -ec) = -y(e, ec)`` (41 of 49 cells of dKp, 47 of dKi; dKd has no
+such symmetry), so it is not a function of ``|e|``: on a falling step, or on the other
+half-wave of the sinusoidal reference here, it lowers Kp at large error. That is the
+rule base of the references, kept as it is.
+
+**Channels.** theta1 and theta2 get a PID each. The four modal coordinates get a
+velocity-feedback channel (``Kp0 = Ki0 = 0``): the paper model has no static modal
+load (``Nbar = [N; 0]``), so no integral action is needed there, and the modes' own
+stiffness (60-300 Hz) needs no reinforcement, only damping. A gain with ``K0 = 0`` has
+no correction, so only Kd is tuned on these channels. The controller state ``z`` is one
+integrator per channel with ``Ki0 > 0`` (theta1, theta2): ``z = I / Ki0`` in rad s, the
+integral term ``I`` (N m) scaled to the size of an error. Integrating ``Ki e`` (not
+``e``, then multiplied by Ki) means a change of Ki changes the rate of integration, not
+the torque already accumulated: no bump when the gains move.
+
+**Base gains K0 from the nominal model** (linearized about rest, decoupled):
+
+* joint channels: the joint inertia ``J_i = M_ii`` of the nominal mass matrix
+  (``M11 = (m1/3 + m2 + m) d1^2``, ``M22 = (m2/3 + m) d2^2``, independent of the
+  configuration) and the loop ``J s^3 + Kd s^2 + Kp s + Ki`` with a triple pole at
+  ``-omega_b``: ``Kp = 3 J omega_b^2``, ``Ki = J omega_b^3``, ``Kd = 3 J omega_b``.
+  Default ``omega_b = 20 rad/s``, the bandwidth of the paper's backstepping (poles
+  -20 +- 1j), a decade below the first elastic mode (60 Hz = 380 rad/s).
+* modal channels: ``Kd = 2 zeta_m omega_i H_ii``, ``omega_i = sqrt(C_ii / H_ii)`` the
+  mode's frequency (modal mass H and stiffness C of the nominal model): damping ratio
+  ``zeta_m`` added to the undamped modes. Default 0.2: the digital loop at a 1 kHz
+  sample rate stays stable (ZOH; at ``zeta_m = 0.5`` the 294 Hz mode's sampled loop has
+  an eigenvalue of modulus 1.48 at 1 ms).
+* The rule base does not vanish at rest (``dKd(ZO, ZO) = NS``), so the derived K0 are
+  divided by ``1 + r y(0, 0) / 3``: the gains at zero error, which are those of the
+  linearized loop (``u = K(e) e`` linearizes to ``K(0) e``), are the designed ones.
+  The coupling ``M12`` moves the linearized joint poles of the paper-exact loop to
+  -11.6, -12.1 +- 5.6j, -15.8 +- 15.8j and -74.8; modal damping ratios become 0.21-0.26.
+
+**Input scaling.** ``e_s`` (``error_scale``) is the error that saturates the rule base
+(normalized input 3): 1e-3 rad on the angles (7.5 and 8.5 mm at the platform; about
+the peak error of the paper scenario's unknown-load transient, so the rule base acts
+over most of its range: the normalized theta2 error reaches 2.2 there), and 1e-4 m
+on the modes (about 3 times the quasi-static deflection ``C^-1 V^T theta''`` of
+2-4e-5 m that the reference's peak acceleration of 1 rad/s^2 causes). ``ec_s``
+(``rate_scale``) is the rate of an error of size ``e_s`` moving at the loop's speed:
+``omega_b e_s`` on the angles, ``omega_i e_s`` on the modes.
+
+**Output ranges.** The defuzzified ``y`` lies in ``[-8/3, 8/3]`` (the centroid of a
+full PB shoulder), so with the default ``r = 0.5`` (Kp, Ki and Kd alike) every gain
+stays within ``K0 (1 -+ 0.44)``: positive, near the designed poles.
+
+**Model knowledge used.** The nominal model's joint inertias (for K0), modal masses and
+stiffnesses (modal Kd0) and, with ``feedforward="gravity"`` (default), its gravity
+torques ``Q_ff = [N1, N2, 0, 0, 0, 0]`` at the measured angles (zero rates and
+deflections): PID plus gravity compensation. ``feedforward="none"`` uses no model at
+run time. No inertia or Coriolis feed-forward. In the "paper" scenario the
+controller's model lacks the 200 kg load; its gravity (about 7 and 17 kN m) is left to
+the integrators.
+
+**Anti-windup.** With ``input_limits`` the controller saturates its own output and
+integrates by back-calculation, ``dI/dt = Ki e + (Q_raw - Q_sat) / T_t`` with
+``T_t = sqrt(Kd0 / Ki0)`` (``sqrt(Ti Td)``, Astrom and Hagglund): continuous, so the
+closed-loop ODE stays well posed. Pass the same limits as the scenario's
+``input_limits`` (the simulator's saturation is then idempotent); the simulator does
+not tell the controller its limits, and without them the integrators wind up.
+
+**Fast and reference inference.** The closed-loop ODE evaluates the three surfaces as
+CasADi interpolants (bilinear on a 241 x 241 grid of the normalized universe, from
+the exact NumPy inference of :class:`.fuzzy_inference.FuzzyRuleBase`); they accept SX
+symbols, so the law joins the simulator's SX closed loop. Against scikit-fuzzy the
+grid interpolation error is below 0.02 on the [-3, 3] output universe (median 1e-4;
+the error is of first order in the grid step, from the kinks of ``min`` along
+diagonals of the cells; tests/test_fuzzy_pid.py). Sampled-data operation is the base
+class's :meth:`Controller.discrete_step` (zero-order hold on Q, forward Euler on z).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..model.boom import FlexibleBoom
+from ..params import PlatformParams
+from .base import Controller
+from .fuzzy_inference import FuzzyRuleBase
+
+__all__ = ["FuzzyPID", "base_gains"]
+
+_COORDS = ("theta1", "theta2", "delta11", "delta12", "delta21", "delta22")
+
+
+def _is_number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float, np.floating, np.integer))
+
+
+def _positive(owner: str, name: str, value, *, allow_zero: bool = False) -> float:
+    if not _is_number(value):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+    v = float(value)
+    ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{owner}.{name} must be finite and {bound}, got {value!r}")
+    return v
+
+
+def _vector(owner: str, name: str, value, size: int, *, allow_zero: bool) -> tuple:
+    """A tuple of ``size`` finite values (> 0, or >= 0); one value is broadcast."""
+    try:
+        arr = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}.{name} must be {size} numbers, got {value!r}") from None
+    if arr.size == 1:
+        arr = np.full(size, arr[0])
+    bound = ">= 0" if allow_zero else "> 0"
+    if arr.shape != (size,):
+        raise ValueError(f"{owner}.{name} must have {size} entries, got {arr.size}")
+    ok = np.isfinite(arr) & ((arr >= 0) if allow_zero else (arr > 0))
+    if not ok.all():
+        k = int(np.flatnonzero(~ok)[0])
+        raise ValueError(f"{owner}.{name} must be finite and {bound}, got {name}[{k}] = {arr[k]!r}")
+    return tuple(float(v) for v in arr)
+
+
+def base_gains(
+    nominal: PlatformParams,
+    bandwidth: float = 20.0,
+    modal_damping: float = 0.2,
+    model: str = "paper",
+) -> dict[str, np.ndarray]:
+    """Base gains ``K0`` of the six channels from the nominal model.
+
+    Joint channels: triple closed-loop pole at ``-bandwidth`` on ``J s^2`` with ``J`` the
+    diagonal entry of the nominal mass matrix; modal channels: velocity feedback giving
+    damping ratio ``modal_damping`` at the mode's frequency ``sqrt(C_ii / H_ii)``. See the
+    module docstring.
+
+    Returns
+    -------
+    dict
+        ``kp0``, ``ki0``, ``kd0`` (6 each), and the ``inertia`` (6: J or H) and
+        ``frequency`` (6: the bandwidth, or the modal frequency in rad/s) used.
+    """
+    plant = FlexibleBoom(nominal, model=model)
+    eq = plant.equilibrium(2 * np.pi / 3, 0.0, nominal)
+    inertia = np.diag(plant.mass(eq.x, nominal)).copy()
+    stiffness = np.diag(plant.bias_jacobians(eq.x, nominal)[0]).copy()
+    w = float(bandwidth)
+    freq = np.full(6, w)
+    freq[2:] = np.sqrt(stiffness[2:] / inertia[2:])
+    kp0, ki0, kd0 = np.zeros(6), np.zeros(6), np.zeros(6)
+    kp0[:2] = 3 * inertia[:2] * w**2
+    ki0[:2] = inertia[:2] * w**3
+    kd0[:2] = 3 * inertia[:2] * w
+    kd0[2:] = 2 * float(modal_damping) * freq[2:] * inertia[2:]
+    return {"kp0": kp0, "ki0": ki0, "kd0": kd0, "inertia": inertia, "frequency": freq}
+
+
+@dataclass(frozen=True, eq=False)
+class FuzzyPID(Controller):
+    """Self-tuning fuzzy PID on every generalized coordinate (refs. [1], [4]).
+
+    Parameters
+    ----------
+    nominal : PlatformParams
+        The controller's model: base gains, modal gains and the gravity feed-forward
+        come from it (default: Table 1 with the 200 kg load).
+    bandwidth : float
+        Triple closed-loop pole of the joint channels in rad/s (default 20).
+    modal_damping : float
+        Damping ratio the modal D channels add (default 0.2; 0 switches them off).
+    error_scale : float or array_like (6,), optional
+        Error that maps to the edge (3) of the normalized universe, per coordinate.
+        Default: 1e-3 rad on the angles, 1e-4 m on the modes.
+    rate_scale : float or array_like (6,), optional
+        Same for the error rate. Default: ``bandwidth * error_scale`` on the angles,
+        ``omega_i * error_scale`` on the modes.
+    output_range : float or array_like (3,)
+        Largest correction as a fraction ``r`` of ``K0`` for (Kp, Ki, Kd), in [0, 1]:
+        ``K = K0 (1 + r y / 3)`` with the defuzzified ``y`` in [-8/3, 8/3]. 0 gives a
+        fixed-gain PID (same K0). Default 0.5.
+    kp0, ki0, kd0 : array_like (6,), optional
+        Base gains (>= 0) replacing the derived ones (:func:`base_gains`, divided by
+        ``1 + r y(0, 0) / 3``). A channel with ``ki0 > 0`` has an integrator.
+    rules : FuzzyRuleBase
+        Rule base and universe (default: MODEL_NOTES.md's tables on [-3, 3]).
+    grid_points : int
+        Points per axis of the tabulated surfaces (default 241, step 0.025).
+    interpolation : {"linear", "bspline"}
+        CasADi interpolant of the surfaces.
+    feedforward : {"gravity", "none"}
+        Nominal gravity compensation at the measured angles, or none.
+    input_limits : float or array_like (6,), optional
+        Saturation of the controller's output, with back-calculation anti-windup.
+    model : str
+        Model variant of the nominal model (``"paper"``).
+
+    Examples
+    --------
+    >>> from workbench import PlatformParams
+    >>> c = FuzzyPID(nominal=PlatformParams(load_mass=0.0))
+    >>> c.state_names
+    ('z_theta1', 'z_theta2')
+    """
+
+    nominal: PlatformParams = field(default_factory=PlatformParams)
+    bandwidth: float = 20.0
+    modal_damping: float = 0.2
+    error_scale: object = None
+    rate_scale: object = None
+    output_range: object = (0.5, 0.5, 0.5)
+    kp0: object = None
+    ki0: object = None
+    kd0: object = None
+    rules: FuzzyRuleBase = field(default_factory=FuzzyRuleBase)
+    grid_points: int = 241
+    interpolation: str = "linear"
+    feedforward: str = "gravity"
+    input_limits: object = None
+    model: str = "paper"
+    name = "fuzzy-pid"
+
+    def __post_init__(self) -> None:
+        own = "FuzzyPID"
+        if not isinstance(self.nominal, PlatformParams):
+            raise TypeError(f"{own}.nominal must be PlatformParams, got {self.nominal!r}")
+        if not isinstance(self.rules, FuzzyRuleBase):
+            raise TypeError(f"{own}.rules must be a FuzzyRuleBase, got {self.rules!r}")
+        set_ = object.__setattr__
+        set_(self, "bandwidth", _positive(own, "bandwidth", self.bandwidth))
+        set_(
+            self,
+            "modal_damping",
+            _positive(own, "modal_damping", self.modal_damping, allow_zero=True),
+        )
+        r = _vector(own, "output_range", self.output_range, 3, allow_zero=True)
+        if max(r) > 1.0:
+            raise ValueError(
+                f"{own}.output_range must lie in [0, 1] (fractions of K0, so that K0 + dK "
+                f"stays positive), got {self.output_range!r}"
+            )
+        set_(self, "output_range", r)
+        g = self.grid_points
+        if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 7:
+            raise ValueError(f"{own}.grid_points must be an integer >= 7, got {g!r}")
+        if self.interpolation not in ("linear", "bspline"):
+            raise ValueError(
+                f"{own}.interpolation must be 'linear' or 'bspline', got {self.interpolation!r}"
+            )
+        if self.feedforward not in ("gravity", "none"):
+            raise ValueError(
+                f"{own}.feedforward must be 'gravity' or 'none', got {self.feedforward!r}"
+            )
+        plant = FlexibleBoom(self.nominal, model=self.model)
+        set_(self, "_plant", plant)
+
+        derived = base_gains(self.nominal, self.bandwidth, self.modal_damping, self.model)
+        # the rule base's corrections at zero error (dKd(ZO, ZO) = NS): derived K0 are
+        # scaled so that the gains at rest, K0 (1 + r dK(0, 0) / U), are the designed ones
+        at_rest = self.rules.infer(np.zeros(1), np.zeros(1))
+        for name, out, frac in zip(("kp0", "ki0", "kd0"), ("dkp", "dki", "dkd"), r, strict=True):
+            v = getattr(self, name)
+            if v is None:
+                v = derived[name] / (1.0 + frac * float(at_rest[out][0]) / self.rules.universe)
+            else:
+                v = _vector(own, name, v, 6, allow_zero=True)
+            set_(self, name, tuple(float(a) for a in v))
+        if self.error_scale is None:
+            es = (1e-3, 1e-3, 1e-4, 1e-4, 1e-4, 1e-4)
+        else:
+            es = _vector(own, "error_scale", self.error_scale, 6, allow_zero=False)
+        set_(self, "error_scale", tuple(es))
+        if self.rate_scale is None:
+            rs = tuple(float(f * e) for f, e in zip(derived["frequency"], es, strict=True))
+        else:
+            rs = _vector(own, "rate_scale", self.rate_scale, 6, allow_zero=False)
+        set_(self, "rate_scale", tuple(rs))
+        if self.input_limits is not None:
+            set_(
+                self,
+                "input_limits",
+                _vector(own, "input_limits", self.input_limits, 6, allow_zero=False),
+            )
+        set_(self, "_surfaces", self.rules.casadi_surfaces(int(g), self.interpolation))
+        set_(self, "_integrating", tuple(i for i in range(6) if self.ki0[i] > 0))
+
+    # ------------------------------------------------------------------ state
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(f"z_{_COORDS[i]}" for i in self._integrating)
+
+    # ------------------------------------------------------------------ parts
+    def normalized_inputs(self, x, ref):
+        """``(e, ec, e_n, ec_n)``: errors and their clipped normalized values (6 each)."""
+        U = self.rules.universe
+        e = x[:6] - ref.xd
+        ec = x[6:] - ref.dxd
+        en = ca.fmin(ca.fmax(U * e / ca.DM(self.error_scale), -U), U)
+        ecn = ca.fmin(ca.fmax(U * ec / ca.DM(self.rate_scale), -U), U)
+        return e, ec, en, ecn
+
+    def gains(self, x, ref):
+        """The tuned gains ``(Kp, Ki, Kd)`` (6 each) at state ``x`` (CasADi)."""
+        _, _, en, ecn = self.normalized_inputs(x, ref)
+        U = self.rules.universe
+        out = []
+        for k0, r, name in zip(
+            (self.kp0, self.ki0, self.kd0), self.output_range, ("dkp", "dki", "dkd"), strict=True
+        ):
+            f = self._surfaces[name]
+            dk = ca.vertcat(*[f(en[i], ecn[i]) for i in range(6)])
+            out.append(ca.DM(k0) * (1 + (r / U) * dk))
+        return tuple(out)
+
+    def feedforward_torque(self, x):
+        """Nominal gravity torques ``[N1, N2, 0, 0, 0, 0]`` at the measured angles."""
+        if self.feedforward == "none":
+            return ca.DM.zeros(6)
+        xg = ca.vertcat(x[0], x[1], ca.DM.zeros(10))
+        return self._plant.bias(xg, ca.DM(self.nominal.to_vector()))
+
+    def integral_terms(self, z):
+        """The integral terms ``I = Ki0 * z`` (6, N m or N; 0 where no integrator)."""
+        rows = [ca.DM(0)] * 6
+        for k, i in enumerate(self._integrating):
+            rows[i] = self.ki0[i] * z[k]
+        return ca.vertcat(*rows)
+
+    def law(self, t, x, z, ref):
+        e, ec, _, _ = self.normalized_inputs(x, ref)
+        Kp, Ki, Kd = self.gains(x, ref)
+        u_raw = self.feedforward_torque(x) - (Kp * e + self.integral_terms(z) + Kd * ec)
+        idx = list(self._integrating)
+        if not idx:
+            dz = ca.SX.zeros(0)
+        else:
+            ki0 = ca.DM([self.ki0[i] for i in idx])
+            dz = (Ki * e)[idx] / ki0  # dI/dt = Ki e with I = Ki0 z
+        if self.input_limits is None:
+            return u_raw, dz
+        lim = ca.DM(self.input_limits)
+        u = ca.fmin(ca.fmax(u_raw, -lim), lim)
+        if idx:
+            # back-calculation dI/dt += (u_raw - u_sat) / T_t, T_t = sqrt(Kd0 / Ki0)
+            tt = ca.DM([math.sqrt(self.kd0[i] / self.ki0[i]) for i in idx])
+            dz = dz + (u_raw - u)[idx] / (ki0 * tt)
+        return u, dz
+
+    def monitors(self, t, x, z, ref):
+        Kp, Ki, Kd = self.gains(x, ref)
+        return {"Kp": Kp, "Ki": Ki, "Kd": Kd}
