@@ -1,0 +1,675 @@
+"""Nonlinear model predictive control of the boom: a real-time NMPC baseline at 100 Hz.
+
+Not in the paper: a baseline beside its backstepping controllers (issue 5). At every
+sample ``t_k`` the controller solves, from the measured state ``x(t_k)``, the tracking
+problem over ``N`` samples of length ``Ts``::
+
+    min  1/2 sum_{k=1..N} w_k |(x_k - x_ref,k) / x_scale|^2
+       + 1/2 sum_{k=0..N-1} |(u_k - u_ref,k) / u_scale|^2
+    s.t. x_{k+1} = Phi(x_k, u_k)   (one step of the nominal model, see below)
+         x_0 = x(t_k),   |u_k| <= input_limits
+
+and applies ``u_0`` with a zero-order hold (``w_k = 1``, ``w_N = terminal_weight``).
+``x_ref`` is the reference ``[x_d; dx_d]`` and ``u_ref`` the input that makes the
+nominal model follow it (inverse dynamics ``Hbar(x_d) ddx_d + bias(x_d, dx_d)`` of
+eq. 5 at mid-sample), so effort is penalized relative to the gravity-holding and
+feedforward input, not in absolute terms.
+
+Prediction model and its discretization
+    Predictions use the same symbolic model as the plant,
+    ``FlexibleBoom(nominal).dynamics(x, u, p)`` with ``p`` the nominal parameter
+    vector. Its four modal coordinates are undamped oscillators at 60-300 Hz:
+    ``omega Ts`` is 3.8 to 18.5 at ``Ts = 10 ms``, so an explicit scheme (forward
+    Euler, RK4: stable for ``omega Ts < 2.8``) blows up. Stability of the *predictor*
+    is not enough, though. The modes lie above the Nyquist frequency (50 Hz), and the
+    controller measures them and acts on them, so the one-sample map must also have
+    the right *phase*. A-stable implicit rules do not. The implicit midpoint and
+    trapezoidal rules turn a mode by ``2 atan(omega Ts / 2)`` per sample instead of
+    ``omega Ts`` (for the 242 Hz mode that is 3.06 rad against the true 2.64 rad
+    modulo ``2 pi``). Backward Euler damps the mode away and so predicts a static
+    response. Measured on ``paper-exact`` (3 s, default weights), the largest
+    one-sample prediction error of the modal rates is 1.9e-3 m/s (midpoint,
+    trapezoidal) and 9.6e-4 m/s (backward Euler), against 3.9e-6 m/s for the scheme
+    below. With the modes weighted hard (deflection scale 1e-5 m, rate scale
+    1e-2 m/s), the loop with any of the three implicit rules pumps energy into a
+    mode and diverges within 1-2 s, while the scheme below tracks to 2e-6 rad for
+    10 s. With the default weights all four schemes are stable, and the scheme
+    below tracks 3x (midpoint) to 300x (backward Euler) more closely. The implicit
+    rules stay available as options, for this comparison.
+
+    The default scheme ``"exponential"`` is therefore an exact-discretization
+    scheme, exponential Euler with the Jacobian frozen along the reference::
+
+        x_{k+1} = x_k + Psi_k f(x_k, u_k),   Psi_k = int_0^Ts exp(A_k s) ds,
+        A_k = df/dx at the reference mid-sample.
+
+    It is exact for the boom linearized about the reference under a zero-order hold
+    (``exp(A Ts)`` and its ZOH input matrix), so it gives each mode's true phase and
+    amplitude per sample for any ``omega Ts``. Its error is first order in the
+    distance of the plan from the reference, which stays of the order of mrad.
+    The modes' true phase requires the true model: with the "paper" scenario's
+    unknown load the nominal modal frequencies are off by 25-35%. That, and not the
+    scheme, limits how hard the modes may be weighted (:func:`default_state_scales`).
+    ``Psi_k`` depends only on the reference, so each one is computed once (compiled
+    scaling and squaring, :func:`.nmpc_build.psi_function`) and memoized, which costs
+    one new ``Psi`` per sample.
+
+Solver
+    A Gauss-Newton SQP on the lifted multiple-shooting problem: the plan's states and
+    inputs are the iterate. Each iteration linearizes every step (CasADi AD), then
+    either runs a Riccati recursion on the 12x12 blocks when there are no input
+    limits (``O(N nx^3)``), or condenses the states out and solves the dense QP in
+    the ``6 N`` inputs with box bounds (DAQP by default; qpOASES, OSQP, ... through
+    ``casadi.conic``). Linearization, Riccati and condensing are CasADi functions,
+    generated as C and compiled with ``gcc`` once into a cache directory
+    (:mod:`.nmpc_build`), or run on CasADi's virtual machine with a warning if no
+    compiler works. NumPy linear algebra is kept off the per-sample path: on a
+    loaded 2-core machine its threaded BLAS costs milliseconds for 120x120 solves.
+
+Modes
+    ``"rti"`` (default): the real-time iteration (Diehl), one SQP iteration per
+    sample from the shifted previous plan. The first sample iterates to convergence.
+    ``"sqp"``: SQP iterations until the scaled step and defect are below
+    ``tolerance`` (at most ``max_iterations``). ``"ipopt"``: the same discretized NLP
+    solved by IPOPT (exact Hessian), warm started from the shifted plan.
+
+Warm start, state and fallback
+    The controller state ``z`` is an ``initialized`` flag and the plan (states and
+    inputs), shifted to start at the next sample. It is passed in and returned
+    (:class:`~workbench.controllers.base.Controller`). A failed QP, a non-finite
+    step, or a full solve that does not converge applies the shifted previous plan
+    instead and reports ``StepInfo(success=False)``. Nothing raises.
+    Two caches are kept on the object: the compiled reference function per
+    reference and the memoized ``Psi_k``. Both are pure functions of
+    ``(reference, t)``, so they never change a result.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..model.boom import FlexibleBoom
+from ..params import PlatformParams
+from . import nmpc_build
+from .base import Controller, StepInfo
+
+__all__ = ["NMPC", "MODES", "QP_SOLVERS", "DEFAULT_INPUT_SCALES", "default_state_scales"]
+
+MODES = ("rti", "sqp", "ipopt")
+"""Solution modes: real-time iteration, SQP to convergence, IPOPT to convergence."""
+
+QP_SOLVERS = ("auto", "riccati", "daqp", "qpoases", "osqp", "qrqp", "proxqp")
+"""Solvers of the Gauss-Newton subproblem: a Riccati recursion (no input limits) or a
+dense QP solver of ``casadi.conic``; ``"auto"`` picks Riccati without limits, DAQP with."""
+
+ANGLE_SCALE = 1e-3
+"""Default angle error scale (rad): the cost of 1 mrad equals that of one input scale."""
+
+RATE_SCALE = 0.3
+"""Default angular rate error scale (rad/s)."""
+
+
+def default_state_scales(params: PlatformParams) -> tuple[float, ...]:
+    """Default ``state_scales``: angles in rad, modal coordinates scaled by beam length.
+
+    The deflection of beam ``i`` costs like the tip displacement ``d_i theta`` of an
+    angle error: scale ``d_i * ANGLE_SCALE`` (7.5 and 8.5 mm) for deflections and
+    ``d_i * RATE_SCALE`` for their rates. Weighting the modes much harder (deflection
+    scales of 1e-4 m, or modal rate scales of 0.1 m/s) makes the loop act strongly on
+    the 60-300 Hz modes through a model whose modal frequencies move with the load
+    (97 Hz against 72 Hz for delta21 at 0 and 200 kg), and the "paper" scenario then
+    diverges. A sweep of these scales is in ``benchmarks/README.md``: every deflection
+    scale of 1e-3 or 1e-2 m with rate scales of 1 or 10 m/s was stable on both
+    scenarios for 10 s, whatever the angular rate scale (0.03-0.3 rad/s).
+    """
+    d1, d2 = params.beam1_length, params.beam2_length
+    a, r = ANGLE_SCALE, RATE_SCALE
+    return (a, a, d1 * a, d1 * a, d2 * a, d2 * a, r, r, d1 * r, d1 * r, d2 * r, d2 * r)
+
+
+DEFAULT_INPUT_SCALES: tuple[float, ...] = (5e4, 5e4, 1e4, 1e4, 1e4, 1e4)
+"""Typical joint torques (N m) and modal forces (N)."""
+
+_INF = float("inf")
+
+
+def _number(owner: str, name: str, value, integer: bool = False):
+    if isinstance(value, bool):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}") from None
+    if integer and (not math.isfinite(v) or v != int(v)):
+        raise ValueError(f"{owner}.{name} must be an integer, got {value!r}")
+    if not (math.isfinite(v) and v > 0) or (integer and v < 1):
+        bound = ">= 1" if integer else "finite and > 0"
+        raise ValueError(f"{owner}.{name} must be {bound}, got {value!r}")
+    return int(v) if integer else v
+
+
+def _vector(owner: str, name: str, value, size: int):
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}.{name} must be numbers, got {value!r}") from None
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape != (size,) or not np.all(np.isfinite(arr)) or not np.all(arr > 0):
+        raise ValueError(
+            f"{owner}.{name} must be one or {size} finite positive numbers, got {value!r}"
+        )
+    return tuple(float(v) for v in arr)
+
+
+@dataclass(frozen=True, eq=False)
+class NMPC(Controller):
+    """Real-time nonlinear MPC on the nominal flexible model (see the module docstring).
+
+    Parameters
+    ----------
+    nominal : PlatformParams
+        The controller's model of the plant (its predictions use
+        ``FlexibleBoom(nominal).dynamics``). Default: Table 1 with the 200 kg load.
+    horizon : int
+        Number of samples ``N`` of the prediction horizon (default 20, i.e. 0.2 s).
+    sample_period : float
+        Sample period ``Ts`` in s, also the step of the prediction model (0.01).
+    mode : {"rti", "sqp", "ipopt"}
+        One Gauss-Newton iteration per sample (real-time iteration), Gauss-Newton
+        SQP to convergence, or IPOPT to convergence.
+    scheme : {"exponential", "midpoint", "trapezoidal", "backward-euler"}
+        One-step scheme of the prediction model. Only ``"exponential"`` (the
+        default) gives a stable closed loop with the flexible plant at 100 Hz (see
+        the module docstring). The implicit rules are there for comparison.
+    input_limits : float or sequence of 6 floats or None
+        Actuator limits ``|u_i| <= limit_i`` (N m, N) imposed in the optimization.
+        None: unbounded.
+    state_scales : float or sequence of 12 floats or None
+        State error that costs as much as one input scale (rad, m, rad/s, m/s). The
+        weight of state ``i`` is ``1 / state_scales[i]**2``. None (default):
+        :func:`default_state_scales` of the nominal model.
+    input_scales : float or sequence of 6 floats
+        Deviation from the feedforward input with unit cost (N m, N).
+    terminal_weight : float
+        Multiplier of the state cost at the end of the horizon (default 10).
+    max_iterations : int
+        Iteration limit of the ``"sqp"`` and ``"ipopt"`` modes and of the first
+        (initializing) sample of ``"rti"`` (default 20).
+    tolerance : float
+        ``"sqp"``: convergence when the largest scaled input step and the largest
+        scaled defect are both below it. ``"ipopt"``: IPOPT's ``tol`` (1e-6).
+    qp_solver : str
+        One of :data:`QP_SOLVERS`.
+    compile : bool
+        Generate C for the per-sample functions and compile it with gcc (cached,
+        default True). False: CasADi's virtual machine (slower).
+    cache_dir : str or None
+        Directory of the compiled libraries (default
+        :func:`workbench.controllers.nmpc_build.default_cache_dir`).
+    model : str
+        Model variant of the nominal model (``"paper"``).
+
+    Attributes
+    ----------
+    setup_time_s : float
+        Wall time of building (and compiling or loading) the functions.
+    compiled : bool
+        Whether the per-sample functions run as compiled C.
+
+    Examples
+    --------
+    >>> from workbench import get_scenario
+    >>> sc = get_scenario("paper-exact")
+    >>> nmpc = NMPC(sc.nominal)                             # doctest: +SKIP
+    >>> res = sc.simulate(nmpc, t_final=1.0)                # doctest: +SKIP
+    >>> res.stats["failed_steps"], res.stats["solve_time_median_s"] < 3e-3  # doctest: +SKIP
+    (0, True)
+    """
+
+    nominal: PlatformParams = field(default_factory=PlatformParams)
+    horizon: int = 20
+    sample_period: float = 0.01
+    mode: str = "rti"
+    scheme: str = "exponential"
+    input_limits: float | tuple | None = None
+    state_scales: float | tuple | None = None
+    input_scales: float | tuple = DEFAULT_INPUT_SCALES
+    terminal_weight: float = 10.0
+    max_iterations: int = 20
+    tolerance: float = 1e-6
+    qp_solver: str = "auto"
+    compile: bool = True
+    cache_dir: str | None = None
+    model: str = "paper"
+    name = "nmpc"
+
+    # ------------------------------------------------------------------ configuration
+    def __post_init__(self) -> None:
+        own = "NMPC"
+        if not isinstance(self.nominal, PlatformParams):
+            raise TypeError(f"{own}.nominal must be PlatformParams, got {self.nominal!r}")
+        set_ = object.__setattr__
+        set_(self, "horizon", _number(own, "horizon", self.horizon, integer=True))
+        set_(self, "sample_period", _number(own, "sample_period", self.sample_period))
+        if self.mode not in MODES:
+            raise ValueError(f"{own}.mode must be one of {MODES}, got {self.mode!r}")
+        if self.scheme not in nmpc_build.SCHEMES:
+            raise ValueError(
+                f"{own}.scheme must be one of {nmpc_build.SCHEMES}, got {self.scheme!r}"
+            )
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"{own}.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
+        if self.input_limits is not None:
+            set_(self, "input_limits", _vector(own, "input_limits", self.input_limits, 6))
+        if self.state_scales is None:
+            set_(self, "state_scales", default_state_scales(self.nominal))
+        set_(self, "state_scales", _vector(own, "state_scales", self.state_scales, 12))
+        set_(self, "input_scales", _vector(own, "input_scales", self.input_scales, 6))
+        set_(self, "terminal_weight", _number(own, "terminal_weight", self.terminal_weight))
+        set_(self, "max_iterations", _number(own, "max_iterations", self.max_iterations, True))
+        set_(self, "tolerance", _number(own, "tolerance", self.tolerance))
+        if self.qp_solver == "riccati" and self.input_limits is not None:
+            raise ValueError(
+                f"{own}.qp_solver 'riccati' cannot impose input_limits; use 'auto' or 'daqp'"
+            )
+        if self.qp_solver not in ("auto", "riccati") and not ca.has_conic(self.qp_solver):
+            raise ValueError(f"{own}.qp_solver {self.qp_solver!r} is not available in CasADi")
+        set_(self, "_plant", FlexibleBoom(self.nominal, model=self.model))
+        self._setup()
+
+    def _setup(self) -> None:
+        """Build, compile (or load from the cache) and warm up the functions once."""
+        t0 = time.perf_counter()
+        N, nx, nu, npar = self.horizon, 12, 6, self._plant.n_params
+        h = self.sample_period
+        p = self.nominal.to_vector()
+        solver = self.qp_solver
+        if solver == "auto":
+            solver = "riccati" if self.input_limits is None else "daqp"
+
+        # balancing and number of squarings of the exponential scheme, from the Jacobian
+        # at the rest position of the paper (the stiffness sets the norm, not the pose)
+        eq = self._plant.equilibrium(2 * math.pi / 3, 0.0)
+        A, _ = self._plant.jacobians(eq.x, eq.u)
+        import scipy.linalg  # setup only
+
+        _, (bal, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+        Ab = A * bal[None, :] / bal[:, None]
+        norm = float(np.max(np.sum(np.abs(Ab), axis=1))) * h
+        squarings = max(0, int(math.ceil(math.log2(max(norm, 1e-300) / 0.5)))) + 1
+
+        stage = nmpc_build.stage_function(self._plant.dynamics, self.scheme, nx, nu, npar)
+        fns = {}
+        if solver == "riccati":
+            fns["riccati"] = nmpc_build.riccati_function(stage, N, nx, nu, npar)
+        else:
+            fns["prepare"] = nmpc_build.prepare_function(stage, N, nx, nu, npar)
+            fns["expand"] = nmpc_build.expand_function(N, nx, nu)
+        if self.scheme == "exponential":
+            fns["psi"] = nmpc_build.psi_function(self._plant.dynamics, nx, nu, npar, squarings)
+        compiled = None
+        if self.compile:
+            tag = f"nmpc_{self.scheme.replace('-', '_')}_{solver}_N{N}"
+            compiled = nmpc_build.compile_functions(list(fns.values()), tag, self.cache_dir)
+        if compiled is not None:
+            fns = dict(zip(fns, compiled, strict=True))
+
+        qp = None
+        if solver != "riccati":
+            n = nu * N
+            opts: dict = {"error_on_fail": False}
+            if solver == "qpoases":
+                opts.update(printLevel="none", sparse=False)
+            elif solver == "osqp":
+                opts.update(
+                    osqp={
+                        "verbose": False,
+                        "eps_abs": 1e-9,
+                        "eps_rel": 1e-9,
+                        "polish": True,
+                        "max_iter": 10000,
+                    }
+                )
+            elif solver == "qrqp":
+                opts.update(print_iter=False, print_header=False)
+            qp = ca.conic(
+                "nmpc_qp", solver, {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)}, opts
+            )
+        lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(6, _INF)
+        d = self.__dict__
+        d.update(
+            _fns=fns,
+            _qp=qp,
+            _solver=solver,
+            compiled=compiled is not None,
+            _p=p,
+            _wx=1.0 / np.asarray(self.state_scales),
+            _us=np.asarray(self.input_scales),
+            _lbu=-lim,
+            _ubu=lim,
+            _balance=bal,
+            _ref_cache={},
+            _psi_cache=OrderedDict(),
+        )
+        # warm up: the first call of a loaded library or QP solver allocates memory
+        x0 = eq.x
+        X = np.tile(x0[:, None], (1, N + 1))
+        U = np.tile(eq.u[:, None], (1, N))
+        psi = np.zeros((nx, nx * N))
+        if "psi" in fns:
+            psi = np.tile(np.asarray(fns["psi"](x0, x0, eq.u, p, h, bal)), (1, N))
+        self._gn_step(x0, X, U, X, U, psi)
+        d["setup_time_s"] = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ state
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """``initialized`` flag, then the plan: states ``plan_x{k}_{name}`` (k = 0..N)
+        and inputs ``plan_u{k}_{name}`` (k = 0..N-1), starting at the next sample."""
+        names = ["initialized"]
+        for k in range(self.horizon + 1):
+            names += [f"plan_x{k}_{n}" for n in self._plant.state_names]
+        for k in range(self.horizon):
+            names += [f"plan_u{k}_{n}" for n in self._plant.input_names]
+        return tuple(names)
+
+    @property
+    def n_states(self) -> int:
+        return 1 + 12 * (self.horizon + 1) + 6 * self.horizon
+
+    def initial_state(self, x0: np.ndarray) -> np.ndarray:
+        """An uninitialized plan: ``x0`` held, with the nominal holding input.
+
+        The first :meth:`discrete_step` iterates from it to convergence.
+        """
+        x0 = np.asarray(x0, dtype=float).ravel()
+        rest = x0.copy()
+        rest[6:] = 0.0
+        u_hold = np.asarray(self._plant.bias(rest, self._p)).ravel()
+        X = np.tile(x0[:, None], (1, self.horizon + 1))
+        U = np.tile(u_hold[:, None], (1, self.horizon))
+        return self._pack(X, U, initialized=False)
+
+    @staticmethod
+    def _pack(X, U, initialized: bool) -> np.ndarray:
+        flag = [1.0 if initialized else 0.0]
+        return np.concatenate([flag, X.ravel(order="F"), U.ravel(order="F")])
+
+    def _unpack(self, z):
+        N = self.horizon
+        z = np.asarray(z, dtype=float).ravel()
+        if z.shape != (self.n_states,):
+            raise ValueError(f"NMPC state must have {self.n_states} entries, got {z.shape}")
+        nX = 12 * (N + 1)
+        X = z[1 : 1 + nX].reshape((12, N + 1), order="F")
+        U = z[1 + nX :].reshape((6, N), order="F")
+        return bool(z[0] > 0.5), X, U
+
+    @staticmethod
+    def _shift(X, U):
+        """The plan one sample later: drop the first node, repeat the last."""
+        return (
+            np.concatenate([X[:, 1:], X[:, -1:]], axis=1),
+            np.concatenate([U[:, 1:], U[:, -1:]], axis=1),
+        )
+
+    # ------------------------------------------------------------------ reference
+    def _reference_fn(self, reference):
+        """``ref(t) -> (Xref[12 x N+1], Uref[6 x N])`` for a reference, cached."""
+        cache = self.__dict__["_ref_cache"]
+        fn = cache.get(reference)
+        if fn is None:
+            N, h = self.horizon, self.sample_period
+            t = ca.SX.sym("t")
+            p = ca.DM(self._p)
+            cols_x, cols_u = [], []
+            for k in range(N + 1):
+                xd, dxd, _ = reference.signals(t + k * h)
+                cols_x.append(ca.vertcat(xd, dxd))
+            for k in range(N):
+                # feedforward of the held input: inverse dynamics at mid-sample
+                xd, dxd, ddxd = reference.signals(t + (k + 0.5) * h)
+                xr = ca.vertcat(xd, dxd)
+                cols_u.append(
+                    ca.mtimes(self._plant.mass_matrix(xr, p), ddxd) + self._plant.bias(xr, p)
+                )
+            fn = ca.Function("nmpc_reference", [t], [ca.horzcat(*cols_x), ca.horzcat(*cols_u)])
+            cache[reference] = fn
+        return fn
+
+    def _psi(self, reference, t: float, Xref, Uref):
+        """``Psi_k`` of the exponential scheme over the horizon, memoized by node time."""
+        N, h = self.horizon, self.sample_period
+        if self.scheme != "exponential":
+            return np.zeros((12, 12 * N))
+        cache = self.__dict__["_psi_cache"]
+        fn = self._fns["psi"]
+        blocks = []
+        for k in range(N):
+            key = (reference, round((t + k * h) / h, 6))
+            P = cache.get(key)
+            if P is None:
+                P = np.asarray(
+                    fn(Xref[:, k], Xref[:, k + 1], Uref[:, k], self._p, h, self._balance)
+                )
+                cache[key] = P
+                if len(cache) > 4 * N:
+                    cache.popitem(last=False)
+            blocks.append(P)
+        return np.hstack(blocks)
+
+    # ------------------------------------------------------------------ one iteration
+    def _gn_step(self, x0, X, U, Xref, Uref, psi):
+        """One Gauss-Newton iteration: ``(X_new, U_new, step, defect, ok, status)``."""
+        args = (
+            x0,
+            X,
+            U,
+            Xref,
+            Uref,
+            self._p,
+            self.sample_period,
+            self._wx,
+            self.terminal_weight,
+            self._us,
+            self._lbu,
+            self._ubu,
+            psi,
+        )
+        fns = self._fns
+        if self._qp is None:
+            Xn, Un, step, defect = fns["riccati"](*args)
+            Xn, Un = np.asarray(Xn), np.asarray(Un)
+            step, defect = float(step), float(defect)
+            if not (math.isfinite(step) and np.all(np.isfinite(Un)) and np.all(np.isfinite(Xn))):
+                return X, U, _INF, defect, False, "riccati failed: non-finite step"
+            return Xn, Un, step, defect, True, "ok"
+        H, g, lbv, ubv, Phi, Gam, c, defect = fns["prepare"](*args)
+        sol = self._qp(h=H, g=g, lbx=lbv, ubx=ubv)
+        st = self._qp.stats()
+        dv = sol["x"]
+        dvn = np.asarray(dv).ravel()
+        if not st.get("success", False):
+            status = st.get("return_status", st.get("unified_return_status", "unknown"))
+            return X, U, _INF, float(defect), False, f"qp failed: {self._solver} {status}"
+        if not np.all(np.isfinite(dvn)):
+            return X, U, _INF, float(defect), False, "qp failed: non-finite step"
+        Xn, Un = fns["expand"](x0, X, U, Phi, Gam, c, dv, self._us)
+        # a QP solver's tolerance may leave the bounds violated by rounding: clip
+        Un = np.clip(np.asarray(Un), self._lbu[:, None], self._ubu[:, None])
+        return np.asarray(Xn), Un, float(np.max(np.abs(dvn))), float(defect), True, "ok"
+
+    # ------------------------------------------------------------------ the step
+    def discrete_step(self, t, x, z, reference, period):
+        """One sample: solve (or iterate) the NMPC problem.
+
+        Parameters
+        ----------
+        t : float
+            Sample instant.
+        x : numpy.ndarray
+            Measured plant state (12).
+        z : numpy.ndarray
+            Controller state (plan and flag, :attr:`state_names`).
+        reference : workbench.reference.Reference
+        period : float
+            Must equal :attr:`sample_period` (the prediction model's step).
+
+        Returns
+        -------
+        u : numpy.ndarray
+            Input to hold until the next sample (6).
+        z_next : numpy.ndarray
+            The new plan, shifted to start at the next sample.
+        info : StepInfo
+            ``success`` False on a fallback; ``solve_time_s`` is the wall time of the
+            step (reference, linearization, solve, shift), excluding one-off builds.
+        """
+        if abs(float(period) - self.sample_period) > 1e-9 * self.sample_period:
+            raise ValueError(
+                f"NMPC.sample_period is {self.sample_period:g} s but the simulation samples "
+                f"every {period:g} s; run it with its own sample_period"
+            )
+        ref_fn = self._reference_fn(reference)
+        if self.mode == "ipopt" and "_ipopt" not in self.__dict__:
+            self.__dict__["_ipopt"] = self._build_ipopt()
+        start = time.perf_counter()
+        t = float(t)
+        x0 = np.asarray(x, dtype=float).ravel()
+        initialized, X, U = self._unpack(z)
+        Xr, Ur = ref_fn(t)
+        Xref, Uref = np.asarray(Xr), np.asarray(Ur)
+        psi = self._psi(reference, t, Xref, Uref)
+        if self.mode == "ipopt":
+            Xn, Un, ok, status = self._solve_ipopt(x0, X, U, Xref, Uref, psi)
+        else:
+            rti = self.mode == "rti" and initialized
+            n_iter = 1 if rti else self.max_iterations
+            Xn, Un, ok, status = X, U, False, f"not converged in {n_iter} iterations"
+            for it in range(n_iter):
+                Xn, Un, step, defect, qp_ok, qp_status = self._gn_step(x0, Xn, Un, Xref, Uref, psi)
+                if not qp_ok:
+                    status = qp_status
+                    break
+                if rti:
+                    ok, status = True, "ok (real-time iteration)"
+                    break
+                if step <= self.tolerance and defect <= self.tolerance:
+                    ok, status = True, f"converged in {it + 1} iterations"
+                    break
+        if ok:
+            u = Un[:, 0].copy()
+            z_next = self._pack(*self._shift(Xn, Un), initialized=True)
+        else:
+            # fallback: the previous plan, shifted (its first input is the one planned
+            # for this sample); an uninitialized plan holds the nominal holding input
+            u = U[:, 0].copy()
+            z_next = self._pack(*self._shift(X, U), initialized=initialized)
+            status = f"fallback to the shifted previous plan: {status}"
+        elapsed = time.perf_counter() - start
+        return u, z_next, StepInfo(success=ok, solve_time_s=elapsed, status=status)
+
+    # ------------------------------------------------------------------ IPOPT mode
+    def _solve_ipopt(self, x0, X, U, Xref, Uref, psi):
+        solver = self.__dict__["_ipopt"]
+        N = self.horizon
+        nX = 12 * (N + 1)
+        w0 = np.concatenate([X.ravel(order="F"), U.ravel(order="F")])
+        w0[:12] = x0
+        lbw = np.full(w0.size, -_INF)
+        ubw = np.full(w0.size, _INF)
+        lbw[nX:] = np.tile(self._lbu, N)
+        ubw[nX:] = np.tile(self._ubu, N)
+        par = np.concatenate(
+            [x0, Xref.ravel(order="F"), Uref.ravel(order="F"), psi.ravel(order="F")]
+        )
+        sol = solver(x0=w0, p=par, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+        st = solver.stats()
+        w = np.asarray(sol["x"]).ravel()
+        Xn = w[:nX].reshape((12, N + 1), order="F")
+        Un = w[nX:].reshape((6, N), order="F")
+        ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(w)))
+        return Xn, Un, ok, f"ipopt: {st.get('return_status', 'unknown')}"
+
+    def _build_ipopt(self):
+        """The same discretized NLP for IPOPT, in scaled variables."""
+        N, h = self.horizon, self.sample_period
+        X = ca.SX.sym("X", 12, N + 1)
+        U = ca.SX.sym("U", 6, N)
+        x0 = ca.SX.sym("x0", 12)
+        Xref = ca.SX.sym("Xref", 12, N + 1)
+        Uref = ca.SX.sym("Uref", 6, N)
+        Psi = ca.SX.sym("Psi", 12, 12 * N)
+        p = ca.DM(self._p)
+        wx = ca.DM(self._wx)
+        us = ca.DM(self._us)
+        J = 0
+        g = [(X[:, 0] - x0) * wx]
+        for k in range(N):
+            res = nmpc_build.step_residual(
+                self._plant.dynamics,
+                self.scheme,
+                X[:, k],
+                X[:, k + 1],
+                U[:, k],
+                p,
+                h,
+                Psi[:, 12 * k : 12 * (k + 1)],
+            )
+            g.append(res * wx)  # defects in the cost's units: balanced constraints
+            wk = self.terminal_weight if k == N - 1 else 1.0
+            J += 0.5 * wk * ca.sumsqr(wx * (X[:, k + 1] - Xref[:, k + 1]))
+            J += 0.5 * ca.sumsqr((U[:, k] - Uref[:, k]) / us)
+        nlp = {
+            "x": ca.vertcat(ca.vec(X), ca.vec(U)),
+            "f": J,
+            "g": ca.vertcat(*g),
+            "p": ca.vertcat(x0, ca.vec(Xref), ca.vec(Uref), ca.vec(Psi)),
+        }
+        scale_x = np.concatenate([np.tile(self.state_scales, N + 1), np.tile(self._us, N)])
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": int(self.max_iterations),
+            "ipopt.tol": float(self.tolerance),
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.nlp_scaling_method": "none",
+            "error_on_fail": False,
+        }
+        # solve in scaled variables w = scale * w~ so that IPOPT sees O(1) numbers
+        ws = ca.SX.sym("ws", nlp["x"].numel())
+        sub = ca.Function("sub", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+        f_s, g_s = sub(ws * ca.DM(scale_x), nlp["p"])
+        raw = ca.nlpsol("nmpc_ipopt", "ipopt", {"x": ws, "p": nlp["p"], "f": f_s, "g": g_s}, opts)
+        return _ScaledNLP(raw, scale_x)
+
+    def reset(self) -> None:
+        """Forget the cached reference functions, ``Psi_k`` and the IPOPT solver."""
+        super().reset()
+        self.__dict__["_ref_cache"] = {}
+        self.__dict__["_psi_cache"] = OrderedDict()
+        self.__dict__.pop("_ipopt", None)
+
+
+class _ScaledNLP:
+    """IPOPT on ``w = scale * w~``: the call and stats of an ``nlpsol`` in ``w``."""
+
+    def __init__(self, solver, scale):
+        self.solver = solver
+        self.scale = np.asarray(scale, dtype=float)
+
+    def __call__(self, x0, p, lbx, ubx, lbg, ubg):
+        s = self.scale
+        sol = self.solver(x0=x0 / s, p=p, lbx=lbx / s, ubx=ubx / s, lbg=lbg, ubg=ubg)
+        return {"x": np.asarray(sol["x"]).ravel() * s}
+
+    def stats(self):
+        return self.solver.stats()
