@@ -19,14 +19,44 @@ from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_anal
 from .metrics import tracking_metrics
 from .model import COORDINATE_NAMES, INPUT_NAMES, STATE_NAMES, Equilibrium, FlexibleBoom
 from .params import PARAM_NAMES, PlatformParams
-from .reference import ConstantReference, PaperReference, Reference
+from .reference import ConstantReference, PaperReference, PointToPointReference, Reference
 from .result import SimResult, Status
-from .scenarios import SCENARIOS, Scenario, get_scenario, paper_initial_state
+from .scenarios import (
+    SCENARIOS,
+    BandLimitedNoise,
+    PlatformGust,
+    Scenario,
+    get_scenario,
+    paper_initial_state,
+)
 from .simulate import SolverOptions, simulate
+from .study import (
+    SUCCESS_PLATFORM_ERROR_M,
+    Case,
+    Study,
+    StudyFileError,
+    StudyResult,
+    Uncertainty,
+    load_case,
+    load_results,
+    run_case,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "BandLimitedNoise",
+    "Case",
+    "PlatformGust",
+    "PointToPointReference",
+    "SUCCESS_PLATFORM_ERROR_M",
+    "Study",
+    "StudyFileError",
+    "StudyResult",
+    "Uncertainty",
+    "load_case",
+    "load_results",
+    "run_case",
     "Backstepping",
     "CONTROLLERS",
     "NNBackstepping",

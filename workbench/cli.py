@@ -99,7 +99,7 @@ def _cmd_simulate(args) -> int:
     return 0 if out["status"] == "ok" else 1
 
 
-STUDIES = {"paper": "studies.paper_reproduction"}
+STUDIES = {"paper": "studies.paper_reproduction", "comparison": "studies.controller_comparison"}
 
 
 def _cmd_study(args) -> int:
@@ -108,6 +108,47 @@ def _cmd_study(args) -> int:
     module = importlib.import_module(STUDIES[args.name])
     print(f"study {args.name!r} -> {args.out}", flush=True)
     module.run(args.out)
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from studies import robustness_mc
+
+    controllers = args.controllers.split(",") if args.controllers else None
+    summary = robustness_mc.run(
+        args.out,
+        samples=args.samples,
+        seed=args.seed,
+        controllers=controllers,
+        scenario=args.scenario,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        executor="serial" if args.workers == 1 and not args.scheduler else "pool",
+        save_trajectories=args.save_trajectories,
+        verbose=not args.json,
+    )
+    if args.json:
+        keep = (
+            "samples",
+            "cases",
+            "completed",
+            "failed",
+            "seed",
+            "scenario",
+            "wall_time_s",
+            "runs_per_second",
+            "success_threshold_platform_error_m",
+        )
+        out = {k: summary[k] for k in keep}
+        out["controllers"] = {
+            c: {
+                "success_rate": v["success_rate"],
+                "completed": v["completed"],
+                "failed": v["failed"],
+            }
+            for c, v in summary["controllers"].items()
+        }
+        _print_json(out)
     return 0
 
 
@@ -138,6 +179,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=sorted(STUDIES))
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=_cmd_study)
+
+    p = sub.add_parser("sweep", help="robustness Monte Carlo over the uncertain plant")
+    p.add_argument("--samples", type=int, required=True, help="Monte Carlo samples")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        help="Dask scheduler address, or 'local' to start a LocalCluster",
+    )
+    p.add_argument("--controllers", default=None, help="comma-separated (default: all)")
+    p.add_argument("--scenario", default="paper", choices=sorted(SCENARIOS))
+    p.add_argument(
+        "--save-trajectories", action="store_true", help="also save every trajectory as NetCDF"
+    )
+    p.add_argument("--out", required=True, help="output directory (resumes if it exists)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("demo", help="the main job with defaults")
     p.set_defaults(func=_cmd_demo)

@@ -31,7 +31,13 @@ from .codegen import FLAGS, cache_dir, compiler
 
 __all__ = ["CompiledDopri", "compile_dopri", "DOPRI_STATUS"]
 
-DOPRI_STATUS = {0: "ok", 1: "too many steps", 2: "step size too small", 3: "non-finite state"}
+DOPRI_STATUS = {
+    0: "ok",
+    1: "too many steps between two output times",
+    2: "step size too small",
+    3: "non-finite state",
+    4: "state beyond the divergence bound",
+}
 
 _DRIVER = r"""
 #include <math.h>
@@ -48,7 +54,7 @@ static int wb_eval(const casadi_real* t, const casadi_real* x, const casadi_real
 /* stats: [nsteps, naccepted, nrejected, nfevals, n_outputs] */
 int wb_dopri5(const double* p, double t0, const double* tout, int nout, const double* x0,
               double* xout, double rtol, double atol, double max_step, long max_steps,
-              long* stats, double* t_reached) {
+              double bound, long* stats, double* t_reached) {
   const int n = NX;
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
   wb_rhs_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
@@ -70,7 +76,7 @@ int wb_dopri5(const double* p, double t0, const double* tout, int nout, const do
                b6 = 11.0/84;
   const double e1 = 71.0/57600, e3 = -71.0/16695, e4 = 71.0/1920, e5 = -17253.0/339200,
                e6 = 22.0/525, e7 = -1.0/40;
-  long nsteps = 0, nacc = 0, nrej = 0, nfev = 0;
+  long nsteps = 0, nacc = 0, nrej = 0, nfev = 0, since_output = 0;
   int status = 0, iout = 0, i;
   double t = t0, tt;
   memcpy(y, x0, sizeof(double) * n);
@@ -106,13 +112,14 @@ int wb_dopri5(const double* p, double t0, const double* tout, int nout, const do
   }
   if (max_step > 0 && h > max_step) h = max_step;
   while (iout < nout) {
-    if (nsteps >= max_steps) { status = 1; break; }
+    if (since_output >= max_steps) { status = 1; break; }
     double tnext = tout[iout];
     int lands = 0;
     double hs = h;
     if (t + hs >= tnext - 1e-14 * fabs(tnext)) { hs = tnext - t; lands = 1; }
     if (hs < 1e-14 * (fabs(t) > 1 ? fabs(t) : 1)) { status = 2; break; }
     nsteps++;
+    since_output++;
     for (i = 0; i < n; i++) ys[i] = y[i] + hs * a21 * k1[i];
     tt = t + c2 * hs; wb_eval(&tt, ys, p, k2, arg, res, iw, w);
     for (i = 0; i < n; i++) ys[i] = y[i] + hs * (a31 * k1[i] + a32 * k2[i]);
@@ -148,8 +155,12 @@ int wb_dopri5(const double* p, double t0, const double* tout, int nout, const do
       t = lands ? tnext : t + hs;
       memcpy(y, yn, sizeof(double) * n);
       memcpy(k1, k7, sizeof(double) * n);
+      int out_of_bound = 0;
+      for (i = 0; i < n; i++) if (fabs(y[i]) > bound) out_of_bound = 1;
+      if (out_of_bound) { status = 4; break; }
       if (lands) {
         memcpy(xout + (size_t)iout * n, y, sizeof(double) * n); iout++;
+        since_output = 0;
         /* keep the proposed step unless the landing step was the limiting one */
         if (hs < h) { if (hs * fac > h) h = hs * fac; }
         else h = hs * fac;
@@ -193,6 +204,7 @@ class CompiledDopri:
             ctypes.c_double,
             ctypes.c_double,
             ctypes.c_long,
+            ctypes.c_double,
             ctypes.POINTER(ctypes.c_long),
             dp,
         ]
@@ -212,7 +224,8 @@ class CompiledDopri:
         rtol: float = 1e-7,
         atol: float = 1e-10,
         max_step: float | None = None,
-        max_steps: int = 10_000_000,
+        max_steps: int = 100_000,
+        bound: float = 1e6,
     ):
         """Integrate from ``t0`` (default ``tout[0]``) and return the states at ``tout``.
 
@@ -221,7 +234,8 @@ class CompiledDopri:
         X : ndarray (n_reached, nx)
             States at the output times reached.
         status : int
-            0 ok, 1 too many steps, 2 step too small, 3 non-finite state.
+            A key of :data:`DOPRI_STATUS` (0 ok; 1 more than ``max_steps`` steps between
+            two output times; 2 step too small; 3 non-finite state; 4 beyond ``bound``).
         t_reached : float
         stats : dict
         """
@@ -245,6 +259,7 @@ class CompiledDopri:
             float(atol),
             float(max_step or 0.0),
             int(max_steps),
+            float(bound),
             stats,
             ctypes.byref(t_reached),
         )

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Reference", "PaperReference", "ConstantReference"]
+__all__ = ["Reference", "PaperReference", "ConstantReference", "PointToPointReference"]
 
 
 class Reference(ABC):
@@ -85,3 +85,53 @@ class ConstantReference(Reference):
     def signals(self, t):
         xd = ca.DM(list(self.value)) + 0 * t
         return xd, ca.DM.zeros(6) + 0 * t, ca.DM.zeros(6) + 0 * t
+
+
+@dataclass(frozen=True)
+class PointToPointReference(Reference):
+    """A rest-to-rest move of the beam angles with a quintic (minimum-jerk) profile.
+
+    ``theta(t) = start + (goal - start) s(tau)``, ``s = 10 tau^3 - 15 tau^4 + 6 tau^5``,
+    ``tau = (t - t_start) / duration`` clipped to [0, 1]; zero rate and acceleration at
+    both ends. The modal coordinates' reference is 0.
+
+    Parameters
+    ----------
+    start, goal : tuple of float
+        ``(theta1, theta2)`` in rad at the start and the end of the move.
+    t_start, duration : float
+        Start time and duration of the move in s.
+    """
+
+    start: tuple = (2 * math.pi / 3, 0.0)
+    goal: tuple = (math.pi / 2, 0.6)
+    t_start: float = 1.0
+    duration: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in ("start", "goal"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (2,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"PointToPointReference.{name} must be 2 finite angles, got {v}")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(
+                f"PointToPointReference.duration must be finite and > 0, got {self.duration!r}"
+            )
+        if not math.isfinite(self.t_start):
+            raise ValueError(f"PointToPointReference.t_start must be finite, got {self.t_start!r}")
+
+    def signals(self, t):
+        T = self.duration
+        tau = ca.fmin(ca.fmax((t - self.t_start) / T, 0), 1)
+        inside = ca.logic_and(t > self.t_start, t < self.t_start + T)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+        ds = ca.if_else(inside, (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T, 0)
+        dds = ca.if_else(inside, (60 * tau - 180 * tau**2 + 120 * tau**3) / T**2, 0)
+        a = ca.DM(list(self.start))
+        d = ca.DM(list(self.goal)) - a
+        z = ca.DM.zeros(4)
+        return (
+            ca.vertcat(a + d * s, z),
+            ca.vertcat(d * ds, z),
+            ca.vertcat(d * dds, z),
+        )

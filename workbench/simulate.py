@@ -178,6 +178,8 @@ def simulate(
     sample_period: float | None = None,
     input_limits=None,
     disturbance: Callable | None = None,
+    measurement_noise: Callable | None = None,
+    param_change: tuple | None = None,
 ) -> SimResult:
     """Simulate the boom open loop or in closed loop.
 
@@ -208,8 +210,15 @@ def simulate(
     input_limits : float or array_like (6,), optional
         Actuator saturation ``|u_i| <= limit_i`` applied to the controller's output.
     disturbance : callable, optional
-        ``disturbance(t)`` returning 6 generalized forces (CasADi expressions of
-        time) added to the plant input.
+        ``disturbance(t, x, p)`` returning the generalized forces (CasADi expressions of
+        the time, the true state and the plant parameters) added to the plant input, for
+        example a wind force on the platform mapped through the platform Jacobian.
+    measurement_noise : callable, optional
+        ``measurement_noise(t)`` returning 12 values added to the state the controller
+        measures (CasADi expressions of time; for example seeded band-limited noise).
+    param_change : (float, PlatformParams), optional
+        The plant's parameters switch to the given ones at the given time (a payload
+        change in mid-motion).
 
     Returns
     -------
@@ -236,81 +245,83 @@ def simulate(
     limits = _check_limits(input_limits, plant.n_inputs)
     reference = reference or PaperReference()
 
+    if param_change is not None:
+        t_c, new_params = param_change
+        if not isinstance(new_params, PlatformParams) or not np.isfinite(t_c):
+            raise ValueError(
+                f"param_change must be (finite time, PlatformParams), got {param_change!r}"
+            )
+    extras = _Extras(disturbance, measurement_noise, param_change)
     sampled = controller is not None and (sample_period is not None or not controller.is_continuous)
     if sampled:
         period = sample_period if sample_period is not None else controller.sample_period
         if period is None or not (np.isfinite(period) and period > 0):
             raise ValueError(f"sample_period must be finite and > 0, got {period!r}")
         return _simulate_sampled(
-            plant,
-            controller,
-            tgrid,
-            x0,
-            reference,
-            p_true,
-            solver,
-            float(period),
-            limits,
-            disturbance,
+            plant, controller, tgrid, x0, reference, p_true, solver, float(period), limits, extras
         )
     return _simulate_continuous(
-        plant, controller, tgrid, x0, u, reference, p_true, solver, limits, disturbance
+        plant, controller, tgrid, x0, u, reference, p_true, solver, limits, extras
     )
 
 
 # ---------------------------------------------------------------------- continuous
+_BUILD_CACHE: dict = {}
+_BUILD_CACHE_SIZE = 32
+
+
+def _build_key(*parts):
+    """A key for the cache of built closed loops, or None if a part has no stable repr."""
+    try:
+        return hash(
+            tuple(repr(p) if not callable(p) or p is None else ("fn", id(p)) for p in parts)
+        )
+    except TypeError:
+        return None
+
+
 def _simulate_continuous(
-    plant, controller, tgrid, x0, u, reference, p_true, solver, limits, disturbance
+    plant, controller, tgrid, x0, u, reference, p_true, solver, limits, extras
 ):
     build_start = time.perf_counter()
     nx = plant.n_states
     nz = controller.n_states if controller is not None else 0
-    xs = ca.SX.sym("x", nx)
-    zs = ca.SX.sym("z", nz)
-    ts = ca.SX.sym("t")
-    ps = ca.SX.sym("p", plant.n_params)
-    t_off = ca.SX.sym("t_off")
-    tt = ts + t_off
-    monitors: dict = {}
-    if controller is None:
-        u_expr = _input_expression(u, tt, plant.n_inputs)
-        dz = ca.SX.zeros(0)
-        z0 = np.zeros(0)
-        ref_expr = None
+    rel = tgrid - tgrid[0]
+    key = None
+    if controller is not None and not callable(u):
+        key = _build_key(
+            plant.model,
+            plant.n_states,
+            controller,
+            reference,
+            solver,
+            None if limits is None else tuple(limits),
+            extras.key(),
+            rel.tobytes(),
+        )
+    cached = _BUILD_CACHE.get(key) if key is not None else None
+    if cached is None:
+        built = _build_continuous(plant, controller, rel, u, reference, solver, limits, extras)
+        if key is not None:
+            if len(_BUILD_CACHE) >= _BUILD_CACHE_SIZE:
+                _BUILD_CACHE.pop(next(iter(_BUILD_CACHE)))
+            _BUILD_CACHE[key] = built
     else:
-        ref = ReferenceSignals(*reference.signals(tt))
-        u_ctrl, dz = controller.law(tt, xs, zs, ref)
-        u_expr = _saturate(ca.reshape(u_ctrl, -1, 1), limits)
-        monitors = controller.monitors(tt, xs, zs, ref)
+        built = cached
+    solver, stepper, out_fn, out_names = built
+    if controller is None:
+        z0 = np.zeros(0)
+    else:
         z0 = np.asarray(controller.initial_state(x0), dtype=float).ravel()
         if z0.shape != (nz,):
             raise ValueError(f"{controller.name}: initial_state must have {nz} entries")
-        ref_expr = ref.xd
-    u_plant = u_expr
-    if disturbance is not None:
-        u_plant = u_plant + ca.reshape(ca.vertcat(disturbance(tt)), -1, 1)
-    dx = plant.dynamics(xs, u_plant, ps)
-    w = ca.vertcat(xs, zs)
-    pw = ca.vertcat(ps, t_off)
-    rel = tgrid - tgrid[0]
-    solver, stepper = _make_stepper(ts, w, pw, ca.vertcat(dx, dz), solver, rel, name="closed_loop")
-    out_list = [u_expr, plant.platform(xs, ps)]
-    out_names = ["u", "platform"]
-    if ref_expr is not None:
-        out_list.append(ref_expr)
-        out_names.append("reference")
-    for k, v in monitors.items():
-        out_list.append(ca.reshape(v, -1, 1))
-        out_names.append(k)
-    out_fn = ca.Function("outputs", [ts, w, pw], out_list).map(len(tgrid))
     w0 = np.concatenate([x0, z0])
     build_time = time.perf_counter() - build_start
 
-    pnum = np.concatenate([p_true, [tgrid[0]]])
+    pnum = np.concatenate([p_true, [tgrid[0]], extras.param_values(p_true)])
     wall_start = time.perf_counter()
     W, status, message, stats = stepper.run(w0, pnum, tgrid)
     wall = time.perf_counter() - wall_start
-    n_ok = W.shape[1]
     W, status, message = _check_divergence(W, tgrid, status, message, solver.divergence_bound)
     n_ok = W.shape[1]
     tg = tgrid[:n_ok]
@@ -338,6 +349,91 @@ def _simulate_continuous(
         p_true,
         reference,
     )
+
+
+def _build_continuous(plant, controller, rel, u, reference, solver, limits, extras):
+    """Build the closed-loop ODE, its integrator and the output function."""
+    nx = plant.n_states
+    nz = controller.n_states if controller is not None else 0
+    xs = ca.SX.sym("x", nx)
+    zs = ca.SX.sym("z", nz)
+    ts = ca.SX.sym("t")
+    ps = ca.SX.sym("p", plant.n_params)
+    t_off = ca.SX.sym("t_off")
+    pe = ca.SX.sym("p_extra", extras.n_params(plant.n_params))
+    tt = ts + t_off
+    p_plant = extras.plant_params(tt, ps, pe)
+    monitors: dict = {}
+    if controller is None:
+        u_expr = _input_expression(u, tt, plant.n_inputs)
+        dz = ca.SX.zeros(0)
+        ref_expr = None
+    else:
+        ref = ReferenceSignals(*reference.signals(tt))
+        x_meas = extras.measured(tt, xs)
+        u_ctrl, dz = controller.law(tt, x_meas, zs, ref)
+        u_expr = _saturate(ca.reshape(u_ctrl, -1, 1), limits)
+        monitors = controller.monitors(tt, x_meas, zs, ref)
+        ref_expr = ref.xd
+    u_plant = u_expr + extras.disturbance_forces(tt, xs, p_plant, plant.n_inputs)
+    dx = plant.dynamics(xs, u_plant, p_plant)
+    w = ca.vertcat(xs, zs)
+    pw = ca.vertcat(ps, t_off, pe)
+    solver, stepper = _make_stepper(ts, w, pw, ca.vertcat(dx, dz), solver, rel, name="closed_loop")
+    out_list = [u_expr, plant.platform(xs, p_plant)]
+    out_names = ["u", "platform"]
+    if ref_expr is not None:
+        out_list.append(ref_expr)
+        out_names.append("reference")
+    for k, v in monitors.items():
+        out_list.append(ca.reshape(v, -1, 1))
+        out_names.append(k)
+    out_fn = ca.Function("outputs", [ts, w, pw], out_list).map(len(rel))
+    return solver, stepper, out_fn, out_names
+
+
+@dataclass(frozen=True)
+class _Extras:
+    """Disturbances, measurement noise and a parameter change, as ODE terms."""
+
+    disturbance: Callable | None = None
+    measurement_noise: Callable | None = None
+    param_change: tuple | None = None  # (t_change, PlatformParams)
+
+    def key(self):
+        pc = None
+        if self.param_change is not None:
+            pc = (float(self.param_change[0]), repr(self.param_change[1]))
+        return (
+            None if self.disturbance is None else id(self.disturbance),
+            None if self.measurement_noise is None else id(self.measurement_noise),
+            pc is not None,
+        )
+
+    def n_params(self, n_plant: int) -> int:
+        return 0 if self.param_change is None else n_plant + 1
+
+    def param_values(self, p_true) -> np.ndarray:
+        if self.param_change is None:
+            return np.zeros(0)
+        t_c, new = self.param_change
+        return np.concatenate([new.to_vector(), [float(t_c)]])
+
+    def plant_params(self, t, ps, pe):
+        if self.param_change is None:
+            return ps
+        n = ps.numel()
+        return ca.if_else(t >= pe[n], pe[:n], ps)
+
+    def measured(self, t, x):
+        if self.measurement_noise is None:
+            return x
+        return x + ca.reshape(ca.vertcat(self.measurement_noise(t)), -1, 1)
+
+    def disturbance_forces(self, t, x, p, n_inputs: int):
+        if self.disturbance is None:
+            return ca.DM.zeros(n_inputs)
+        return ca.reshape(ca.vertcat(self.disturbance(t, x, p)), -1, 1)
 
 
 class _SundialsStepper:
@@ -382,7 +478,8 @@ class _DopriStepper:
             rtol=s.rtol,
             atol=s.atol,
             max_step=s.max_step,
-            max_steps=int(s.max_num_steps) * max(1, len(rel) - 1),
+            max_steps=int(s.max_num_steps),
+            bound=s.divergence_bound,
         )
 
     def run(self, w0, pnum, tgrid):
@@ -391,14 +488,19 @@ class _DopriStepper:
             return X.T, Status.OK, "integrated to the final time", stats
         t_last = tgrid[len(X) - 1] if len(X) else tgrid[0]
         reason = DOPRI_STATUS.get(code, f"code {code}")
+        if code in (3, 4):
+            message = (
+                f"diverged: {reason} at t = {tgrid[0] + t_reached:g} s; data kept up to "
+                f"t = {t_last:g} s"
+            )
+            return X.T, Status.DIVERGED, message, stats
         message = (
             f"integrator failed after t = {t_last:g} s (DOPRI5 stopped at "
             f"t = {tgrid[0] + t_reached:g} s: {reason}). The system may be diverging or "
             "stiff; check the controller gains and input limits, raise max_num_steps, or use "
             "integrator='cvodes' with method='bdf', nonlinear_iteration='newton'."
         )
-        status = Status.DIVERGED if code == 3 else Status.FAILED
-        return X.T, status, message, stats
+        return X.T, Status.FAILED, message, stats
 
     def step(self, x, p):
         X, code, t_reached, stats = self._call(x, p, self.rel)
@@ -539,7 +641,7 @@ def _make_result(
 
 # ---------------------------------------------------------------------- sampled-data
 def _simulate_sampled(
-    plant, controller, tgrid, x0, reference, p_true, solver, period, limits, disturbance
+    plant, controller, tgrid, x0, reference, p_true, solver, period, limits, extras
 ):
     build_start = time.perf_counter()
     nx, nu = plant.n_states, plant.n_inputs
@@ -556,12 +658,19 @@ def _simulate_sampled(
     ps = ca.SX.sym("p", plant.n_params)
     us = ca.SX.sym("u", nu)
     t_off = ca.SX.sym("t_off")
-    u_plant = us
-    if disturbance is not None:
-        u_plant = u_plant + ca.reshape(ca.vertcat(disturbance(ts + t_off)), -1, 1)
-    ode = plant.dynamics(xs, u_plant, ps)
-    pz = ca.vertcat(ps, t_off, us)
+    pe = ca.SX.sym("p_extra", extras.n_params(plant.n_params))
+    p_plant = extras.plant_params(ts + t_off, ps, pe)
+    u_plant = us + extras.disturbance_forces(ts + t_off, xs, p_plant, nu)
+    ode = plant.dynamics(xs, u_plant, p_plant)
+    pz = ca.vertcat(ps, t_off, us, pe)
+    p_extra = extras.param_values(p_true)
     solver, stepper = _make_stepper(ts, xs, pz, ode, solver, [0.0, period], name="plant_zoh")
+    noise_fn = None
+    if extras.measurement_noise is not None:
+        tn = ca.SX.sym("t")
+        noise_fn = ca.Function(
+            "noise", [tn], [ca.reshape(ca.vertcat(extras.measurement_noise(tn)), -1, 1)]
+        )
     z = np.asarray(controller.initial_state(x0), dtype=float).ravel()
     mon_fn = None
     ts2, zs2 = ca.SX.sym("t"), ca.SX.sym("z", controller.n_states)
@@ -585,7 +694,8 @@ def _simulate_sampled(
     wall_start = time.perf_counter()
     for k in range(n_samples):
         tk = tgrid[0] + k * period
-        uk, zn, info = controller.discrete_step(tk, x, z, reference, period)
+        x_meas = x if noise_fn is None else x + np.asarray(noise_fn(tk)).ravel()
+        uk, zn, info = controller.discrete_step(tk, x_meas, z, reference, period)
         uk = np.asarray(uk, dtype=float).ravel()
         if limits is not None:
             uk = np.clip(uk, -limits, limits)
@@ -593,7 +703,7 @@ def _simulate_sampled(
         if not info.success:
             stats["failed_steps"] += 1
         U.append(uk)
-        p = np.concatenate([p_true, [tk], uk])
+        p = np.concatenate([p_true, [tk], uk, p_extra])
         ok, x_new, err, st = stepper.step(x, p)
         if not ok:
             status = Status.FAILED

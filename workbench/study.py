@@ -1,0 +1,582 @@
+"""Comparative studies: scenarios x controllers (x Monte Carlo samples).
+
+A :class:`Study` expands into :class:`Case` objects, runs each (serially, in a local
+process pool, or on a Dask cluster), saves each finished case to disk as it finishes
+(trajectory as NetCDF, metrics as JSON, both written atomically and keyed by a hash of
+the case's inputs) and assembles a tidy table (scenario, controller, sample, metric,
+value, plus the sampled parameters). An interrupted study resumes without redoing the
+finished cases; a case that fails or diverges is recorded with its status and message and
+the others go on. Nothing is pickled to disk.
+
+Reproducibility: the parameters of Monte Carlo sample ``i`` are drawn from
+``numpy.random.default_rng([seed, i])``, so they do not depend on the order or the place
+in which the cases run; the same seed gives an identical table serially, in the pool or
+on Dask.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+import warnings
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .controllers.registry import CONTROLLERS, controller_class, make_controller
+from .metrics import tracking_metrics
+from .params import PlatformParams
+from .scenarios import Scenario, get_scenario
+
+__all__ = [
+    "Case",
+    "Uncertainty",
+    "Study",
+    "StudyResult",
+    "StudyFileError",
+    "run_case",
+    "load_case",
+    "load_results",
+    "SUCCESS_PLATFORM_ERROR_M",
+]
+
+FORMAT = "workbench-case/1"
+SUCCESS_PLATFORM_ERROR_M = 0.05
+"""A run succeeds if it finishes and its platform error stays below 5 cm."""
+
+
+class StudyFileError(ValueError):
+    """A results file is corrupted or is not a workbench results file."""
+
+
+# ---------------------------------------------------------------------- uncertainty
+@dataclass(frozen=True)
+class Uncertainty:
+    """Uniform ranges of the plant's uncertain parameters for Monte Carlo sampling.
+
+    Parameters
+    ----------
+    load_mass : (float, float)
+        Range of the load in kg (0-300).
+    EI_factor : (float, float)
+        Factor on both beams' EI (0.7-1.3, i.e. +-30 %).
+    mass_factor : (float, float)
+        Factor on both beams' masses (0.9-1.1, i.e. +-10 %).
+    """
+
+    load_mass: tuple = (0.0, 300.0)
+    EI_factor: tuple = (0.7, 1.3)
+    mass_factor: tuple = (0.9, 1.1)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            lo, hi = getattr(self, f.name)
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+                raise ValueError(
+                    f"Uncertainty.{f.name} must be a range 0 <= lo <= hi, got "
+                    f"{getattr(self, f.name)!r}"
+                )
+
+    def sample(self, base: PlatformParams, seed: int, index: int) -> dict[str, float]:
+        """The plant parameters of sample ``index`` (independent of run order)."""
+        rng = np.random.default_rng([int(seed), int(index)])
+        load = rng.uniform(*self.load_mass)
+        ei = rng.uniform(*self.EI_factor, size=2)
+        mass = rng.uniform(*self.mass_factor, size=2)
+        return {
+            "load_mass": float(load),
+            "beam1_EI": float(base.beam1_EI * ei[0]),
+            "beam2_EI": float(base.beam2_EI * ei[1]),
+            "beam1_mass": float(base.beam1_mass * mass[0]),
+            "beam2_mass": float(base.beam2_mass * mass[1]),
+        }
+
+
+# ---------------------------------------------------------------------- cases
+@dataclass(frozen=True)
+class Case:
+    """One simulation of a study: a scenario, a controller, and plant overrides."""
+
+    scenario: str
+    controller: str
+    sample: int = -1
+    overrides: tuple = ()
+    controller_options: tuple = ()
+    t_final: float | None = None
+
+    def key(self) -> str:
+        """Hash of everything that determines the result (and the workbench version)."""
+        from . import __version__
+
+        text = json.dumps(
+            {
+                "format": FORMAT,
+                "version": __version__,
+                "case": dataclasses.asdict(self),
+                "scenario": repr(get_scenario(self.scenario)),
+            },
+            sort_keys=True,
+            default=repr,
+        )
+        return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+    def describe(self) -> dict:
+        d = {"scenario": self.scenario, "controller": self.controller, "sample": self.sample}
+        d.update(dict(self.overrides))
+        return d
+
+
+_CONTROLLER_CACHE: dict = {}
+
+
+def _controller_for(case: Case, scenario: Scenario):
+    """One controller object per configuration and process (its compiled code is reused)."""
+    key = (case.controller, repr(scenario.nominal), case.controller_options, scenario.input_limits)
+    if key not in _CONTROLLER_CACHE:
+        opts = dict(case.controller_options)
+        fields = {f.name for f in dataclasses.fields(controller_class(case.controller))}
+        if scenario.input_limits is not None and "input_limits" in fields:
+            opts.setdefault("input_limits", tuple(scenario.input_limits))
+        _CONTROLLER_CACHE[key] = make_controller(case.controller, scenario.nominal, **opts)
+    return _CONTROLLER_CACHE[key]
+
+
+def run_case(
+    case: Case, out_dir: str | os.PathLike | None = None, save_trajectory: bool = True
+) -> dict:
+    """Run one case; save it under ``out_dir/cases`` if given; return its record.
+
+    The record holds the case, ``status``, ``message``, the metrics, timings and the
+    case key. It never raises for a failing simulation: the failure is the record.
+    """
+    if out_dir is not None:
+        done = _case_paths(Path(out_dir), case)[0]
+        if done.exists():
+            try:
+                return _read_record(done)
+            except StudyFileError as err:
+                warnings.warn(f"{err}; running the case again", RuntimeWarning, stacklevel=2)
+    t0 = time.perf_counter()
+    scenario = get_scenario(case.scenario)
+    if case.overrides:
+        scenario = scenario.with_plant(**dict(case.overrides))
+    record = {
+        "format": FORMAT,
+        "key": case.key(),
+        **case.describe(),
+        "controller_options": dict(case.controller_options),
+    }
+    try:
+        controller = _controller_for(case, scenario)
+        kwargs = {} if case.t_final is None else {"t_final": case.t_final}
+        res = scenario.simulate(controller, **kwargs)
+        metrics = tracking_metrics(res) if len(res.t) > 1 else {}
+        record.update(
+            status=res.status.value,
+            message=res.message,
+            wall_time_s=res.wall_time_s,
+            build_time_s=res.build_time_s,
+            metrics=metrics,
+            stats=dict(res.stats),
+        )
+    except Exception as err:  # a broken case is a record, never a stopped study
+        res = None
+        record.update(
+            status="error",
+            message=f"{type(err).__name__}: {err}",
+            metrics={},
+            wall_time_s=0.0,
+            build_time_s=0.0,
+            stats={},
+        )
+    record["case_time_s"] = time.perf_counter() - t0
+    if out_dir is not None:
+        _save_case(Path(out_dir), case, record, res if save_trajectory else None)
+    return record
+
+
+def _case_paths(out: Path, case: Case) -> tuple[Path, Path]:
+    key = case.key()
+    folder = out / "cases"
+    return folder / f"{key}.json", folder / f"{key}.nc"
+
+
+def _atomic_write(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix + ".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _save_case(out: Path, case: Case, record: dict, res) -> None:
+    js, nc = _case_paths(out, case)
+    if res is not None:
+        ds = result_to_xarray(res, record)
+        _atomic_write(nc, lambda p: ds.to_netcdf(p, engine="scipy"))
+    # the JSON is written last: it marks the case as finished
+    text = json.dumps(_clean(record), indent=1, sort_keys=True, allow_nan=False)
+    _atomic_write(js, lambda p: Path(p).write_text(text))
+
+
+def _clean(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _clean(obj.item())
+    return obj
+
+
+def _read_record(path: Path) -> dict:
+    try:
+        rec = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise StudyFileError(f"{path}: not a readable workbench case record ({err})") from None
+    if not isinstance(rec, dict) or rec.get("format") != FORMAT:
+        fmt = rec.get("format") if isinstance(rec, dict) else None
+        raise StudyFileError(
+            f"{path}: not a workbench case record (format {fmt!r}, expected {FORMAT!r})"
+        )
+    for k in ("scenario", "controller", "sample", "status", "metrics"):
+        if k not in rec:
+            raise StudyFileError(f"{path}: workbench case record without the field {k!r}")
+    return rec
+
+
+# ---------------------------------------------------------------------- trajectories
+def result_to_xarray(res, record: dict | None = None):
+    """A :class:`~workbench.SimResult` as an ``xarray.Dataset`` (for NetCDF)."""
+    import xarray as xr
+
+    t = np.asarray(res.t)
+    data = {
+        "x": (("t", "state"), np.asarray(res.x)),
+        "u": (("t", "input"), np.asarray(res.u)),
+        "platform": (("t", "axis"), np.asarray(res.platform)),
+    }
+    coords = {
+        "t": t,
+        "state": list(res.state_names),
+        "input": list(res.input_names),
+        "axis": ["x", "y"],
+    }
+    if res.reference is not None:
+        data["reference"] = (("t", "coordinate"), np.asarray(res.reference))
+        coords["coordinate"] = list(res.state_names[:6])
+    if res.z.shape[1]:
+        data["z"] = (("t", "controller_state"), np.asarray(res.z))
+        coords["controller_state"] = list(res.controller_state_names)
+    for k, v in res.signals.items():
+        v = np.asarray(v).reshape(len(t), -1)
+        data[f"signal_{k}"] = (("t", f"{k}_index"), v)
+    attrs = {
+        "format": FORMAT,
+        "status": res.status.value,
+        "message": res.message,
+        "t_reached": float(res.t_reached),
+        "controller": res.controller,
+        "integrator": res.integrator,
+    }
+    if record is not None:
+        attrs["record"] = json.dumps(_clean(record), sort_keys=True)
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def load_case(path: str | os.PathLike):
+    """Load a saved trajectory (NetCDF) as an ``xarray.Dataset``, with a clear error."""
+    import xarray as xr
+
+    path = Path(path)
+    if not path.exists():
+        raise StudyFileError(f"{path}: no such results file")
+    try:
+        ds = xr.open_dataset(path, engine="scipy").load()
+    except Exception as err:  # scipy/xarray raise many types for a bad file
+        raise StudyFileError(f"{path}: not a readable NetCDF results file ({err})") from None
+    if ds.attrs.get("format") != FORMAT or "x" not in ds:
+        raise StudyFileError(
+            f"{path}: not a workbench trajectory file (format {ds.attrs.get('format')!r})"
+        )
+    return ds
+
+
+# ---------------------------------------------------------------------- study
+@dataclass(frozen=True)
+class StudyResult:
+    """The outcome of a study: records per case and the tidy table."""
+
+    records: tuple
+    out: Path | None = None
+
+    @property
+    def table(self) -> pd.DataFrame:
+        """Tidy table: scenario, controller, sample, status, metric, value (+ parameters)."""
+        return tidy_table(self.records)
+
+    @property
+    def cases(self) -> pd.DataFrame:
+        """One row per case: status, message, timings, sampled parameters."""
+        rows = []
+        for r in self.records:
+            row = {
+                k: v for k, v in r.items() if k not in ("metrics", "stats", "controller_options")
+            }
+            rows.append(row)
+        df = pd.DataFrame(rows)
+        return df.sort_values(["scenario", "controller", "sample"]).reset_index(drop=True)
+
+    @property
+    def counts(self) -> dict:
+        statuses = [r["status"] for r in self.records]
+        return {
+            "cases": len(statuses),
+            "ok": statuses.count("ok"),
+            "failed": len(statuses) - statuses.count("ok"),
+        }
+
+
+def tidy_table(records: Iterable[dict]) -> pd.DataFrame:
+    """The tidy table of a list of case records."""
+    param_names = sorted({k for r in records for k in r if k in PlatformParams.__annotations__})
+    rows = []
+    for r in records:
+        base = {
+            "scenario": r["scenario"],
+            "controller": r["controller"],
+            "sample": int(r["sample"]),
+            "status": r["status"],
+        }
+        for p in param_names:
+            base[p] = r.get(p, np.nan)
+        for metric, value in sorted((r.get("metrics") or {}).items()):
+            rows.append(
+                {**base, "metric": metric, "value": np.nan if value is None else float(value)}
+            )
+    cols = ["scenario", "controller", "sample", "status", *param_names, "metric", "value"]
+    df = pd.DataFrame(rows, columns=cols)
+    if len(df):
+        df = df.sort_values(["scenario", "controller", "sample", "metric"]).reset_index(drop=True)
+    return df
+
+
+def load_results(out: str | os.PathLike) -> StudyResult:
+    """Load every finished case record of a study folder (clear error on a bad file)."""
+    folder = Path(out) / "cases"
+    if not folder.is_dir():
+        raise StudyFileError(f"{out}: no 'cases' folder: not a workbench study output")
+    records = tuple(_read_record(p) for p in sorted(folder.glob("*.json")))
+    return StudyResult(records=records, out=Path(out))
+
+
+def _run_in_worker(case: Case, out: str | None, save_trajectory: bool) -> dict:
+    return run_case(case, out, save_trajectory)
+
+
+@dataclass(frozen=True)
+class Study:
+    """Scenarios x controllers (x Monte Carlo samples).
+
+    Parameters
+    ----------
+    scenarios : sequence of str
+        Scenario names (:data:`workbench.SCENARIOS`).
+    controllers : sequence of str
+        Controller names (default: every controller of this installation).
+    samples : int
+        Monte Carlo samples per scenario and controller (0: the nominal case only).
+    seed : int
+        Seed of the Monte Carlo samples.
+    uncertainty : Uncertainty
+        Ranges of the sampled plant parameters.
+    controller_options : mapping of str to dict
+        Extra configuration per controller name.
+    t_final : float, optional
+        Override of the scenarios' horizon.
+    """
+
+    scenarios: Sequence[str] = ("paper",)
+    controllers: Sequence[str] = field(default_factory=lambda: tuple(CONTROLLERS))
+    samples: int = 0
+    seed: int = 0
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    controller_options: dict = field(default_factory=dict)
+    t_final: float | None = None
+
+    def __post_init__(self) -> None:
+        for s in self.scenarios:
+            get_scenario(s)
+        for c in self.controllers:
+            if c not in CONTROLLERS:
+                raise ValueError(
+                    f"Study.controllers: unknown controller {c!r}; choose from "
+                    f"{sorted(CONTROLLERS)}"
+                )
+        if int(self.samples) < 0:
+            raise ValueError(f"Study.samples must be >= 0, got {self.samples!r}")
+
+    def cases(self) -> list[Case]:
+        """Every case of the study, in a fixed order."""
+        out = []
+        for s in self.scenarios:
+            base = get_scenario(s).plant
+            draws = (
+                [(-1, ())]
+                if self.samples == 0
+                else [
+                    (i, tuple(sorted(self.uncertainty.sample(base, self.seed, i).items())))
+                    for i in range(self.samples)
+                ]
+            )
+            for c in self.controllers:
+                opts = tuple(sorted(self.controller_options.get(c, {}).items()))
+                for i, ov in draws:
+                    out.append(Case(s, c, i, ov, opts, self.t_final))
+        return out
+
+    def run(
+        self,
+        out: str | os.PathLike | None = None,
+        *,
+        executor: str = "pool",
+        workers: int | None = None,
+        scheduler: str | None = None,
+        progress: bool = True,
+        save_trajectories: bool = True,
+    ) -> StudyResult:
+        """Run the study.
+
+        Parameters
+        ----------
+        out : path, optional
+            Folder of the saved cases (resume from it). None keeps nothing on disk.
+        executor : {"serial", "pool", "dask"}
+            Where the cases run. ``scheduler`` implies ``"dask"``.
+        workers : int, optional
+            Processes of the pool or of a local Dask cluster (default: CPU count).
+        scheduler : str, optional
+            Address of a Dask scheduler, or ``"local"`` to start a ``LocalCluster``.
+        progress : bool
+            Show a tqdm progress bar.
+        """
+        cases = self.cases()
+        if scheduler is not None:
+            executor = "dask"
+        if executor not in ("serial", "pool", "dask"):
+            raise ValueError(f"executor must be 'serial', 'pool' or 'dask', got {executor!r}")
+        out_s = None if out is None else str(Path(out))
+        if out is not None:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            todo = [c for c in cases if not _finished(Path(out), c)]
+        else:
+            todo = list(cases)
+        records: dict[str, dict] = {}
+        if out is not None:
+            pending = {c.key() for c in todo}
+            for c in cases:
+                if c.key() not in pending:
+                    records[c.key()] = _read_record(_case_paths(Path(out), c)[0])
+        bar = _progress(len(cases), len(cases) - len(todo), progress)
+        try:
+            for rec in _execute(todo, out_s, save_trajectories, executor, workers, scheduler):
+                records[rec["key"]] = rec
+                bar.update(1)
+        finally:
+            bar.close()
+        ordered = tuple(records[c.key()] for c in cases if c.key() in records)
+        result = StudyResult(records=ordered, out=None if out is None else Path(out))
+        if out is not None:
+            result.table.to_csv(Path(out) / "table.csv", index=False)
+            result.cases.to_csv(Path(out) / "cases.csv", index=False)
+        return result
+
+
+def _finished(out: Path, case: Case) -> bool:
+    js = _case_paths(out, case)[0]
+    if not js.exists():
+        return False
+    try:
+        _read_record(js)
+        return True
+    except StudyFileError as err:
+        warnings.warn(f"{err}; running the case again", RuntimeWarning, stacklevel=3)
+        return False
+
+
+def _progress(total: int, initial: int, enabled: bool):
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        enabled = False
+    if not enabled:
+
+        class _Null:
+            def update(self, n):
+                pass
+
+            def close(self):
+                pass
+
+        return _Null()
+    return tqdm(total=total, initial=initial, unit="case", desc="study", leave=False)
+
+
+def _execute(
+    todo: list[Case],
+    out: str | None,
+    save: bool,
+    executor: str,
+    workers: int | None,
+    scheduler: str | None,
+):
+    if not todo:
+        return
+    if executor == "serial" or (executor == "pool" and (workers == 1 or len(todo) == 1)):
+        for c in todo:
+            yield run_case(c, out, save)
+        return
+    n = workers or os.cpu_count() or 1
+    if executor == "pool":
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+            futures = [pool.submit(_run_in_worker, c, out, save) for c in todo]
+            for f in as_completed(futures):
+                yield f.result()
+        return
+    from dask.distributed import Client, LocalCluster
+    from dask.distributed import as_completed as dask_completed
+
+    cluster = None
+    if scheduler in (None, "local"):
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+        )
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futures = client.map(_run_in_worker, todo, out=out, save_trajectory=save, pure=False)
+        for f in dask_completed(futures):
+            yield f.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
