@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from .model.boom import COORDINATE_NAMES, FlexibleBoom, _check_vector
+from .model.boom import FlexibleBoom, _check_vector
 from .params import PlatformParams
 
 __all__ = ["linearize", "modal_analysis", "ModalAnalysis", "Mode", "beam_frequencies"]
@@ -35,9 +35,9 @@ def linearize(
     Parameters
     ----------
     plant : FlexibleBoom
-    x : array_like, shape (12,)
+    x : array_like, shape (plant.n_states,)
         Operating state.
-    u : array_like, shape (6,)
+    u : array_like, shape (plant.n_inputs,)
         Operating input.
     params : PlatformParams, optional
         Parameters to linearize with (default: the plant's).
@@ -48,7 +48,8 @@ def linearize(
     Returns
     -------
     control.StateSpace
-        With named states (``plant.state_names``) and inputs (``Q1..Q6``). The point need
+        With named states (``plant.state_names``) and inputs (``plant.input_names``:
+        ``Q1..Q6`` for the paper's full actuation, ``F1, F2`` with cylinders). The point need
         not be an equilibrium; the system is then the local deviation model.
     """
     x = _check_vector("x", x, plant.n_states)
@@ -80,11 +81,11 @@ def linearize(
     )
 
 
-def beam_frequencies(params: PlatformParams | None = None) -> dict[str, float]:
-    """Pinned-pinned Euler-Bernoulli beam frequencies in Hz of the four modes.
+def beam_frequencies(params: PlatformParams | None = None, modes: int = 2) -> dict[str, float]:
+    """Pinned-pinned Euler-Bernoulli beam frequencies in Hz of the sine modes.
 
     ``omega_k = (k pi)^2 sqrt(EI / (m d^3))`` with ``m`` the beam's total mass, for
-    k = 1, 2 of each beam; keyed by the modal coordinate (``delta11`` ... ``delta22``).
+    k = 1..modes of each beam; keyed by the modal coordinate (``delta11`` ... ``delta2n``).
     """
     p = params or PlatformParams()
     out = {}
@@ -95,7 +96,7 @@ def beam_frequencies(params: PlatformParams | None = None) -> dict[str, float]:
         ],
         start=1,
     ):
-        for k in (1, 2):
+        for k in range(1, modes + 1):
             omega = (k * np.pi) ** 2 * np.sqrt(ei / (m * d**3))
             out[f"delta{beam}{k}"] = float(omega / (2 * np.pi))
     return out
@@ -233,7 +234,7 @@ def modal_analysis(
             ]
         )
         sys = control.ss(A, np.zeros((2 * nq, 1)), np.eye(2 * nq), 0)
-    names = [COORDINATE_NAMES[i] for i in keep]
+    names = [plant.coordinate_names[i] for i in keep]
     nk = len(keep)
     Hbar = plant.mass(eq.x, p)[np.ix_(keep, keep)]
     with warnings.catch_warnings():
@@ -241,7 +242,7 @@ def modal_analysis(
         warnings.simplefilter("ignore", RuntimeWarning)
         wn, zeta, poles = control.damp(sys, doprint=False)
     evals, evecs = np.linalg.eig(A)
-    theory = beam_frequencies(p)
+    theory = beam_frequencies(p, plant.modes)
 
     modes, rigid = [], []
     used = np.zeros(len(evals), dtype=bool)

@@ -1,5 +1,25 @@
 """The plant: the flexible two-beam boom as CasADi functions of (x, u, p)."""
 
-from .boom import COORDINATE_NAMES, INPUT_NAMES, STATE_NAMES, Equilibrium, FlexibleBoom
+from .boom import (
+    ACTUATIONS,
+    COORDINATE_NAMES,
+    INPUT_NAMES,
+    MODELS,
+    STATE_NAMES,
+    Equilibrium,
+    FlexibleBoom,
+    coordinate_names,
+)
+from .cylinders import CylinderGeometry
 
-__all__ = ["FlexibleBoom", "Equilibrium", "STATE_NAMES", "INPUT_NAMES", "COORDINATE_NAMES"]
+__all__ = [
+    "FlexibleBoom",
+    "Equilibrium",
+    "CylinderGeometry",
+    "STATE_NAMES",
+    "INPUT_NAMES",
+    "COORDINATE_NAMES",
+    "MODELS",
+    "ACTUATIONS",
+    "coordinate_names",
+]

@@ -6,6 +6,14 @@ bias ``Kbar x2^2 + Cbar x1 + Nbar`` and the platform position. The parameters ar
 symbolic input, so the same function serves the true plant, a controller's mismatched
 nominal model and every Monte Carlo sample. Integrators, linearization, the NMPC's
 predictions and the controllers' nominal models all call these functions.
+
+Plant variants (the default is the paper's model, fully actuated, 12 states, 6 inputs):
+
+* ``model="lagrange"``: the energy-consistent model (:mod:`workbench.model.lagrange`) with
+  ``modes`` sine modes per beam (1-4) and an optional modal ``damping_ratio``; the state
+  has ``2 (2 + 2 modes)`` entries.
+* ``actuation="cylinders"``: two inputs, the hydraulic cylinder forces ``F1, F2``, mapped
+  into all generalized forces by ``Q = J_c(q)^T F`` (:mod:`workbench.model.cylinders`).
 """
 
 from __future__ import annotations
@@ -16,9 +24,20 @@ import casadi as ca
 import numpy as np
 
 from ..params import PARAM_NAMES, PlatformParams
+from .cylinders import CylinderGeometry, cylinder_forces, cylinder_lengths
+from .lagrange import MAX_MODES, energy_terms, lagrange_terms
 from .paper import paper_terms
 
-__all__ = ["FlexibleBoom", "Equilibrium", "STATE_NAMES", "INPUT_NAMES", "COORDINATE_NAMES"]
+__all__ = [
+    "FlexibleBoom",
+    "Equilibrium",
+    "STATE_NAMES",
+    "INPUT_NAMES",
+    "COORDINATE_NAMES",
+    "MODELS",
+    "ACTUATIONS",
+    "coordinate_names",
+]
 
 COORDINATE_NAMES: tuple[str, ...] = (
     "theta1",
@@ -36,7 +55,24 @@ STATE_NAMES: tuple[str, ...] = COORDINATE_NAMES + tuple("d" + n for n in COORDIN
 INPUT_NAMES: tuple[str, ...] = ("Q1", "Q2", "Q3", "Q4", "Q5", "Q6")
 """Generalized forces: joint torques Q1, Q2 (N m) and modal forces Q3..Q6 (N)."""
 
-MODELS = ("paper",)
+CYLINDER_INPUT_NAMES: tuple[str, ...] = ("F1", "F2")
+"""Cylinder forces in N (positive extends the cylinder)."""
+
+MODELS = ("paper", "lagrange")
+"""``"paper"``: eqs. (1)-(5) with two errata fixed; ``"lagrange"``: the energy model."""
+
+ACTUATIONS = ("full", "cylinders")
+"""``"full"``: every generalized force is an input (the paper); ``"cylinders"``: two forces."""
+
+
+def coordinate_names(modes: int = 2) -> tuple[str, ...]:
+    """Generalized coordinates ``theta1, theta2, delta11..delta1n, delta21..delta2n``."""
+    return (
+        "theta1",
+        "theta2",
+        *(f"delta1{k}" for k in range(1, modes + 1)),
+        *(f"delta2{k}" for k in range(1, modes + 1)),
+    )
 
 
 @dataclass(frozen=True)
@@ -46,10 +82,11 @@ class Equilibrium:
     Attributes
     ----------
     x : numpy.ndarray
-        State (12,): the angles, the modal coordinates at their static deflection
-        under gravity with zero modal force, and zero rates.
+        State ``(n_states,)``: the angles, the modal coordinates at their static
+        deflection (under gravity and, with cylinders, the cylinder forces; zero modal
+        force with full actuation), and zero rates.
     u : numpy.ndarray
-        Holding input (6,) that keeps the boom at rest there.
+        Holding input ``(n_inputs,)`` that keeps the boom at rest there.
     """
 
     x: np.ndarray
@@ -69,7 +106,7 @@ def _check_vector(name: str, value, size: int) -> np.ndarray:
 
 
 def block_solve(Hbar, rhs):
-    """Solve ``Hbar a = rhs`` for the 6x6 mass matrix ``[[M, V], [V^T, H]]``.
+    """Solve ``Hbar a = rhs`` for the mass matrix ``[[M, V], [V^T, H]]`` (M is 2x2).
 
     When the modal block ``H`` is diagonal (sine modes: always here) the solve is done by
     block elimination, ``(M - V H^-1 V^T) a_theta = r_theta - V H^-1 r_q`` with the 2x2
@@ -99,24 +136,52 @@ class FlexibleBoom:
     ----------
     params : PlatformParams, optional
         Physical parameters of this plant (default: Table 1 with a 200 kg load).
-    model : {"paper"}
+    model : {"paper", "lagrange"}
         ``"paper"``: equations (1)-(5) of the paper with the two errata fixed
-        (:mod:`workbench.model.paper`).
+        (:mod:`workbench.model.paper`); only ``modes=2`` and no damping.
+        ``"lagrange"``: derived from the kinetic and potential energy
+        (:mod:`workbench.model.lagrange`); conserves energy, loads the modes by gravity.
+    modes : int
+        Sine modes per beam (1-4; the paper model has 2).
+    damping_ratio : float
+        Modal damping ratio of every mode, ``c = 2 zeta omega_k m_k`` (``"lagrange"`` only;
+        default 0, undamped as in the paper).
+    actuation : {"full", "cylinders"}
+        ``"full"``: the inputs are the ``2 + 2 modes`` generalized forces (the paper).
+        ``"cylinders"``: the inputs are the two cylinder forces ``F1, F2`` in N, entering
+        as ``Q = J_c(q)^T F`` (:mod:`workbench.model.cylinders`).
+    cylinders : CylinderGeometry, optional
+        Cylinder geometry and force limits (``actuation="cylinders"``; default
+        ``CylinderGeometry()``).
 
     Attributes
     ----------
     dynamics : casadi.Function
-        ``dynamics(x[12], u[6], p[8]) -> dx/dt[12]`` (eq. 5).
+        ``dynamics(x[n_states], u[n_inputs], p[8]) -> dx/dt`` (eq. 5 for the paper model).
     mass_matrix : casadi.Function
-        ``mass_matrix(x[12], p[8]) -> Hbar[6x6]`` (depends on x1 only).
+        ``mass_matrix(x, p) -> Hbar`` (depends on the coordinates only).
     bias : casadi.Function
-        ``bias(x[12], p[8]) -> Kbar x2^2 + Cbar x1 + Nbar [6]``.
+        ``bias(x, p)``: everything but ``Hbar x2'`` and the input, ``Hbar x2' = Q - bias``
+        (for the paper model ``Kbar x2^2 + Cbar x1 + Nbar``).
     g : casadi.Function
-        ``g(x[12], p[8]) -> -Hbar^-1 bias [6]``, the paper's nonlinear function (eq. 12).
+        ``g(x, p) -> -Hbar^-1 bias``, the paper's nonlinear function (eq. 12).
+    input_matrix : casadi.Function
+        ``input_matrix(x, p) -> B`` with ``Q = B u``: the identity with full actuation,
+        ``J_c(q)^T`` with cylinders.
+    energy : casadi.Function
+        ``energy(x, p) -> (T, V)``: kinetic and potential energy of the energy model in J
+        (:func:`workbench.model.lagrange.energy_terms`), for either model, so the energy
+        balance of the paper model can be measured with the same expressions.
     platform : casadi.Function
-        ``platform(x[12], p[8]) -> [x_p, y_p]``, the work-basket position at the tip
+        ``platform(x, p) -> [x_p, y_p]``, the work-basket position at the tip
         of beam 2: ``(d1 cos th1 + d2 cos th2, d1 sin th1 + d2 sin th2)``.
-    state_names, input_names : tuple of str
+    cylinder_lengths : casadi.Function or None
+        ``cylinder_lengths(x, p) -> [L1, L2]`` with cylinders.
+    n_coordinates, n_states, n_inputs : int
+        ``2 + 2 modes``, twice that, and ``n_coordinates`` or 2.
+    coordinate_names, state_names, input_names : tuple of str
+    input_limits : numpy.ndarray or None
+        The cylinders' force limits, or None with full actuation.
 
     Examples
     --------
@@ -124,36 +189,128 @@ class FlexibleBoom:
     >>> eq = boom.equilibrium(2 * np.pi / 3, 0.0)
     >>> bool(np.allclose(boom.rhs(eq.x, eq.u), 0.0))
     True
+    >>> FlexibleBoom(model="lagrange", modes=3, actuation="cylinders").input_names
+    ('F1', 'F2')
     """
 
+    # class-level values are the default plant's; every instance sets its own
     n_states = 12
     n_inputs = 6
     n_coordinates = 6
     n_params = len(PARAM_NAMES)
+    modes = 2
+    damping_ratio = 0.0
+    actuation = "full"
+    cylinders = None
     state_names = STATE_NAMES
     input_names = INPUT_NAMES
     coordinate_names = COORDINATE_NAMES
     param_names = PARAM_NAMES
 
-    def __init__(self, params: PlatformParams | None = None, model: str = "paper") -> None:
+    def __init__(
+        self,
+        params: PlatformParams | None = None,
+        model: str = "paper",
+        *,
+        modes: int = 2,
+        damping_ratio: float = 0.0,
+        actuation: str = "full",
+        cylinders: CylinderGeometry | None = None,
+    ) -> None:
         if params is None:
             params = PlatformParams()
         if not isinstance(params, PlatformParams):
             raise TypeError(f"params must be a PlatformParams, got {type(params).__name__}")
         if model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+        if isinstance(modes, bool) or not isinstance(modes, (int, np.integer)):
+            raise ValueError(f"modes must be an integer in 1..{MAX_MODES}, got {modes!r}")
+        modes = int(modes)
+        if not 1 <= modes <= MAX_MODES:
+            raise ValueError(f"modes must be an integer in 1..{MAX_MODES}, got {modes!r}")
+        try:
+            zeta = float(damping_ratio)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"damping_ratio must be finite and >= 0, got {damping_ratio!r}"
+            ) from None
+        if isinstance(damping_ratio, bool) or not (np.isfinite(zeta) and zeta >= 0):
+            raise ValueError(f"damping_ratio must be finite and >= 0, got {damping_ratio!r}")
+        if model == "paper" and modes != 2:
+            raise ValueError(f"the paper model has modes=2 (two per beam), got modes={modes}")
+        if model == "paper" and zeta != 0:
+            raise ValueError(
+                f"the paper model is undamped: damping_ratio must be 0, got {damping_ratio!r} "
+                "(use model='lagrange')"
+            )
+        if actuation not in ACTUATIONS:
+            raise ValueError(f"actuation must be one of {ACTUATIONS}, got {actuation!r}")
+        if actuation == "cylinders":
+            cylinders = CylinderGeometry() if cylinders is None else cylinders
+            if not isinstance(cylinders, CylinderGeometry):
+                raise TypeError(
+                    f"cylinders must be a CylinderGeometry, got {type(cylinders).__name__}"
+                )
+            cylinders.check_beams(params.beam1_length, params.beam2_length)
+        elif cylinders is not None:
+            raise ValueError("cylinders is only used with actuation='cylinders'")
         self.params = params
         self.model = model
+        self.modes = modes
+        self.damping_ratio = zeta
+        self.actuation = actuation
+        self.cylinders = cylinders
+        self.n_coordinates = 2 + 2 * modes
+        self.n_states = 2 * self.n_coordinates
+        self.n_inputs = self.n_coordinates if actuation == "full" else 2
+        self.coordinate_names = coordinate_names(modes)
+        self.state_names = self.coordinate_names + tuple("d" + n for n in self.coordinate_names)
+        if actuation == "full":
+            self.input_names = tuple(f"Q{i}" for i in range(1, self.n_coordinates + 1))
+        else:
+            self.input_names = CYLINDER_INPUT_NAMES
         self._build()
+
+    @property
+    def variant(self) -> tuple:
+        """What makes this plant's functions differ, parameters aside.
+
+        ``(model, modes, damping_ratio, actuation, cylinders)``: two plants with the same
+        variant have the same CasADi functions (the parameters are their input ``p``), so
+        this is the key to cache anything built from them.
+        """
+        return (self.model, self.modes, self.damping_ratio, self.actuation, self.cylinders)
+
+    @property
+    def input_limits(self) -> np.ndarray | None:
+        """Input bounds ``|u_i| <= limit_i``: the cylinders' force limits, or None."""
+        if self.cylinders is None:
+            return None
+        return np.array(self.cylinders.force_limits, dtype=float)
 
     # ------------------------------------------------------------------ symbolic
     def _build(self) -> None:
+        nc = self.n_coordinates
         x = ca.SX.sym("x", self.n_states)
         u = ca.SX.sym("u", self.n_inputs)
         p = ca.SX.sym("p", self.n_params)
-        x1, x2 = x[:6], x[6:]
-        Hbar, bias = paper_terms(x1, x2, p)
-        accel = block_solve(Hbar, u - bias)
+        x1, x2 = x[:nc], x[nc:]
+        if self.model == "paper":
+            Hbar, bias = paper_terms(x1, x2, p)
+        else:
+            Hbar, bias = lagrange_terms(x1, x2, p, self.modes, self.damping_ratio)
+        self.cylinder_lengths = None
+        if self.actuation == "full":
+            Q = u
+            B = ca.SX.eye(nc)
+        else:
+            Q, J = cylinder_forces(x1, u, p, self.modes, self.cylinders)
+            B = J.T
+            lengths = cylinder_lengths(x1, p, self.modes, self.cylinders)
+            self.cylinder_lengths = ca.Function(
+                "cylinder_lengths", [x, p], [lengths], ["x", "p"], ["L"]
+            )
+        accel = block_solve(Hbar, Q - bias)
         dx = ca.vertcat(x2, accel)
         d1, d2 = p[0], p[1]
         platform = ca.vertcat(
@@ -164,6 +321,9 @@ class FlexibleBoom:
         self.mass_matrix = ca.Function("mass_matrix", [x, p], [Hbar], ["x", "p"], ["Hbar"])
         self.bias = ca.Function("bias", [x, p], [bias], ["x", "p"], ["bias"])
         self.platform = ca.Function("platform", [x, p], [platform], ["x", "p"], ["position"])
+        self.input_matrix = ca.Function("input_matrix", [x, p], [B], ["x", "p"], ["B"])
+        T, V = energy_terms(x1, x2, p, self.modes)
+        self.energy = ca.Function("energy", [x, p], [T, V], ["x", "p"], ["T", "V"])
         # eq. (12): g(x) = -Hbar^-1 (Kbar x2^2 + Cbar x1 + Nbar), so that x2' = Hbar^-1 Q + g
         self.g = ca.Function("g", [x, p], [-block_solve(Hbar, bias)], ["x", "p"], ["g"])
         self._jac = ca.Function(
@@ -173,6 +333,13 @@ class FlexibleBoom:
             ["x", "u", "p"],
             ["A", "B"],
         )
+        if self.actuation == "cylinders":
+            # static balance bias(q) = J_c(q)^T F in the unknowns [modal coordinates; F]
+            z = ca.SX.sym("z", nc - 2 + 2)
+            th = ca.SX.sym("th", 2)
+            xs = ca.vertcat(th, z[: nc - 2], ca.SX.zeros(nc))
+            res = self.bias(xs, p) - ca.mtimes(self.input_matrix(xs, p), z[nc - 2 :])
+            self._static = ca.Function("static", [z, th, p], [res, ca.jacobian(res, z)])
 
     # ------------------------------------------------------------------ numeric helpers
     def param_vector(self, params: PlatformParams | np.ndarray | None = None) -> np.ndarray:
@@ -184,18 +351,31 @@ class FlexibleBoom:
         return PlatformParams.from_vector(params).to_vector()
 
     def rhs(self, x, u, params: PlatformParams | None = None) -> np.ndarray:
-        """State derivative ``dx/dt`` (12,) at state ``x`` (12,) and input ``u`` (6,)."""
+        """State derivative ``dx/dt`` at state ``x`` (n_states,) and input ``u`` (n_inputs,)."""
         x = _check_vector("x", x, self.n_states)
         u = _check_vector("u", u, self.n_inputs)
         return np.asarray(self.dynamics(x, u, self.param_vector(params))).ravel()
 
     def mass(self, x, params: PlatformParams | None = None) -> np.ndarray:
-        """Numeric mass matrix ``Hbar`` (6, 6) at state ``x`` (12,) (eq. 5)."""
+        """Numeric mass matrix ``Hbar`` (n_coordinates square) at state ``x`` (eq. 5)."""
         x = _check_vector("x", x, self.n_states)
         return np.asarray(self.mass_matrix(x, self.param_vector(params)))
 
+    def total_energy(self, x, params: PlatformParams | None = None) -> np.ndarray:
+        """``T + V`` in J for a state (n_states,) or states (n, n_states)."""
+        arr = np.asarray(x, dtype=float)
+        p = self.param_vector(params)
+        if arr.ndim == 2:
+            if arr.shape[1] != self.n_states:
+                raise ValueError(f"x must have shape (n, {self.n_states}), got {arr.shape}")
+            T, V = self.energy.map(arr.shape[0])(arr.T, p)
+            return (np.asarray(T) + np.asarray(V)).ravel()
+        arr = _check_vector("x", arr, self.n_states)
+        T, V = self.energy(arr, p)
+        return float(T) + float(V)
+
     def platform_position(self, x, params: PlatformParams | None = None) -> np.ndarray:
-        """Platform position ``[x_p, y_p]`` in m for a state (12,) or states (n, 12)."""
+        """Platform position ``[x_p, y_p]`` in m for a state (n_states,) or states (n, n_states)."""
         arr = np.asarray(x, dtype=float)
         if arr.ndim == 2:
             if arr.shape[1] != self.n_states:
@@ -216,11 +396,12 @@ class FlexibleBoom:
         """Stiffness and velocity Jacobians of the bias, ``(d bias/d x1, d bias/d x2)``."""
         x = _check_vector("x", x, self.n_states)
         if not hasattr(self, "_bias_jac_fn"):
+            nc = self.n_coordinates
             xs = ca.SX.sym("x", self.n_states)
             ps = ca.SX.sym("p", self.n_params)
             b = self.bias(xs, ps)
             self._bias_jac_fn = ca.Function(
-                "bias_jacobians", [xs, ps], [ca.jacobian(b, xs[:6]), ca.jacobian(b, xs[6:])]
+                "bias_jacobians", [xs, ps], [ca.jacobian(b, xs[:nc]), ca.jacobian(b, xs[nc:])]
             )
         K, D = self._bias_jac_fn(x, self.param_vector(params))
         return np.asarray(K), np.asarray(D)
@@ -230,28 +411,69 @@ class FlexibleBoom:
     ) -> Equilibrium:
         """Static state and holding input at the beam angles ``(theta1, theta2)``.
 
-        The modal coordinates are at their static deflection under gravity with zero
-        modal force, found by Newton's method on the modal rows of the bias (exact in one
-        step for the models here, whose modal stiffness is linear); the holding input
-        is then ``Q = bias(x_eq)`` (zero rates). For the ``"paper"`` model gravity does
-        not load the modes (``Nbar = [N; 0]``), so the static deflection is zero.
+        Full actuation: the modal coordinates are at their static deflection under
+        gravity with zero modal force, found by Newton's method on the modal rows of the
+        bias (exact in one step, the modal stiffness being linear); the holding input is
+        then ``Q = bias(x_eq)`` (zero rates). For the ``"paper"`` model gravity does not
+        load the modes (``Nbar = [N; 0]``), so the static deflection is zero; the energy
+        model's is ``delta_ik = -g cos(theta_i) beta_ik / kappa_ik`` (odd ``k``).
+
+        Cylinders: Newton's method on ``bias(q) = J_c(q)^T F`` for the modal coordinates
+        and the two forces together (the cylinder forces bend the beams as well).
+
+        Raises
+        ------
+        ValueError
+            If an angle is not finite, or (cylinders) the cylinders cannot hold the boom
+            there (a cylinder line through its pivot).
         """
         for name, val in (("theta1", theta1), ("theta2", theta2)):
             if not np.isfinite(float(val)):
                 raise ValueError(f"{name} must be finite, got {val!r}")
         p = self.param_vector(params)
+        nc = self.n_coordinates
         x = np.zeros(self.n_states)
         x[0], x[1] = float(theta1), float(theta2)
+        if self.actuation == "cylinders":
+            return self._cylinder_equilibrium(x, p)
         for _ in range(20):
             r = np.asarray(self.bias(x, p)).ravel()[2:]
             J = self.bias_jacobians(x, p)[0][2:, 2:]
             step = np.linalg.solve(J, r)
-            x[2:6] -= step
-            if np.max(np.abs(step)) <= 1e-15 + 1e-12 * np.max(np.abs(x[2:6])):
+            x[2:nc] -= step
+            if np.max(np.abs(step)) <= 1e-15 + 1e-12 * np.max(np.abs(x[2:nc])):
                 break
         u = np.asarray(self.bias(x, p)).ravel()
         u[2:] = 0.0
         return Equilibrium(x=x, u=u)
 
+    def _cylinder_equilibrium(self, x, p) -> Equilibrium:
+        nc = self.n_coordinates
+        th = x[:2].copy()
+        B = np.asarray(self.input_matrix(x, p))
+        z = np.zeros(nc)
+        try:
+            z[nc - 2 :] = np.linalg.solve(B[:2], np.asarray(self.bias(x, p)).ravel()[:2])
+            for _ in range(30):
+                res, jac = self._static(z, th, p)
+                step = np.linalg.solve(np.asarray(jac), np.asarray(res).ravel())
+                z -= step
+                if np.all(np.abs(step) <= 1e-15 + 1e-12 * np.abs(z)):
+                    break
+        except np.linalg.LinAlgError:
+            raise ValueError(
+                f"the cylinders cannot hold the boom at theta1 = {th[0]:g}, theta2 = {th[1]:g} "
+                "(a cylinder's line passes through its pivot)"
+            ) from None
+        x[2:nc] = z[: nc - 2]
+        return Equilibrium(x=x, u=z[nc - 2 :].copy())
+
     def __repr__(self) -> str:
-        return f"FlexibleBoom(model={self.model!r}, params={self.params!r})"
+        extra = ""
+        if self.modes != 2 or self.model != "paper":
+            extra += f", modes={self.modes}"
+        if self.damping_ratio:
+            extra += f", damping_ratio={self.damping_ratio:g}"
+        if self.actuation != "full":
+            extra += f", actuation={self.actuation!r}, cylinders={self.cylinders!r}"
+        return f"FlexibleBoom(model={self.model!r}{extra}, params={self.params!r})"
