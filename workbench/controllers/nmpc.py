@@ -25,7 +25,7 @@ Prediction model and its discretization
     controller measures them and acts on them, so the one-sample map must also have
     the right *phase*. A-stable implicit rules do not. The implicit midpoint and
     trapezoidal rules turn a mode by ``2 atan(omega Ts / 2)`` per sample instead of
-    ``omega Ts`` (for the 242 Hz mode that is 3.06 rad against the true 2.64 rad
+    ``omega Ts`` (for the 242 Hz mode that is 2.88 rad against the true 2.62 rad
     modulo ``2 pi``). Backward Euler damps the mode away and so predicts a static
     response. Measured on ``paper-exact`` (3 s, default weights), the largest
     one-sample prediction error of the modal rates is 1.9e-3 m/s (midpoint,

@@ -1,0 +1,417 @@
+"""NMPC at 100 Hz: the workbench NMPC against the plain formulation and do-mpc.
+
+All three solve the same tracking problem, with the same nominal model
+(``FlexibleBoom(nominal).dynamics``, 12 states, 6 inputs), horizon (N = 20,
+Ts = 10 ms) and cost. The cost is the workbench NMPC's defaults: state errors over
+``state_scales``, input minus the nominal inverse-dynamics feedforward over
+``input_scales``, and a terminal weight of 10. Each formulation discretizes the model
+its own way:
+
+* **workbench**: :class:`workbench.controllers.nmpc.NMPC` with its defaults: one
+  Gauss-Newton real-time iteration per sample, exponential (exact-ZOH) scheme,
+  Riccati step compiled with gcc.
+* **plain**: CasADi ``Opti`` + IPOPT (default options, output silenced), backward
+  Euler multiple shooting, warm started with the shifted previous solution; a
+  failed solve applies the shifted previous plan. **plain-cold** is the same without
+  the warm start (Opti's default initial guess of zeros, as in the trial recorded in
+  ``MODEL_NOTES.md``).
+* **do-mpc**: ``do_mpc.model.Model`` + ``do_mpc.controller.MPC`` with the defaults
+  (orthogonal collocation, Radau, degree 2), the reference and feedforward as
+  time-varying parameters, warm started by do-mpc itself.
+
+Each one runs in closed loop through :func:`workbench.simulate` on the full flexible
+plant (sampled at 100 Hz with a zero-order hold, integrated in between) on the
+``paper-exact`` and ``paper`` scenarios. Reported per formulation: setup time (build,
+compile or cache load), the first step (IPOPT's first call, the RTI's initializing
+solve) apart, then the median and max of the per-step solve times over the remaining
+steps, the failed steps, and the tracking errors. Not a timed test: the machine is
+shared, so compare medians and ratios.
+
+Usage::
+
+    python benchmarks/bench_nmpc.py [--t-final 2] [--scenarios paper-exact,paper]
+                                    [--skip do-mpc] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from workbench import FlexibleBoom, get_scenario, tracking_metrics  # noqa: E402
+from workbench.controllers.base import Controller, StepInfo  # noqa: E402
+from workbench.controllers.nmpc import NMPC  # noqa: E402
+
+FORMULATIONS = ("workbench", "plain", "plain-cold", "do-mpc")
+
+
+# ---------------------------------------------------------------------- the shared problem
+@dataclass(frozen=True)
+class Problem:
+    """Model, horizon and cost shared by the three formulations."""
+
+    nominal: object
+    horizon: int = 20
+    sample_period: float = 0.01
+    state_scales: tuple = ()
+    input_scales: tuple = ()
+    terminal_weight: float = 10.0
+
+    @property
+    def boom(self) -> FlexibleBoom:
+        return FlexibleBoom(self.nominal)
+
+    def reference_fn(self, reference) -> ca.Function:
+        """``ref(t) -> (Xref[12 x N+1], Uref[6 x N])``: reference states at the nodes and the
+        nominal inverse-dynamics input at mid-sample (the same as the workbench NMPC)."""
+        boom, p = self.boom, ca.DM(self.nominal.to_vector())
+        N, h = self.horizon, self.sample_period
+        t = ca.SX.sym("t")
+        xs, us = [], []
+        for k in range(N + 1):
+            xd, dxd, _ = reference.signals(t + k * h)
+            xs.append(ca.vertcat(xd, dxd))
+        for k in range(N):
+            xd, dxd, ddxd = reference.signals(t + (k + 0.5) * h)
+            xr = ca.vertcat(xd, dxd)
+            us.append(ca.mtimes(boom.mass_matrix(xr, p), ddxd) + boom.bias(xr, p))
+        return ca.Function("ref", [t], [ca.horzcat(*xs), ca.horzcat(*us)])
+
+
+def _shift(A):
+    return np.concatenate([A[:, 1:], A[:, -1:]], axis=1)
+
+
+# ---------------------------------------------------------------------- plain: Opti + IPOPT
+@dataclass(eq=False)
+class PlainNMPC(Controller):
+    """NMPC written the plain way: ``casadi.Opti``, IPOPT defaults, backward Euler."""
+
+    problem: Problem
+    warm_start: bool = True
+    name = "plain"
+    sample_period: float = 0.01
+    _built: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        t0 = time.perf_counter()
+        if not self.warm_start:
+            self.name = "plain-cold"
+        pr = self.problem
+        self.sample_period = pr.sample_period
+        N, h = pr.horizon, pr.sample_period
+        boom, p = pr.boom, ca.DM(pr.nominal.to_vector())
+        opti = ca.Opti()
+        X = opti.variable(12, N + 1)
+        U = opti.variable(6, N)
+        x0 = opti.parameter(12)
+        Xref = opti.parameter(12, N + 1)
+        Uref = opti.parameter(6, N)
+        wx = ca.DM(1.0 / np.asarray(pr.state_scales))
+        us = ca.DM(np.asarray(pr.input_scales))
+        J = 0
+        opti.subject_to(X[:, 0] == x0)
+        for k in range(N):
+            opti.subject_to(X[:, k + 1] == X[:, k] + h * boom.dynamics(X[:, k + 1], U[:, k], p))
+            wk = pr.terminal_weight if k == N - 1 else 1.0
+            J += 0.5 * wk * ca.sumsqr(wx * (X[:, k + 1] - Xref[:, k + 1]))
+            J += 0.5 * ca.sumsqr((U[:, k] - Uref[:, k]) / us)
+        opti.minimize(J)
+        opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
+        self._built = dict(opti=opti, X=X, U=U, x0=x0, Xref=Xref, Uref=Uref, refs={})
+        self.setup_time_s = time.perf_counter() - t0
+
+    @property
+    def state_names(self):
+        N = self.problem.horizon
+        return tuple(f"plan{i}" for i in range(12 * (N + 1) + 6 * N))
+
+    def initial_state(self, x0):
+        N = self.problem.horizon
+        rest = np.array(x0, dtype=float)
+        rest[6:] = 0.0
+        u = np.asarray(self.problem.boom.bias(rest, self.problem.nominal.to_vector())).ravel()
+        return np.concatenate([np.tile(x0, N + 1), np.tile(u, N)])
+
+    def discrete_step(self, t, x, z, reference, period):
+        b = self._built
+        N = self.problem.horizon
+        ref = b["refs"].setdefault(reference, self.problem.reference_fn(reference))
+        start = time.perf_counter()
+        Xp = z[: 12 * (N + 1)].reshape((12, N + 1), order="F")
+        Up = z[12 * (N + 1) :].reshape((6, N), order="F")
+        Xr, Ur = ref(t)
+        opti = b["opti"]
+        opti.set_value(b["x0"], x)
+        opti.set_value(b["Xref"], Xr)
+        opti.set_value(b["Uref"], Ur)
+        if self.warm_start:
+            opti.set_initial(b["X"], Xp)
+            opti.set_initial(b["U"], Up)
+        try:
+            sol = opti.solve()
+            Xn = np.asarray(sol.value(b["X"])).reshape(12, N + 1)
+            Un = np.asarray(sol.value(b["U"])).reshape(6, N)
+            ok, status = True, "ok"
+        except RuntimeError as err:
+            Xn, Un, ok, status = Xp, Up, False, f"fallback: {str(err)[-80:]}"
+        u = Un[:, 0].copy() if ok else Up[:, 0].copy()
+        zn = np.concatenate([_shift(Xn).ravel(order="F"), _shift(Un).ravel(order="F")])
+        return u, zn, StepInfo(ok, time.perf_counter() - start, status)
+
+
+# ---------------------------------------------------------------------- do-mpc
+@dataclass(eq=False)
+class DoMPC(Controller):
+    """The same problem in do-mpc (model + MPC, default collocation)."""
+
+    problem: Problem
+    reference: object
+    name = "do-mpc"
+    sample_period: float = 0.01
+
+    def __post_init__(self):
+        import do_mpc
+
+        t0 = time.perf_counter()
+        pr = self.problem
+        self.sample_period = pr.sample_period
+        N, h = pr.horizon, pr.sample_period
+        boom, p = pr.boom, ca.DM(pr.nominal.to_vector())
+        model = do_mpc.model.Model("continuous", "SX")
+        x = model.set_variable("_x", "x", (12, 1))
+        u = model.set_variable("_u", "u", (6, 1))
+        xref = model.set_variable("_tvp", "xref", (12, 1))
+        uref = model.set_variable("_tvp", "uref", (6, 1))
+        model.set_rhs("x", boom.dynamics(x, u, p))
+        model.setup()
+        mpc = do_mpc.controller.MPC(model)
+        mpc.settings.n_horizon = N
+        mpc.settings.t_step = h
+        mpc.settings.store_full_solution = False
+        mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0}
+        wx = ca.DM(1.0 / np.asarray(pr.state_scales))
+        us = ca.DM(np.asarray(pr.input_scales))
+        state_cost = 0.5 * ca.sumsqr(wx * (x - xref))
+        # lterm on x_0..x_{N-1} (x_0 is fixed: a constant) and u_0..u_{N-1}; mterm on x_N
+        mpc.set_objective(
+            lterm=state_cost + 0.5 * ca.sumsqr((u - uref) / us),
+            mterm=pr.terminal_weight * state_cost,
+        )
+        ref = pr.reference_fn(self.reference)
+        template = mpc.get_tvp_template()
+        self._t_now = 0.0
+
+        def tvp_fun(_t):
+            Xr, Ur = (np.asarray(a) for a in ref(self._t_now))
+            for k in range(N + 1):
+                template["_tvp", k, "xref"] = Xr[:, k]
+                template["_tvp", k, "uref"] = Ur[:, min(k, N - 1)]
+            return template
+
+        mpc.set_tvp_fun(tvp_fun)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mpc.setup()
+        self._mpc = mpc
+        self._initialized = False
+        self.setup_time_s = time.perf_counter() - t0
+
+    def discrete_step(self, t, x, z, reference, period):
+        if reference is not self.reference:
+            raise ValueError("DoMPC was set up for another reference")
+        mpc = self._mpc
+        start = time.perf_counter()
+        self._t_now = float(t)
+        if not self._initialized:
+            mpc.x0 = x
+            rest = np.array(x, dtype=float)
+            rest[6:] = 0.0
+            mpc.u0 = np.asarray(self.problem.boom.bias(rest, self.problem.nominal.to_vector()))
+            mpc.set_initial_guess()
+            self._initialized = True
+        u = np.asarray(mpc.make_step(np.asarray(x).reshape(-1, 1))).ravel()
+        ok = bool(mpc.solver_stats.get("success", False))
+        status = mpc.solver_stats.get("return_status", "")
+        return u, z, StepInfo(ok, time.perf_counter() - start, status)
+
+
+# ---------------------------------------------------------------------- recording wrapper
+class Recorder(Controller):
+    """Delegates to a sampled controller and keeps every StepInfo."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.name = inner.name
+        self.sample_period = inner.sample_period
+        self.infos: list[StepInfo] = []
+
+    @property
+    def state_names(self):
+        return self.inner.state_names
+
+    def initial_state(self, x0):
+        return self.inner.initial_state(x0)
+
+    def discrete_step(self, t, x, z, reference, period):
+        u, zn, info = self.inner.discrete_step(t, x, z, reference, period)
+        self.infos.append(info)
+        return u, zn, info
+
+
+# ---------------------------------------------------------------------- running
+def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) -> dict:
+    sc = get_scenario(scenario_name)
+    t0 = time.perf_counter()
+    if formulation == "workbench":
+        inner = NMPC(sc.nominal, **problem_kw)
+    else:
+        ref_nmpc = NMPC(sc.nominal, **problem_kw)  # for the shared cost only
+        pr = Problem(
+            nominal=sc.nominal,
+            horizon=ref_nmpc.horizon,
+            sample_period=ref_nmpc.sample_period,
+            state_scales=ref_nmpc.state_scales,
+            input_scales=ref_nmpc.input_scales,
+            terminal_weight=ref_nmpc.terminal_weight,
+        )
+        t0 = time.perf_counter()
+        if formulation == "do-mpc":
+            inner = DoMPC(pr, sc.reference)
+        else:
+            inner = PlainNMPC(pr, warm_start=formulation == "plain")
+    setup = time.perf_counter() - t0
+    rec = Recorder(inner)
+    wall0 = time.perf_counter()
+    res = sc.simulate(rec, t_final=t_final)
+    wall = time.perf_counter() - wall0
+    times = np.array([i.solve_time_s for i in rec.infos])
+    m = tracking_metrics(res) if len(res.t) else {}
+    rest = times[1:] if times.size > 1 else times
+    return {
+        "formulation": formulation,
+        "scenario": scenario_name,
+        "status": res.status.value,
+        "t_reached_s": res.t_reached,
+        "setup_s": setup,
+        "first_step_s": float(times[0]) if times.size else math.nan,
+        "median_s": float(np.median(rest)) if rest.size else math.nan,
+        "p90_s": float(np.percentile(rest, 90)) if rest.size else math.nan,
+        "max_s": float(np.max(rest)) if rest.size else math.nan,
+        "steps": int(times.size),
+        "failed_steps": int(sum(not i.success for i in rec.infos)),
+        "max_abs_error_theta2_rad": m.get("max_abs_error_theta2_rad", math.nan),
+        "max_platform_error_m": m.get("max_platform_error_m", math.nan),
+        "max_abs_delta_m": float(np.max(np.abs(res.x[:, 2:6]))) if len(res.t) else math.nan,
+        "closed_loop_wall_s": wall,
+    }
+
+
+def cold_compile_time(problem_kw: dict) -> float:
+    """Construction time of the workbench NMPC with an empty cache (a real compile)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        NMPC(get_scenario("paper-exact").nominal, cache_dir=tmp, **problem_kw)
+        return time.perf_counter() - t0
+
+
+def _fmt_ms(v):
+    return f"{v * 1e3:9.2f}" if math.isfinite(v) else f"{'-':>9}"
+
+
+def table(rows, ratios, compile_s) -> str:
+    head = (
+        f"{'scenario':<12}{'formulation':<12}{'status':<9}{'setup s':>8}{'first ms':>9}"
+        f"{'median ms':>10}{'p90 ms':>9}{'max ms':>9}{'failed':>8}"
+        f"{'|e_th2| rad':>12}{'platform m':>11}{'|delta| m':>10}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(
+            f"{r['scenario']:<12}{r['formulation']:<12}{r['status']:<9}{r['setup_s']:8.2f}"
+            f"{_fmt_ms(r['first_step_s'])}{_fmt_ms(r['median_s']):>10}{_fmt_ms(r['p90_s'])}"
+            f"{_fmt_ms(r['max_s'])}{r['failed_steps']:>5}/{r['steps']:<3}"
+            f"{r['max_abs_error_theta2_rad']:11.2e} {r['max_platform_error_m']:10.2e}"
+            f"{r['max_abs_delta_m']:10.1e}"
+        )
+    lines.append("")
+    lines.append("ratios (per-step solve time, other / workbench):")
+    for key, v in ratios.items():
+        lines.append(
+            f"  {key:<30} median {v['median']:6.1f}x   p90 {v['p90']:6.1f}x   max {v['max']:6.1f}x"
+        )
+    if compile_s is not None:
+        lines.append(
+            f"workbench cold compile (empty cache): {compile_s:.1f} s, once per "
+            "configuration; 'setup s' above loads the cached library"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--t-final", type=float, default=2.0, help="simulated s per run (2)")
+    ap.add_argument("--scenarios", default="paper-exact,paper")
+    ap.add_argument("--skip", default="", help="comma-separated formulations to skip")
+    ap.add_argument("--horizon", type=int, default=20)
+    ap.add_argument(
+        "--no-cold-compile",
+        action="store_true",
+        help="do not measure a compile into an empty cache",
+    )
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+    skip = {s for s in args.skip.split(",") if s}
+    forms = [f for f in FORMULATIONS if f not in skip]
+    problem_kw = {"horizon": args.horizon}
+    compile_s = None if args.no_cold_compile else cold_compile_time(problem_kw)
+    rows = []
+    for scn in args.scenarios.split(","):
+        for f in forms:
+            rows.append(run(f, scn, args.t_final, problem_kw))
+            if not args.json:
+                print(f"  done: {f} on {scn}", file=sys.stderr, flush=True)
+    ratios = {}
+    for scn in args.scenarios.split(","):
+        base = next(
+            (r for r in rows if r["scenario"] == scn and r["formulation"] == "workbench"), None
+        )
+        for r in rows:
+            if base is None or r["scenario"] != scn or r["formulation"] == "workbench":
+                continue
+            ratios[f"{r['formulation']}/workbench {scn}"] = {
+                k: r[f"{k}_s"] / base[f"{k}_s"] for k in ("median", "p90", "max")
+            }
+    out = {
+        "problem": {
+            "horizon": args.horizon,
+            "sample_period_s": 0.01,
+            "t_final_s": args.t_final,
+            "model": "paper, 12 states, 6 inputs",
+            "cost": "workbench NMPC defaults",
+        },
+        "cold_compile_s": compile_s,
+        "results": rows,
+        "ratios": ratios,
+    }
+    if args.json:
+        print(json.dumps(out, indent=2, default=float))
+    else:
+        print(table(rows, ratios, compile_s))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
