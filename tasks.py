@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 MARKER = VENV / ".workbench-installed"
-EXTRAS = "test"
+EXTRAS = "test,notebooks"
 
 
 def _venv_python() -> Path:

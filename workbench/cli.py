@@ -33,7 +33,13 @@ def _cmd_modal(args) -> int:
     from . import FlexibleBoom, PlatformParams, modal_analysis
 
     params = PlatformParams(load_mass=args.load_mass)
-    boom = FlexibleBoom(params, model=args.model)
+    boom = FlexibleBoom(
+        params,
+        model=args.model,
+        modes=args.modes,
+        damping_ratio=args.damping_ratio,
+        actuation=args.actuation,
+    )
     res = modal_analysis(boom, args.theta1, args.theta2)
     if args.json:
         _print_json(res.to_dict())
@@ -152,6 +158,17 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _cmd_report(args) -> int:
+    from .report import build_report
+
+    pages = build_report(args.out, quick=args.quick)
+    for p in pages:
+        state = "ok" if p.ok else f"FAILED ({p.error})"
+        print(f"  {p.notebook:<34} {p.seconds:6.1f} s  {state}")
+    print(f"open {args.out}/index.html in a browser")
+    return 0 if all(p.ok for p in pages) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench", description="Control-design workbench for the folding-boom platform"
@@ -162,7 +179,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--theta1", type=float, default=2 * math.pi / 3, help="rad (default 2 pi/3)")
     p.add_argument("--theta2", type=float, default=0.0, help="rad (default 0)")
     p.add_argument("--load-mass", type=float, default=200.0, help="kg (default 200)")
-    p.add_argument("--model", default="paper", choices=["paper"])
+    p.add_argument("--model", default="paper", choices=["paper", "lagrange"])
+    p.add_argument("--modes", type=int, default=2, choices=[1, 2, 3, 4], help="per beam")
+    p.add_argument("--damping-ratio", type=float, default=0.0, help="modal (lagrange)")
+    p.add_argument("--actuation", default="full", choices=["full", "cylinders"])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_modal)
 
@@ -197,6 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory (resumes if it exists)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("report", help="execute the notebooks and export them to HTML")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--quick", action="store_true", help="reduced settings (for CI)")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("demo", help="the main job with defaults")
     p.set_defaults(func=_cmd_demo)

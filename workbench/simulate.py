@@ -214,7 +214,7 @@ def simulate(
         the time, the true state and the plant parameters) added to the plant input, for
         example a wind force on the platform mapped through the platform Jacobian.
     measurement_noise : callable, optional
-        ``measurement_noise(t)`` returning 12 values added to the state the controller
+        ``measurement_noise(t)`` returning one value per state, added to the state the controller
         measures (CasADi expressions of time; for example seeded band-limited noise).
     param_change : (float, PlatformParams), optional
         The plant's parameters switch to the given ones at the given time (a payload
@@ -239,7 +239,7 @@ def simulate(
     tgrid = _time_grid(t)
     if x0 is None:
         x0 = np.zeros(plant.n_states)
-        x0[0], x0[7] = 2 * np.pi / 3, 1.0
+        x0[0], x0[plant.n_coordinates + 1] = 2 * np.pi / 3, 1.0
     x0 = _check_vector("x0", x0, plant.n_states)
     p_true = plant.param_vector(params)
     limits = _check_limits(input_limits, plant.n_inputs)
@@ -290,8 +290,7 @@ def _simulate_continuous(
     key = None
     if controller is not None and not callable(u):
         key = _build_key(
-            plant.model,
-            plant.n_states,
+            plant.variant,
             controller,
             reference,
             solver,
@@ -611,7 +610,8 @@ def _make_result(
     ref_platform = None
     if ref is not None:
         xr = np.zeros((ref.shape[0], plant.n_states))
-        xr[:, :6] = ref
+        nref = min(ref.shape[1], plant.n_coordinates)
+        xr[:, :nref] = ref[:, :nref]
         ref_platform = plant.platform_position(xr, p_true) if len(xr) else np.zeros((0, 2))
     signals = {k: v for k, v in outs.items() if k not in ("u", "platform", "reference")}
     t_reached = float(tg[-1]) if len(tg) else float("nan")

@@ -1,0 +1,144 @@
+"""Design reports: execute the Jupyter notebooks and publish them as HTML.
+
+:func:`build_report` executes every notebook of ``notebooks/`` with nbclient (in a fresh
+kernel of this interpreter), exports each to a self-contained HTML page with its figures
+embedded (nbconvert), and writes an ``index.html`` linking them. In quick mode the
+notebooks use reduced settings (fewer samples, fewer scenarios); they read it from the
+environment variable ``WORKBENCH_REPORT_QUICK``, and put their study outputs under
+``WORKBENCH_REPORT_DATA``. Needs the ``notebooks`` extra (``pip install .[notebooks]``).
+"""
+
+from __future__ import annotations
+
+import html
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["build_report", "notebooks_dir", "ReportPage"]
+
+
+def notebooks_dir() -> Path:
+    """The ``notebooks/`` folder of the source tree (or of the current directory)."""
+    here = Path(__file__).resolve().parents[1] / "notebooks"
+    if here.is_dir():
+        return here
+    return Path.cwd() / "notebooks"
+
+
+@dataclass(frozen=True)
+class ReportPage:
+    """One executed notebook."""
+
+    notebook: str
+    html: str
+    title: str
+    seconds: float
+    ok: bool
+    error: str = ""
+
+
+def _title(nb) -> str:
+    for cell in nb.cells:
+        if cell.cell_type == "markdown":
+            for line in cell.source.splitlines():
+                if line.startswith("#"):
+                    return line.lstrip("#").strip()
+    return "notebook"
+
+
+def build_report(
+    out: str | os.PathLike, *, quick: bool = False, notebooks=None, timeout: int = 3600
+) -> list[ReportPage]:
+    """Execute the notebooks and write HTML pages and an index into ``out``.
+
+    Parameters
+    ----------
+    out : path
+        Output folder (``index.html``, one ``.html`` per notebook, ``data/``).
+    quick : bool
+        Reduced settings, for tests and CI.
+    notebooks : sequence of paths, optional
+        Default: every ``*.ipynb`` of :func:`notebooks_dir`, sorted.
+    timeout : int
+        Seconds allowed per cell.
+
+    Returns
+    -------
+    list of ReportPage
+        A notebook that raises is reported with ``ok=False`` and its error, and its page
+        still shows the cells up to the error.
+    """
+    try:
+        import nbformat
+        from nbclient import NotebookClient
+        from nbclient.exceptions import CellExecutionError
+        from nbconvert import HTMLExporter
+    except ImportError as err:
+        raise RuntimeError(
+            f"workbench report needs the notebook extra: pip install -e .[notebooks] ({err})"
+        ) from None
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / "data"
+    paths = sorted(notebooks_dir().glob("*.ipynb")) if notebooks is None else list(notebooks)
+    if not paths:
+        raise FileNotFoundError(f"no notebooks found in {notebooks_dir()}")
+    env_before = {
+        k: os.environ.get(k)
+        for k in ("WORKBENCH_REPORT_QUICK", "WORKBENCH_REPORT_DATA", "MPLBACKEND")
+    }
+    os.environ["WORKBENCH_REPORT_QUICK"] = "1" if quick else "0"
+    os.environ["WORKBENCH_REPORT_DATA"] = str(data)
+    os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
+    exporter = HTMLExporter(template_name="lab")
+    pages = []
+    try:
+        for path in paths:
+            path = Path(path)
+            nb = nbformat.read(path, as_version=4)
+            t0 = time.perf_counter()
+            ok, error = True, ""
+            client = NotebookClient(
+                nb,
+                timeout=timeout,
+                kernel_name="python3",
+                resources={"metadata": {"path": str(out)}},
+            )
+            try:
+                client.execute()
+            except CellExecutionError as err:
+                ok, error = False, str(err).splitlines()[-1] if str(err) else "error"
+            body, _ = exporter.from_notebook_node(nb)
+            target = out / f"{path.stem}.html"
+            target.write_text(body, encoding="utf-8")
+            pages.append(
+                ReportPage(path.name, target.name, _title(nb), time.perf_counter() - t0, ok, error)
+            )
+    finally:
+        for k, v in env_before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    _index(out, pages, quick)
+    return pages
+
+
+def _index(out: Path, pages: list[ReportPage], quick: bool) -> None:
+    rows = "\n".join(
+        f"<li><a href='{html.escape(p.html)}'>{html.escape(p.title)}</a> "
+        f"<small>({html.escape(p.notebook)}, {p.seconds:.0f} s"
+        f"{'' if p.ok else ', FAILED: ' + html.escape(p.error)})</small></li>"
+        for p in pages
+    )
+    mode = "quick settings" if quick else "full settings"
+    (out / "index.html").write_text(
+        "<!doctype html><html><head><meta charset='utf-8'><title>Workbench design reports"
+        "</title></head><body style='font-family: sans-serif; max-width: 50em; margin: 2em auto'>"
+        "<h1>Folding-boom aerial work platform: design reports</h1>"
+        f"<p>Executed with {mode}. Plant load 200 kg (blank in the paper) unless a page says "
+        f"otherwise.</p><ol>{rows}</ol></body></html>",
+        encoding="utf-8",
+    )
