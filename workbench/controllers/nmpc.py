@@ -214,7 +214,8 @@ class NMPC(Controller):
         Directory of the compiled libraries (default
         :func:`workbench.controllers.nmpc_build.default_cache_dir`).
     model : str
-        Model variant of the nominal model (``"paper"``).
+        Model variant of the nominal model (``"paper"`` or ``"lagrange"``, 2 modes per
+        beam and full actuation: 12 states, 6 inputs).
 
     Attributes
     ----------
@@ -281,7 +282,13 @@ class NMPC(Controller):
             )
         if self.qp_solver not in ("auto", "riccati") and not ca.has_conic(self.qp_solver):
             raise ValueError(f"{own}.qp_solver {self.qp_solver!r} is not available in CasADi")
-        set_(self, "_plant", FlexibleBoom(self.nominal, model=self.model))
+        plant = FlexibleBoom(self.nominal, model=self.model)
+        if (plant.n_states, plant.n_inputs) != (12, 6):
+            raise ValueError(
+                f"{own}.model: the NMPC supports the 12-state, 6-input plants (2 modes per "
+                f"beam, full actuation), got {plant.n_states} states and {plant.n_inputs} inputs"
+            )
+        set_(self, "_plant", plant)
         self._setup()
 
     def _setup(self) -> None:
