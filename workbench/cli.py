@@ -90,6 +90,12 @@ def run_case(controller_name: str, scenario_name: str, **sim_options) -> dict:
         "stats": dict(res.stats),
         "metrics": tracking_metrics(res) if len(res.t) else {},
     }
+    # sampled controllers (NMPC): per-step solve times and counted fallbacks
+    for key in ("solve_time_median_s", "solve_time_max_s"):
+        if key in res.stats:
+            out[key] = res.stats[key]
+    if "failed_steps" in res.stats:
+        out["failed_solves"] = res.stats["failed_steps"]
     return out
 
 
@@ -102,6 +108,9 @@ def _cmd_simulate(args) -> int:
         print(f"  build {out['build_time_s']:.3f} s, integration {out['wall_time_s']:.3f} s")
         for k, v in out["metrics"].items():
             print(f"  {k:<28}{v:.6g}")
+        for k in ("solve_time_median_s", "solve_time_max_s", "failed_solves"):
+            if k in out:
+                print(f"  {k:<28}{out[k]:.6g}")
     return 0 if out["status"] == "ok" else 1
 
 
