@@ -25,7 +25,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compiled_ode", "cache_dir", "compiler", "FLAGS"]
+__all__ = ["compiled_ode", "compile_library", "cache_dir", "compiler", "FLAGS"]
 
 FLAGS = ("-O1",)
 """gcc flags: -O1 runs as fast as -O2 on these functions and compiles about 4x faster."""
@@ -52,6 +52,57 @@ def _warn(key: str, text: str) -> None:
     if key not in _warned:
         _warned.add(key)
         warnings.warn(text, RuntimeWarning, stacklevel=3)
+
+
+def compile_library(src: str, name: str, flags=FLAGS) -> Path | None:
+    """Compile C source into a shared library in the cache; its path, or None.
+
+    The library is ``<cache>/<name>_<hash>.so`` with the hash over the source, the CasADi
+    version, the compiler and the flags, so an unchanged source is compiled once and then
+    loaded from the cache. The file appears atomically (parallel workers never see a
+    partial library). Returns None, with one warning, when no compiler is found,
+    compilation fails, or ``WORKBENCH_COMPILE=0``.
+    """
+    if os.environ.get("WORKBENCH_COMPILE", "1") == "0":
+        return None
+    cc = compiler()
+    if cc is None:
+        _warn(
+            "nocc",
+            "No C compiler found (install gcc or set $CC): running uncompiled CasADi "
+            "functions instead, which is slower but gives the same results.",
+        )
+        return None
+    key = hashlib.sha256("|".join([src, ca.__version__, cc, *flags]).encode()).hexdigest()[:20]
+    folder = cache_dir()
+    so = folder / f"{name}_{key}.so"
+    if so.exists():
+        return so
+    fd, c_file = tempfile.mkstemp(suffix=".c", dir=folder)
+    os.close(fd)
+    tmp_so = c_file[:-2] + ".so"
+    try:
+        Path(c_file).write_text(src)
+        subprocess.run(
+            [cc, *flags, "-fPIC", "-shared", c_file, "-o", tmp_so, "-lm"],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+        os.replace(tmp_so, so)  # atomic: parallel workers never see a partial file
+    except (OSError, subprocess.CalledProcessError) as err:
+        detail = getattr(err, "stderr", None) or str(err)
+        _warn(
+            "ccfail",
+            f"C compilation failed ({detail[:300]}); running uncompiled CasADi functions "
+            "instead (slower, same results).",
+        )
+        return None
+    finally:
+        for path in (c_file, tmp_so):
+            if os.path.exists(path):
+                os.remove(path)
+    return so
 
 
 def _functions(t, x, p, ode):
@@ -89,46 +140,12 @@ def compiled_ode(t, x, p, ode, *, name: str = "ode", compile: bool = True):
         ``(t, x, z, p, u) -> (ode, alg, quad, zero)``, compiled (External) or SX.
     """
     dae, dae_f, jac_f = _functions(t, x, p, ode)
-    if not compile or os.environ.get("WORKBENCH_COMPILE", "1") == "0":
-        return dae
-    cc = compiler()
-    if cc is None:
-        _warn(
-            "nocc",
-            "No C compiler found (install gcc or set $CC): simulating with uncompiled CasADi "
-            "functions, which is slower but gives the same results.",
-        )
+    if not compile:
         return dae
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in (dae, dae_f, jac_f):
         gen.add(f)
-    src = gen.dump()
-    key = hashlib.sha256("|".join([src, ca.__version__, cc, *FLAGS]).encode()).hexdigest()[:20]
-    folder = cache_dir()
-    so = folder / f"{name}_{key}.so"
-    if not so.exists():
-        fd, c_file = tempfile.mkstemp(suffix=".c", dir=folder)
-        os.close(fd)
-        tmp_so = c_file[:-2] + ".so"
-        try:
-            Path(c_file).write_text(src)
-            subprocess.run(
-                [cc, *FLAGS, "-fPIC", "-shared", c_file, "-o", tmp_so, "-lm"],
-                check=True,
-                capture_output=True,
-                text=True,
-            )
-            os.replace(tmp_so, so)  # atomic: parallel workers never see a partial file
-        except (OSError, subprocess.CalledProcessError) as err:
-            detail = getattr(err, "stderr", None) or str(err)
-            _warn(
-                "ccfail",
-                f"C compilation failed ({detail[:300]}); simulating with uncompiled CasADi "
-                "functions instead (slower, same results).",
-            )
-            return dae
-        finally:
-            for path in (c_file, tmp_so):
-                if os.path.exists(path):
-                    os.remove(path)
+    so = compile_library(gen.dump(), name)
+    if so is None:
+        return dae
     return ca.external("dae", str(so))

@@ -18,16 +18,11 @@ standard error norm ``sqrt(mean((err / (atol + rtol max(|y|, |y_new|)))^2))``, s
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import subprocess
-import tempfile
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from .codegen import FLAGS, cache_dir, compiler
+from .codegen import compile_library
 
 __all__ = ["CompiledDopri", "compile_dopri", "DOPRI_STATUS"]
 
@@ -275,33 +270,8 @@ class CompiledDopri:
 
 def compile_dopri(t, x, p, ode, *, name: str = "dopri") -> CompiledDopri | None:
     """Compile DOPRI5 around the SX right-hand side ``ode(t, x, p)``; None without a compiler."""
-    cc = compiler()
-    if cc is None or os.environ.get("WORKBENCH_COMPILE", "1") == "0":
-        return None
     f = ca.Function("wb_rhs", [t, x, p], [ode])
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     gen.add(f)
-    src = gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER
-    key = hashlib.sha256("|".join([src, ca.__version__, cc, *FLAGS]).encode()).hexdigest()[:20]
-    folder = cache_dir()
-    so = folder / f"{name}_{key}.so"
-    if not so.exists():
-        fd, c_file = tempfile.mkstemp(suffix=".c", dir=folder)
-        os.close(fd)
-        tmp_so = c_file[:-2] + ".so"
-        try:
-            Path(c_file).write_text(src)
-            subprocess.run(
-                [cc, *FLAGS, "-fPIC", "-shared", c_file, "-o", tmp_so, "-lm"],
-                check=True,
-                capture_output=True,
-                text=True,
-            )
-            os.replace(tmp_so, so)
-        except (OSError, subprocess.CalledProcessError):
-            return None
-        finally:
-            for path in (c_file, tmp_so):
-                if os.path.exists(path):
-                    os.remove(path)
-    return CompiledDopri(str(so), x.numel(), p.numel())
+    so = compile_library(gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER, name)
+    return None if so is None else CompiledDopri(str(so), x.numel(), p.numel())
