@@ -106,3 +106,20 @@ def test_true_parameters_override(boom):
     # the holding torque of 200 kg does not hold 300 kg: the boom sinks
     assert res.state("theta2")[-1] < -1e-4
     assert res.params["load_mass"] == 300.0
+
+
+def test_result_exports_to_xarray_and_plots(boom):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import workbench as wb
+
+    sc = wb.get_scenario("paper")
+    res = sc.simulate(wb.Backstepping(sc.nominal), t_final=0.5)
+    ds = res.to_xarray()
+    assert np.array_equal(ds["x"].values, res.x)
+    assert list(ds["input"].values) == list(res.input_names)
+    axes = res.plot(("theta2", "Q2", "platform_error"))
+    assert len(axes) == 3
+    with pytest.raises(KeyError, match="theta9"):
+        res.plot(("theta9",))

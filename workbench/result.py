@@ -153,6 +153,49 @@ class SimResult:
         df.attrs.update(self.summary())
         return df
 
+    def to_xarray(self):
+        """An ``xarray.Dataset`` (dimensions t, state, input, ...), e.g. for NetCDF."""
+        from .study import result_to_xarray
+
+        return result_to_xarray(self)
+
+    def plot(self, signals=("theta2", "delta21", "Q2"), axes=None):
+        """Plot named states or inputs against time (one panel each); returns the axes.
+
+        Parameters
+        ----------
+        signals : sequence of str
+            State names (``theta2``, ``ddelta21``, ...) or input names (``Q2``), or
+            ``"platform_error"`` (needs a reference).
+        axes : sequence of matplotlib axes, optional
+        """
+        import matplotlib.pyplot as plt
+
+        if axes is None:
+            _, axes = plt.subplots(
+                len(signals), 1, figsize=(7, 2.2 * len(signals)), sharex=True, squeeze=False
+            )
+            axes = axes[:, 0]
+        for ax, name in zip(axes, signals, strict=True):
+            if name in self.state_names:
+                y = self.state(name)
+                i = self.state_names.index(name)
+                if self.reference is not None and i < self.reference.shape[1]:
+                    ax.plot(self.t, self.reference[:, i], "k:", lw=1, label="reference")
+            elif name in self.input_names:
+                y = self.input(name)
+            elif name == "platform_error" and self.reference_platform is not None:
+                y = np.linalg.norm(self.platform - self.reference_platform, axis=1)
+            else:
+                raise KeyError(f"unknown signal {name!r}")
+            ax.plot(self.t, y, lw=1.2, label=self.controller)
+            ax.set_ylabel(name)
+            ax.grid(alpha=0.3)
+        axes[-1].set_xlabel("t (s)")
+        axes[0].legend(fontsize=8)
+        axes[0].set_title(f"{self.controller}: {self.status.value}", fontsize=10)
+        return axes
+
     def summary(self) -> dict:
         """Status, timing and solver statistics as a JSON-ready dict."""
         return {
