@@ -4,6 +4,17 @@ One symbolic CasADi model of the flexible two-beam boom drives simulation (SUNDI
 exact linearization, modal analysis and the controllers' nominal models.
 """
 
+from .analysis import (
+    MarginReport,
+    ModalMap,
+    linearize_controller,
+    loop_transfer,
+    margin_batch,
+    margin_map,
+    margin_report,
+    modal_map,
+    operating_point,
+)
 from .controllers import (
     CONTROLLERS,
     Backstepping,
@@ -90,4 +101,13 @@ __all__ = [
     "linearize",
     "modal_analysis",
     "simulate",
+    "MarginReport",
+    "ModalMap",
+    "linearize_controller",
+    "loop_transfer",
+    "margin_batch",
+    "margin_map",
+    "margin_report",
+    "modal_map",
+    "operating_point",
 ]

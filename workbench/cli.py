@@ -178,6 +178,22 @@ def _cmd_report(args) -> int:
     return 0 if all(p.ok for p in pages) else 1
 
 
+def _cmd_margins(args) -> int:
+    """Stability margins of a controller at one configuration (issue 6)."""
+    from . import FlexibleBoom, get_scenario, make_controller, margin_report
+
+    scenario = get_scenario(args.scenario)
+    controller = make_controller(args.controller, nominal=scenario.nominal)
+    rep = margin_report(
+        controller, FlexibleBoom(scenario.plant), args.theta1, args.theta2, sampled=args.sampled
+    )
+    if args.json:
+        _print_json({"scenario": args.scenario, **rep.to_dict()})
+    else:
+        print(rep.table())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench", description="Control-design workbench for the folding-boom platform"
@@ -231,6 +247,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--quick", action="store_true", help="reduced settings (for CI)")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("margins", help="stability margins of a controller at a configuration")
+    p.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
+    p.add_argument("--theta1", type=float, default=2 * math.pi / 3, help="rad (default 2 pi/3)")
+    p.add_argument("--theta2", type=float, default=0.0, help="rad (default 0)")
+    p.add_argument(
+        "--scenario", default="paper", choices=sorted(SCENARIOS), help="plant and nominal model"
+    )
+    p.add_argument(
+        "--sampled",
+        default="discrete",
+        choices=["discrete", "static", "delay"],
+        help="loop model of a sampled controller (default: exact zero-order-hold loop)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_margins)
 
     p = sub.add_parser("demo", help="the main job with defaults")
     p.set_defaults(func=_cmd_demo)

@@ -1,0 +1,589 @@
+"""Operating points and linearizations of the closed loop (plant plus controller).
+
+This module is the linear-algebra front end of :mod:`workbench.analysis.margins`. For a
+controller and a plant it finds the closed-loop equilibrium at a configuration
+``(theta1, theta2)`` and linearizes the controller *including its own states* there.
+
+Operating point
+    The reference is the constant set point ``x_d = [theta1, theta2, 0, 0, 0, 0]``
+    (:class:`~workbench.reference.ConstantReference`: zero rate and acceleration). The
+    operating point is the steady state of the *closed loop*, not just of the plant: the
+    unknowns are the coordinates ``x1`` (rates ``x2 = 0``) and the controller state
+    ``z``, the equations are ``dx2/dt = f2(x, u(x, z)) = 0`` and ``dz/dt = 0``. They are
+    solved by Newton's method with minimum-norm steps (pseudo-inverse), starting from
+    ``x1 = x_d`` and ``z = controller.initial_state(x)``. What that gives, per
+    controller:
+
+    * backstepping: no state; ``x1 = x_d`` when the nominal model is exact, else the
+      offset equilibrium that the model error leaves (no integral action);
+    * fuzzy PID: ``x1 = x_d`` on the integrating channels and the integrator values
+      that hold the load (``Ki0 z = Q_ff - Q_hold``); the modal channels (PD, no
+      static modal load in the paper model) leave the modes at rest;
+    * NN backstepping: ``x1 = x_d`` and weights with ``ghat = W^T zeta(x*)`` equal to
+      the steady-state mismatch ``-Hbar_nom^-1 Q_hold``. At ``eta = 0`` the adaptive
+      law vanishes for *every* ``W``, so the equilibria form a continuum
+      (``W^T zeta* = ghat*``: 6 equations in 60 weights); minimum-norm Newton from
+      ``W = 0`` picks the least-norm member, ``W = zeta* ghat*^T / |zeta*|^2``, which
+      is also where the adaptation (``dW ~ zeta e2^T``, starting at 0) drives it. The
+      other 54 weight directions are neutral: closed-loop poles at exactly 0 that the
+      loop can neither excite nor see (removed by the minimal realization of the
+      controller in the margin analysis, listed as hidden poles). Note that the
+      smoothed ``||eta||_eps`` has zero slope at ``eta = 0``, so the leakage term does
+      not appear in the linearization; the paper's non-smooth ``||eta||`` has no
+      linearization there at all (see :mod:`workbench.controllers.nn_backstepping`).
+    * a sampled controller (NMPC): the plan ``z`` is iterated to its fixed point
+      with ``x`` held (``discrete_step`` on the constant reference), then Newton on
+      ``x1`` with the finite-difference gain, for a controller without integral action
+      under a model error.
+
+Controller linearization
+    A continuous controller's law ``(u, dz) = law(t, x, z, ref)`` is differentiated by
+    CasADi: ``dz' = A_k dz + B_k dx``, ``du = C_k dz + D_k dx`` at ``(0, x*, z*)``.
+    Everything the law contains comes with it: NN weights, PID integrators, the slope
+    of the fuzzy gain surfaces (interpolants) and of the saturation. The functions are
+    built once per controller with the set point ``x_d`` and the plant parameters as
+    symbolic inputs, so one function serves a whole grid (``Function.map``).
+
+    A sampled controller (``sample_period`` set, no CasADi law) is linearized as the
+    static gain ``D_k = d kappa / dx`` of its solved law ``u = kappa(x; z*)`` with the
+    plan ``z*`` frozen (the warm start is not a state of the linear model), by central
+    differences through ``discrete_step``. The differences are *checked*: computed
+    with steps ``h`` and ``h / 4``; the relative discrepancy is returned
+    (``fd_error``). For the NMPC in real-time-iteration mode one Gauss-Newton step is
+    affine in the measured state, so both agree to rounding; at the steady state the
+    Gauss-Newton Hessian is exact (zero residuals), so this gain is also that of the
+    fully converged NMPC. The zero-order hold is not in this static gain; see
+    :func:`workbench.analysis.margins.loop_transfer` (``sampled_delay``) and the
+    exact sampled-data check (``sampled_spectral_radius``) in the margin report.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import control
+import numpy as np
+import scipy.linalg
+
+from ..controllers.base import Controller, ReferenceSignals
+from ..model.boom import FlexibleBoom
+from ..params import PlatformParams
+from ..reference import ConstantReference
+
+__all__ = [
+    "OperatingPoint",
+    "ControllerLinearization",
+    "LoopLinearizer",
+    "operating_point",
+    "linearize_controller",
+    "closed_loop_jacobian",
+]
+
+
+def _state_typical(plant: FlexibleBoom) -> np.ndarray:
+    """Typical size of each state, for finite-difference steps (rad, m, rad/s, m/s)."""
+    nq = plant.n_coordinates - 2
+    return np.array([1.0, 1.0] + [1e-4] * nq + [1.0, 1.0] + [1e-2] * nq)
+
+
+def set_point(theta1: float, theta2: float) -> np.ndarray:
+    """The constant set point ``x_d = [theta1, theta2, 0, 0, 0, 0]``."""
+    for name, v in (("theta1", theta1), ("theta2", theta2)):
+        if not math.isfinite(float(v)):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+    return np.array([float(theta1), float(theta2), 0.0, 0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """A closed-loop equilibrium: plant state, input and controller state.
+
+    Attributes
+    ----------
+    theta1, theta2 : float
+        Configuration of the set point in rad.
+    x : numpy.ndarray
+        Plant state (n_states,) at the equilibrium (rates zero).
+    u : numpy.ndarray
+        Plant input (n_inputs,), the controller's output there.
+    z : numpy.ndarray
+        Controller state (its equilibrium value; empty if it has none).
+    reference : ConstantReference
+        The constant reference ``x_d`` of the analysis.
+    params : PlatformParams
+        Parameters of the plant.
+    residual : float
+        Largest residual of the steady-state equations (accelerations in rad/s^2 or
+        m/s^2, controller state rates).
+    iterations : int
+        Newton iterations used.
+    """
+
+    theta1: float
+    theta2: float
+    x: np.ndarray
+    u: np.ndarray
+    z: np.ndarray
+    reference: ConstantReference
+    params: PlatformParams
+    residual: float = 0.0
+    iterations: int = 0
+
+    @property
+    def offset(self) -> np.ndarray:
+        """Steady-state error of the coordinates, ``x1 - [theta1, theta2, 0, ...]``."""
+        nc = self.x.size // 2
+        target = np.zeros(nc)
+        target[:2] = self.theta1, self.theta2
+        return self.x[:nc] - target
+
+
+@dataclass(frozen=True)
+class ControllerLinearization:
+    """The controller linearized about an operating point: ``x -> u`` with its states.
+
+    ``dz' = A dz + B dx``, ``du = C dz + D dx``, with ``dx`` the measured plant state.
+
+    Attributes
+    ----------
+    A, B, C, D : numpy.ndarray
+        State-space matrices (nz x nz, nz x nx, nu x nz, nu x nx).
+    state_names : tuple of str
+        The controller's state names (empty for a static gain).
+    method : str
+        ``"casadi-jacobian"`` or ``"finite-difference"`` (static gain of a sampled law).
+    fd_error : float or None
+        Relative discrepancy of the checked finite differences (steps h and h/4).
+    sample_period : float or None
+        Period of a sampled controller.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    state_names: tuple = ()
+    method: str = "casadi-jacobian"
+    fd_error: float | None = None
+    sample_period: float | None = None
+    measurement_names: tuple = field(default_factory=tuple)
+    input_names: tuple = field(default_factory=tuple)
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+    def to_statespace(self, name: str = "controller") -> control.StateSpace:
+        """The controller as a :class:`control.StateSpace` from ``x`` to ``u``."""
+        nu, nx = self.D.shape
+        xn = self.measurement_names or tuple(f"x{i}" for i in range(nx))
+        un = self.input_names or tuple(f"u{i}" for i in range(nu))
+        return control.ss(
+            self.A,
+            self.B,
+            self.C,
+            self.D,
+            inputs=[f"y_{n}" for n in xn],
+            outputs=list(un),
+            states=list(self.state_names) if self.n_states else None,
+            name=name,
+        )
+
+
+class LoopLinearizer:
+    """Compiled functions of one controller in closed loop with one plant model.
+
+    Built once per controller (the expensive part: symbolic construction and AD), then
+    evaluated at any configuration and any plant parameters, point by point or over a
+    batch (``Function.map``). Used by :func:`operating_point`,
+    :func:`linearize_controller`, :func:`closed_loop_jacobian` and the margin maps.
+
+    Parameters
+    ----------
+    controller : Controller
+    plant : FlexibleBoom
+        The plant model (its parameters are an input of every function).
+    """
+
+    def __init__(self, controller: Controller, plant: FlexibleBoom) -> None:
+        if not isinstance(controller, Controller):
+            raise TypeError(f"controller must be a Controller, got {type(controller).__name__}")
+        if not isinstance(plant, FlexibleBoom):
+            raise TypeError(f"plant must be a FlexibleBoom, got {type(plant).__name__}")
+        self.controller = controller
+        self.plant = plant
+        self.nz = 0 if not controller.is_continuous else controller.n_states
+        self.continuous = controller.is_continuous
+        self._maps: dict = {}
+        if self.continuous:
+            self._build()
+
+    # ------------------------------------------------------------------ symbolic
+    def _build(self) -> None:
+        c, plant = self.controller, self.plant
+        nz = self.nz
+        t = ca.SX.sym("t")
+        nx, nc = plant.n_states, plant.n_coordinates
+        x = ca.SX.sym("x", nx)
+        z = ca.SX.sym("z", nz)
+        xd = ca.SX.sym("xd", 6)
+        p = ca.SX.sym("p", plant.n_params)
+        # ConstantReference(xd) with its value symbolic: zero rate and acceleration (the
+        # references of the workbench are 6-vectors; controllers map them to their
+        # coordinates)
+        ref = ReferenceSignals(xd, ca.SX.zeros(6), ca.SX.zeros(6))
+        u, dz = c.law(t, x, z, ref)
+        u = ca.SX(u)
+        dz = ca.SX(dz) if nz else ca.SX.zeros(0)
+        self.law = ca.Function("law", [x, z, xd], [u, dz])
+        self.law_jacobian = ca.Function(
+            "law_jacobian",
+            [x, z, xd],
+            [u, dz, ca.jacobian(dz, z), ca.jacobian(dz, x), ca.jacobian(u, z), ca.jacobian(u, x)],
+        )
+        f = plant.dynamics(x, u, p)
+        F = ca.vertcat(f, dz)
+        w = ca.vertcat(x, z)
+        self.closed_loop = ca.Function("closed_loop", [x, z, xd, p], [F])
+        self.closed_loop_jac = ca.Function("closed_loop_jac", [x, z, xd, p], [F, ca.jacobian(F, w)])
+        # steady state: unknowns (x1, z) with x2 = 0
+        x1 = ca.SX.sym("x1", nc)
+        xs = ca.vertcat(x1, ca.SX.zeros(nc))
+        us, dzs = self.law(xs, z, xd)
+        R = ca.vertcat(plant.dynamics(xs, us, p)[nc:], dzs)
+        v = ca.vertcat(x1, z)
+        self.steady = ca.Function("steady", [x1, z, xd, p], [R, ca.jacobian(R, v), us])
+
+    def mapped(self, name: str, n: int) -> ca.Function:
+        """``Function.map`` of one of the functions over ``n`` points (cached)."""
+        key = (name, n)
+        if key not in self._maps:
+            self._maps[key] = getattr(self, name).map(n, "serial")
+        return self._maps[key]
+
+    # ------------------------------------------------------------------ sampled law
+    def sampled_law(self, x, z, reference) -> np.ndarray:
+        """``u = kappa(x; z)`` of a sampled controller (one ``discrete_step`` at t = 0)."""
+        c = self.controller
+        u, _, _ = c.discrete_step(0.0, np.asarray(x, float), z, reference, c.sample_period)
+        return np.asarray(u, dtype=float).ravel()
+
+    def sampled_fixed_point(self, x, z, reference, *, max_steps: int = 50, tol: float = 1e-9):
+        """Iterate a sampled controller's state to its fixed point with ``x`` held."""
+        c = self.controller
+        u_prev = None
+        for _ in range(max_steps):
+            u, z, _ = c.discrete_step(0.0, np.asarray(x, float), z, reference, c.sample_period)
+            u = np.asarray(u, dtype=float).ravel()
+            if u_prev is not None and np.max(np.abs(u - u_prev)) <= tol * (1.0 + np.max(np.abs(u))):
+                break
+            u_prev = u
+        return u, z
+
+    def sampled_gain(
+        self, x, z, reference, *, rel_step: float = 1e-6, columns=None, check: bool = True
+    ):
+        """Checked central differences ``d kappa / dx`` (nu x nx) and their discrepancy.
+
+        Returns
+        -------
+        K : numpy.ndarray
+            The gain from steps ``h`` (``rel_step`` times the state's size or its
+            typical size: 1 rad, 0.1 mm, 1 rad/s, 1 cm/s).
+        fd_error : float or None
+            ``max |K_h - K_{h/4}| / max |K_h|`` (None if ``check`` is False).
+        """
+        x = np.asarray(x, dtype=float)
+        nx, nu = self.plant.n_states, self.plant.n_inputs
+        typical = _state_typical(self.plant)
+        cols = range(nx) if columns is None else columns
+        K = np.zeros((nu, nx))
+        K4 = np.zeros((nu, nx))
+        for j in cols:
+            h = rel_step * max(abs(x[j]), typical[j])
+            for step, out in ((h, K), (h / 4, K4))[: 2 if check else 1]:
+                xp, xm = x.copy(), x.copy()
+                xp[j] += step
+                xm[j] -= step
+                out[:, j] = (
+                    self.sampled_law(xp, z, reference) - self.sampled_law(xm, z, reference)
+                ) / (2 * step)
+        if not check:
+            return K, None
+        scale = max(float(np.max(np.abs(K))), 1e-300)
+        return K, float(np.max(np.abs(K - K4)) / scale)
+
+
+def _pinv_step(J: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Minimum-norm Newton steps ``-pinv(J) R`` for a batch ``J (n, m, m)``, ``R (n, m)``.
+
+    Complete orthogonal factorization (LAPACK ``gelsy``: QR with column pivoting) per
+    point, several times faster than a batched SVD for the 66 x 66 NN systems.
+    """
+    out = np.empty_like(R)
+    for k in range(J.shape[0]):
+        out[k] = -scipy.linalg.lstsq(J[k], R[k], cond=1e-13, lapack_driver="gelsy")[0]
+    return out
+
+
+def solve_steady_states(
+    lin: LoopLinearizer,
+    xd: np.ndarray,
+    p: np.ndarray,
+    z0: np.ndarray | None = None,
+    *,
+    tol: float = 1e-10,
+    max_iter: int = 30,
+):
+    """Closed-loop steady states of a continuous controller for a batch of set points.
+
+    Parameters
+    ----------
+    lin : LoopLinearizer
+    xd : numpy.ndarray, shape (n, 6)
+        Set points ``[theta1, theta2, 0, 0, 0, 0]``.
+    p : numpy.ndarray, shape (n, 8)
+        Plant parameter vectors.
+    z0 : numpy.ndarray, shape (n, nz), optional
+        Initial controller states (default: ``controller.initial_state``).
+
+    Returns
+    -------
+    x : (n, nx), u : (n, nu), z : (n, nz), residual : (n,), iterations : int
+    """
+    n = xd.shape[0]
+    nz = lin.nz
+    nc, nu = lin.plant.n_coordinates, lin.plant.n_inputs
+    x1 = np.zeros((n, nc))
+    x1[:, :2] = xd[:, :2]
+    if z0 is None:
+        z = np.array([lin.controller.initial_state(np.r_[x1[i], np.zeros(nc)]) for i in range(n)])
+        z = z.reshape(n, nz)
+    else:
+        z = np.array(z0, dtype=float).reshape(n, nz)
+    fn = lin.mapped("steady", n)
+    m = nc + nz
+
+    def evaluate(x1, z):
+        R, J, _ = fn(x1.T, z.T, xd.T, p.T)
+        R = np.asarray(R).T.reshape(n, m)
+        J = np.asarray(J).reshape(m, n, m).transpose(1, 0, 2)
+        return R, J
+
+    R, J = evaluate(x1, z)
+    norm = np.linalg.norm(R, axis=1)
+    active = np.ones(n, dtype=bool)
+    it = 0
+    while it < max_iter:
+        it += 1
+        step = np.zeros((n, m))
+        step[active] = _pinv_step(J[active], R[active])
+        # damped Newton: halve the step until the residual decreases (per point)
+        t = np.ones(n)
+        for _ in range(30):
+            x1n = x1 + t[:, None] * step[:, :nc]
+            zn = z + t[:, None] * step[:, nc:]
+            Rn, Jn = evaluate(x1n, zn)
+            normn = np.linalg.norm(Rn, axis=1)
+            ok = ~active | ((normn <= np.maximum(norm, 1e-11)) & np.isfinite(normn))
+            if ok.all():
+                break
+            t = np.where(ok, t, t / 2)
+        x1, z, R, J, norm = x1n, zn, Rn, Jn, normn
+        scale = 1.0 + np.abs(np.concatenate([x1, z], axis=1))
+        small = np.all(np.abs(t[:, None] * step) <= tol * scale, axis=1)
+        active &= ~small
+        if not active.any():
+            break
+    R, _, u = fn(x1.T, z.T, xd.T, p.T)
+    res = np.max(np.abs(np.asarray(R)), axis=0) if m else np.zeros(n)
+    x = np.concatenate([x1, np.zeros((n, nc))], axis=1)
+    return x, np.asarray(u).T.reshape(n, nu), z, np.asarray(res).ravel(), it
+
+
+def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, max_iter: int = 10):
+    """Steady state of a sampled controller: plan fixed point, then chord Newton on ``x1``.
+
+    The chord Jacobian ``A21 + B2 K`` uses the finite-difference gain of the first
+    iterate (12 calls of ``discrete_step``); only needed when the controller's model
+    differs from the plant (otherwise ``x1 = x_d`` holds at once).
+    """
+    plant = lin.plant
+    pv = plant.param_vector(params)
+    ref = ConstantReference(tuple(float(v) for v in xd))
+    nc = plant.n_coordinates
+    x = np.zeros(plant.n_states)
+    x[:2] = xd[:2]
+    z = lin.controller.initial_state(x)
+    u, z = lin.sampled_fixed_point(x, z, ref)
+    scale = 1.0 + float(np.max(np.abs(np.asarray(plant.dynamics(x, 0 * u, pv)))))
+    r = np.asarray(plant.dynamics(x, u, pv)).ravel()[nc:]
+    J = None
+    it = 0
+    while it < max_iter:
+        if np.max(np.abs(r)) <= 1e-10 * scale:
+            break
+        it += 1
+        if J is None:
+            A, B = plant.jacobians(x, u, params)
+            K, _ = lin.sampled_gain(x, z, ref, columns=range(nc), check=False)
+            J = A[nc:, :nc] + B[nc:, :] @ K[:, :nc]
+        x[:nc] -= np.linalg.lstsq(J, r, rcond=None)[0]
+        u, z = lin.sampled_fixed_point(x, z, ref)
+        r = np.asarray(plant.dynamics(x, u, pv)).ravel()[nc:]
+    return x, u, z, ref, float(np.max(np.abs(r))), it
+
+
+def operating_point(
+    controller: Controller,
+    plant: FlexibleBoom,
+    theta1: float = 2 * math.pi / 3,
+    theta2: float = 0.0,
+    params: PlatformParams | None = None,
+    *,
+    linearizer: LoopLinearizer | None = None,
+) -> OperatingPoint:
+    """The closed-loop equilibrium at the set point ``[theta1, theta2, 0, 0, 0, 0]``.
+
+    Parameters
+    ----------
+    controller : Controller
+    plant : FlexibleBoom
+    theta1, theta2 : float
+        Configuration in rad (default: the paper's 2 pi/3, 0).
+    params : PlatformParams, optional
+        Plant parameters (default: the plant's).
+    linearizer : LoopLinearizer, optional
+        Reuse compiled functions (built if not given).
+
+    Returns
+    -------
+    OperatingPoint
+        See the module docstring for how the controller state is chosen.
+
+    Examples
+    --------
+    >>> import workbench as wb
+    >>> boom = wb.FlexibleBoom()
+    >>> op = operating_point(wb.Backstepping(), boom)
+    >>> bool(abs(op.x[0] - 2 * math.pi / 3) < 1e-12 and op.residual < 1e-8)
+    True
+    """
+    params = params or plant.params
+    lin = linearizer or LoopLinearizer(controller, plant)
+    xd = set_point(theta1, theta2)
+    if lin.continuous:
+        x, u, z, res, it = solve_steady_states(lin, xd[None, :], params.to_vector()[None, :])
+        x, u, z, res = x[0], u[0], z[0], float(res[0])
+        ref = ConstantReference(tuple(float(v) for v in xd))
+    else:
+        x, u, z, ref, res, it = _sampled_operating_point(lin, xd, params)
+    return OperatingPoint(
+        theta1=float(theta1),
+        theta2=float(theta2),
+        x=x,
+        u=u,
+        z=np.asarray(z, dtype=float),
+        reference=ref,
+        params=params,
+        residual=res,
+        iterations=it,
+    )
+
+
+def linearize_controller(
+    controller: Controller,
+    op: OperatingPoint,
+    *,
+    linearizer: LoopLinearizer | None = None,
+    plant: FlexibleBoom | None = None,
+    check: bool = True,
+) -> ControllerLinearization:
+    """Linearize a controller about an operating point, with its own states.
+
+    Parameters
+    ----------
+    controller : Controller
+    op : OperatingPoint
+        From :func:`operating_point`.
+    linearizer : LoopLinearizer, optional
+        Reuse compiled functions.
+    plant : FlexibleBoom, optional
+        Needed only to build a linearizer when none is given (default: the paper model
+        with ``op.params``).
+    check : bool
+        Sampled controllers: repeat the differences with a step four times smaller and
+        report the discrepancy (``fd_error``); doubles the number of solves.
+
+    Returns
+    -------
+    ControllerLinearization
+        CasADi Jacobians of the law for a continuous controller; checked central
+        differences of ``discrete_step`` (a static gain) for a sampled one.
+    """
+    lin = linearizer or LoopLinearizer(controller, plant or FlexibleBoom(op.params))
+    nx, nu = lin.plant.n_states, lin.plant.n_inputs
+    names = tuple(lin.plant.state_names)
+    if lin.continuous:
+        xd = np.asarray(op.reference.value, dtype=float)
+        _, _, Ak, Bk, Ck, Dk = (np.asarray(v) for v in lin.law_jacobian(op.x, op.z, xd))
+        nz = lin.nz
+        return ControllerLinearization(
+            A=Ak.reshape(nz, nz),
+            B=Bk.reshape(nz, nx),
+            C=Ck.reshape(nu, nz),
+            D=Dk.reshape(nu, nx),
+            state_names=tuple(controller.state_names),
+            measurement_names=names,
+            input_names=tuple(lin.plant.input_names),
+        )
+    K, err = lin.sampled_gain(op.x, op.z, op.reference, check=check)
+    return ControllerLinearization(
+        A=np.zeros((0, 0)),
+        B=np.zeros((0, nx)),
+        C=np.zeros((nu, 0)),
+        D=K,
+        method="finite-difference",
+        fd_error=err,
+        sample_period=controller.sample_period,
+        measurement_names=names,
+        input_names=tuple(lin.plant.input_names),
+    )
+
+
+def closed_loop_jacobian(
+    controller: Controller,
+    op: OperatingPoint,
+    *,
+    linearizer: LoopLinearizer | None = None,
+    plant: FlexibleBoom | None = None,
+) -> np.ndarray:
+    """Jacobian of the nonlinear closed-loop ODE over ``[x; z]`` at the operating point.
+
+    For a continuous controller this is CasADi's Jacobian of
+    ``[f(x, u(x, z), p); dz(x, z)]`` (one expression: plant and law together). For a
+    sampled controller it is the central-difference Jacobian of ``f(x, kappa(x; z*))``
+    (the static-gain closed loop). Its eigenvalues must equal the poles of the
+    linearized loop assembled from :func:`workbench.linearize` and
+    :func:`linearize_controller`.
+    """
+    lin = linearizer or LoopLinearizer(controller, plant or FlexibleBoom(op.params))
+    pv = lin.plant.param_vector(op.params)
+    if lin.continuous:
+        xd = np.asarray(op.reference.value, dtype=float)
+        _, J = lin.closed_loop_jac(op.x, op.z, xd, pv)
+        return np.asarray(J)
+    nx = lin.plant.n_states
+    typical = _state_typical(lin.plant)
+    J = np.zeros((nx, nx))
+    for j in range(nx):
+        h = 1e-6 * max(abs(op.x[j]), typical[j])
+        xp, xm = op.x.copy(), op.x.copy()
+        xp[j] += h
+        xm[j] -= h
+        fp = lin.plant.dynamics(xp, lin.sampled_law(xp, op.z, op.reference), pv)
+        fm = lin.plant.dynamics(xm, lin.sampled_law(xm, op.z, op.reference), pv)
+        J[:, j] = (np.asarray(fp) - np.asarray(fm)).ravel() / (2 * h)
+    return J
