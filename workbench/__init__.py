@@ -33,12 +33,15 @@ from .params import PARAM_NAMES, PlatformParams
 from .reference import ConstantReference, PaperReference, PointToPointReference, Reference
 from .result import SimResult, Status
 from .scenarios import (
+    REALISTIC_SCENARIOS,
     SCENARIOS,
     BandLimitedNoise,
+    PlantVariant,
     PlatformGust,
     Scenario,
     get_scenario,
     paper_initial_state,
+    scenario_names,
 )
 from .simulate import SolverOptions, simulate
 from .study import (
@@ -73,6 +76,9 @@ __all__ = [
     "NNBackstepping",
     "RBFNetwork",
     "SCENARIOS",
+    "REALISTIC_SCENARIOS",
+    "PlantVariant",
+    "scenario_names",
     "Scenario",
     "get_scenario",
     "make_controller",

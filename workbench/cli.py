@@ -68,15 +68,21 @@ def _cmd_demo(args) -> int:
     return 0 if res.ok else 1
 
 
-def run_case(controller_name: str, scenario_name: str, **sim_options) -> dict:
-    """Run one controller on one scenario; the JSON-ready summary of the CLI."""
+def run_case(controller_name: str, scenario_name: str, variant=None, **sim_options) -> dict:
+    """Run one controller on one scenario; the JSON-ready summary of the CLI.
+
+    ``variant`` (a :class:`~workbench.PlantVariant`) replaces the scenario's plant
+    variant and the controller's nominal variant.
+    """
     import time
 
-    from . import get_scenario, make_controller, tracking_metrics
+    from . import get_scenario, tracking_metrics
 
     scenario = get_scenario(scenario_name)
+    if variant is not None:
+        scenario = scenario.with_variant(variant)
     t0 = time.perf_counter()
-    controller = make_controller(controller_name, nominal=scenario.nominal)
+    controller = scenario.controller(controller_name)
     construct = time.perf_counter() - t0
     res = scenario.simulate(controller, **sim_options)
     out = {
@@ -99,8 +105,26 @@ def run_case(controller_name: str, scenario_name: str, **sim_options) -> dict:
     return out
 
 
+def _plant_variant(args, scenario_name: str):
+    """The plant variant of ``--model/--modes/--damping-ratio/--actuation`` (None: none given)."""
+    from . import PlantVariant, get_scenario
+
+    given = {
+        "model": args.model,
+        "modes": args.modes,
+        "damping_ratio": args.damping_ratio,
+        "actuation": args.actuation,
+    }
+    given = {k: v for k, v in given.items() if v is not None}
+    if not given:
+        return None
+    base = get_scenario(scenario_name).variant
+    opts = {k: getattr(base, k) for k in ("model", "modes", "damping_ratio", "actuation")}
+    return PlantVariant(**{**opts, **given})
+
+
 def _cmd_simulate(args) -> int:
-    out = run_case(args.controller, args.scenario)
+    out = run_case(args.controller, args.scenario, variant=_plant_variant(args, args.scenario))
     if args.json:
         _print_json(out)
     else:
@@ -114,7 +138,11 @@ def _cmd_simulate(args) -> int:
     return 0 if out["status"] == "ok" else 1
 
 
-STUDIES = {"paper": "studies.paper_reproduction", "comparison": "studies.controller_comparison"}
+STUDIES = {
+    "paper": "studies.paper_reproduction",
+    "comparison": "studies.controller_comparison",
+    "realistic": "studies.realistic_boom",
+}
 
 
 def _cmd_study(args) -> int:
@@ -212,11 +240,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_modal)
 
     from .controllers import CONTROLLERS
-    from .scenarios import SCENARIOS
+    from .scenarios import SCENARIOS, scenario_names
 
     p = sub.add_parser("simulate", help="run a controller on a scenario")
     p.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
-    p.add_argument("--scenario", default="paper", choices=sorted(SCENARIOS))
+    p.add_argument("--scenario", default="paper", choices=scenario_names())
+    # the plant variant (default: the scenario's); the controller's nominal model follows it
+    p.add_argument("--model", default=None, choices=["paper", "lagrange"])
+    p.add_argument("--modes", type=int, default=None, choices=[1, 2, 3, 4], help="per beam")
+    p.add_argument("--damping-ratio", type=float, default=None, help="modal (lagrange)")
+    p.add_argument("--actuation", default=None, choices=["full", "cylinders"])
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_simulate)
 

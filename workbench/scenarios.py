@@ -1,9 +1,26 @@
 """Scenarios: what the plant does and what the controller knows.
 
-A :class:`Scenario` bundles the true plant parameters, the controller's nominal
-parameters, the reference, the initial state and the horizon. :func:`get_scenario`
-returns the named scenarios of the library; :func:`make_controller` builds a named
-controller with the scenario's nominal model.
+A :class:`Scenario` bundles the true plant (its parameters and its model variant), the
+controller's nominal model (parameters and variant), the reference, the initial state
+and the horizon. :func:`get_scenario` returns the named scenarios of the library;
+:meth:`Scenario.controller` builds a named controller with the scenario's nominal model.
+
+**Plant variants.** A :class:`PlantVariant` names the structure of a
+:class:`~workbench.model.FlexibleBoom` (model, modes, damping, actuation, cylinders);
+the parameters stay a separate, symbolic input. ``Scenario.variant`` is the true
+plant's (default: the paper's model, fully actuated), ``Scenario.nominal_variant`` the
+controllers' (default None: the same as the plant's). The paper's scenarios keep the
+defaults, so they are unchanged (and their ``repr``, which keys the study cache, too).
+The ``"realistic"`` scenarios run the paper's reference on the energy-consistent model
+with modal damping and the two hydraulic cylinders as the only actuators.
+
+**References and initial states for other variants.** References stay 6-vectors
+``[theta1, theta2, delta11, delta12, delta21, delta22]``; a controller maps one to its
+``2 + 2 modes`` coordinates (angles as given, modal references of modes 1-2 from the
+reference and zero beyond, :func:`workbench.controllers.base.coordinate_reference`).
+The default initial state is the paper's (Table 1) in the variant's coordinates:
+angles and rates of Table 1, every modal coordinate and rate zero
+(:func:`paper_initial_state`).
 """
 
 from __future__ import annotations
@@ -16,6 +33,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .model.cylinders import CylinderGeometry
 from .params import PlatformParams
 from .reference import PaperReference, PointToPointReference, Reference
 
@@ -23,17 +41,123 @@ __all__ = [
     "Scenario",
     "get_scenario",
     "SCENARIOS",
+    "REALISTIC_SCENARIOS",
+    "REALISTIC",
+    "scenario_names",
     "paper_initial_state",
+    "PlantVariant",
     "PlatformGust",
     "BandLimitedNoise",
 ]
 
 
-def paper_initial_state() -> np.ndarray:
-    """Table 1: theta1 = 2 pi/3, theta2 = 0, dtheta1 = 0, dtheta2 = 1 rad/s, modes at 0."""
-    x0 = np.zeros(12)
-    x0[0], x0[7] = 2 * math.pi / 3, 1.0
+def paper_initial_state(modes: int = 2) -> np.ndarray:
+    """Table 1: theta1 = 2 pi/3, theta2 = 0, dtheta1 = 0, dtheta2 = 1 rad/s, modes at 0.
+
+    ``modes`` per beam: the state has ``2 (2 + 2 modes)`` entries (12 by default).
+    """
+    nc = 2 + 2 * int(modes)
+    x0 = np.zeros(2 * nc)
+    x0[0], x0[nc + 1] = 2 * math.pi / 3, 1.0
     return x0
+
+
+_PLANTS: dict = {}
+
+
+@dataclass(frozen=True)
+class PlantVariant:
+    """The structure of a boom model, parameters aside (see :class:`~workbench.FlexibleBoom`).
+
+    Parameters
+    ----------
+    model : {"paper", "lagrange"}
+        Equations (1)-(5) of the paper, or the energy-consistent model.
+    modes : int
+        Sine modes per beam (1-4; the paper model has 2).
+    damping_ratio : float
+        Modal damping ratio (``"lagrange"`` only).
+    actuation : {"full", "cylinders"}
+        Every generalized force an input (the paper), or the two cylinder forces.
+    cylinders : CylinderGeometry, optional
+        Cylinder geometry and force limits (``actuation="cylinders"``; default
+        ``CylinderGeometry()``).
+
+    Examples
+    --------
+    >>> v = PlantVariant(model="lagrange", damping_ratio=0.02, actuation="cylinders")
+    >>> v.plant().input_names, v.n_states
+    (('F1', 'F2'), 12)
+    """
+
+    model: str = "paper"
+    modes: int = 2
+    damping_ratio: float = 0.0
+    actuation: str = "full"
+    cylinders: CylinderGeometry | None = None
+
+    def __post_init__(self) -> None:
+        if self.actuation == "cylinders" and self.cylinders is None:
+            object.__setattr__(self, "cylinders", CylinderGeometry())
+        try:
+            self.plant()  # validates (FlexibleBoom's checks) and caches the plant
+        except (ValueError, TypeError) as err:
+            raise type(err)(f"PlantVariant: {err}") from None
+        object.__setattr__(self, "modes", int(self.modes))
+        object.__setattr__(self, "damping_ratio", float(self.damping_ratio))
+
+    @property
+    def n_coordinates(self) -> int:
+        return 2 + 2 * int(self.modes)
+
+    @property
+    def n_states(self) -> int:
+        return 2 * self.n_coordinates
+
+    @property
+    def n_inputs(self) -> int:
+        return self.n_coordinates if self.actuation == "full" else 2
+
+    @property
+    def is_paper(self) -> bool:
+        """True for the paper's plant (the default variant)."""
+        return (self.model, self.modes, self.damping_ratio, self.actuation) == (
+            "paper",
+            2,
+            0.0,
+            "full",
+        )
+
+    def options(self) -> dict:
+        """The variant as the configuration fields of a controller (:mod:`.controllers`)."""
+        return {
+            "model": self.model,
+            "modes": int(self.modes),
+            "damping_ratio": float(self.damping_ratio),
+            "actuation": self.actuation,
+            "cylinders": self.cylinders,
+        }
+
+    def plant(self):
+        """The :class:`~workbench.FlexibleBoom` of this variant, one per process.
+
+        Its functions take the parameters as input, so one object serves every
+        parameter set; the paper's variant is :func:`_default_plant`'s object.
+        """
+        if self.is_paper and self.cylinders is None:
+            return _default_plant()
+        key = (self.model, self.modes, self.damping_ratio, self.actuation, self.cylinders)
+        if key not in _PLANTS:
+            from .model.boom import FlexibleBoom
+
+            _PLANTS[key] = FlexibleBoom(
+                model=self.model,
+                modes=self.modes,
+                damping_ratio=self.damping_ratio,
+                actuation=self.actuation,
+                cylinders=self.cylinders,
+            )
+        return _PLANTS[key]
 
 
 @dataclass(frozen=True)
@@ -62,6 +186,20 @@ class Scenario:
         ``measurement_noise(t)`` added to the state the controller measures.
     param_change : (float, PlatformParams) or None
         The plant's parameters switch at that time (payload change in mid-motion).
+    variant : PlantVariant
+        The true plant's structure (default: the paper's model, fully actuated).
+    nominal_variant : PlantVariant or None
+        The controllers' nominal structure (default None: the same as ``variant``).
+        Its actuation must be the plant's; with full actuation, so must its modes (one
+        input per coordinate). A different number of modes under cylinders means modes
+        the controller does not model (or models but the plant lacks): the controller
+        measures the modes it has (:func:`workbench.controllers.base.project_state`).
+
+    Notes
+    -----
+    ``x0`` defaults to :func:`paper_initial_state` in the variant's coordinates. The
+    ``repr`` lists ``variant`` and ``nominal_variant`` only when they are not the
+    defaults, so the paper's scenarios keep their ``repr`` (which keys the study cache).
     """
 
     name: str
@@ -69,29 +207,111 @@ class Scenario:
     plant: PlatformParams = field(default_factory=PlatformParams)
     nominal: PlatformParams = field(default_factory=PlatformParams)
     reference: Reference = field(default_factory=PaperReference)
-    x0: tuple = field(default_factory=lambda: tuple(paper_initial_state()))
+    x0: tuple | None = None
     t_final: float = 10.0
     dt: float = 0.01
     input_limits: tuple | None = None
     disturbance: Callable | None = None
     measurement_noise: Callable | None = None
     param_change: tuple | None = None
+    variant: PlantVariant = field(default_factory=PlantVariant)
+    nominal_variant: PlantVariant | None = None
 
     def __post_init__(self) -> None:
+        for name in ("variant", "nominal_variant"):
+            v = getattr(self, name)
+            if not (isinstance(v, PlantVariant) or (v is None and name == "nominal_variant")):
+                raise TypeError(f"Scenario.{name} must be a PlantVariant, got {v!r}")
+        plant_v, nom_v = self.variant, self.controller_variant
+        if nom_v.actuation != plant_v.actuation:
+            raise ValueError(
+                f"Scenario.nominal_variant: the controllers' actuation ({nom_v.actuation!r}) "
+                f"must be the plant's ({plant_v.actuation!r})"
+            )
+        if nom_v.n_inputs != plant_v.n_inputs:
+            raise ValueError(
+                f"Scenario.nominal_variant: with full actuation the controllers' modes "
+                f"({nom_v.modes}) must be the plant's ({plant_v.modes}): one input per coordinate"
+            )
+        n = plant_v.n_states
+        if self.x0 is None:
+            object.__setattr__(self, "x0", tuple(paper_initial_state(plant_v.modes)))
         x0 = np.asarray(self.x0, dtype=float)
-        if x0.shape != (12,) or not np.all(np.isfinite(x0)):
-            raise ValueError(f"Scenario.x0 must be 12 finite numbers, got {self.x0!r}")
+        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"Scenario.x0 must be {n} finite numbers, got {self.x0!r}")
         object.__setattr__(self, "x0", tuple(float(v) for v in x0))
         for name in ("t_final", "dt"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"Scenario.{name} must be finite and > 0, got {v!r}")
 
+    def __repr__(self) -> str:
+        parts = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "variant" and value == PlantVariant():
+                continue
+            if f.name == "nominal_variant" and value is None:
+                continue
+            parts.append(f"{f.name}={value!r}")
+        return f"{type(self).__qualname__}({', '.join(parts)})"
+
+    @property
+    def controller_variant(self) -> PlantVariant:
+        """The controllers' nominal variant (``nominal_variant``, or ``variant``)."""
+        return self.variant if self.nominal_variant is None else self.nominal_variant
+
+    def plant_model(self):
+        """The true plant's :class:`~workbench.FlexibleBoom` (one per variant and process)."""
+        return self.variant.plant()
+
+    def controller_options(self) -> dict:
+        """The nominal variant as controller configuration (empty for the paper's plant,
+        so that the paper's controllers are built exactly as before)."""
+        v = self.controller_variant
+        return {} if v == PlantVariant() else v.options()
+
+    def controller(self, name: str, **options):
+        """The controller called ``name`` with this scenario's nominal model and variant.
+
+        ``options`` are the controller's own configuration fields (they override the
+        variant's).
+        """
+        from .controllers.registry import make_controller
+
+        return make_controller(name, self.nominal, **{**self.controller_options(), **options})
+
+    def with_variant(
+        self, variant: PlantVariant, nominal_variant: PlantVariant | None = None
+    ) -> Scenario:
+        """A copy on another plant variant (and nominal variant; None: the same).
+
+        The initial state keeps its angles, rates and the modes both variants have;
+        the input limits are dropped if their size no longer fits.
+        """
+        from .controllers.base import project_state
+
+        x0 = project_state(np.asarray(self.x0, dtype=float), variant.modes)
+        limits = self.input_limits
+        if limits is not None and len(limits) != variant.n_inputs:
+            limits = None
+        return dataclasses.replace(
+            self,
+            variant=variant,
+            nominal_variant=nominal_variant,
+            x0=tuple(float(v) for v in x0),
+            input_limits=limits,
+        )
+
     def simulate(self, controller=None, **kwargs):
-        """Run ``controller`` on this scenario (see :func:`workbench.simulate`)."""
+        """Run ``controller`` on this scenario (see :func:`workbench.simulate`).
+
+        The plant is the scenario variant's :class:`~workbench.FlexibleBoom` (one per
+        variant and process) unless ``plant=`` is given.
+        """
         from .simulate import simulate
 
-        plant = kwargs.pop("plant", None) or _default_plant()
+        plant = kwargs.pop("plant", None) or self.plant_model()
         opts = dict(
             t_final=self.t_final,
             dt=self.dt,
@@ -304,9 +524,72 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
+REALISTIC = PlantVariant(model="lagrange", modes=2, damping_ratio=0.02, actuation="cylinders")
+"""The realistic plant: energy model, 2 modes per beam, 2 % modal damping, two cylinders."""
+
+CYLINDER_LIMITS = CylinderGeometry().force_limits
+"""Force limits of the default cylinders (N)."""
+
+_REALISTIC_DESCRIPTION = (
+    "The paper's reference and initial state (modes undeflected, at rest) on a realistic "
+    "boom: the energy-consistent model with 2 sine modes per beam and 2 % modal damping, "
+    "driven by its two hydraulic cylinders (|F1|, |F2| <= 500 kN) instead of six "
+    "generalized forces, so the modes are not directly actuated. "
+)
+
+REALISTIC_SCENARIOS: dict[str, Scenario] = {
+    "realistic": Scenario(
+        name="realistic",
+        description=_REALISTIC_DESCRIPTION
+        + "The 200 kg load is unknown to the controllers (nominal 0 kg); their model has the "
+        "plant's structure.",
+        plant=_TABLE1,
+        nominal=_UNKNOWN_LOAD,
+        variant=REALISTIC,
+        input_limits=CYLINDER_LIMITS,
+    ),
+    "realistic-exact": Scenario(
+        name="realistic-exact",
+        description=_REALISTIC_DESCRIPTION + "The controllers' model equals the plant.",
+        plant=_TABLE1,
+        nominal=_TABLE1,
+        variant=REALISTIC,
+        input_limits=CYLINDER_LIMITS,
+    ),
+    "realistic-mismatch": Scenario(
+        name="realistic-mismatch",
+        description=_REALISTIC_DESCRIPTION
+        + "The plant has a third mode per beam that the controllers do not model, half "
+        "their modal damping (1 %), a 300 kg load, 30 % softer and 10 % heavier beams; the "
+        "controllers' model is the 2-mode, 2 % damped boom of Table 1 with no load.",
+        plant=_TABLE1.replace(
+            load_mass=300.0,
+            beam1_EI=0.7 * 6e8,
+            beam2_EI=0.7 * 5e8,
+            beam1_mass=1.1 * 650.0,
+            beam2_mass=1.1 * 550.0,
+        ),
+        nominal=_UNKNOWN_LOAD,
+        variant=PlantVariant(model="lagrange", modes=3, damping_ratio=0.01, actuation="cylinders"),
+        nominal_variant=REALISTIC,
+        input_limits=CYLINDER_LIMITS,
+    ),
+}
+"""Scenarios on the realistic, cylinder-actuated boom (``studies/realistic_boom.py``).
+
+Kept apart from :data:`SCENARIOS` (the paper-variant library that the comparison and
+robustness studies run over, whose tables they would otherwise change);
+:func:`get_scenario` finds both."""
+
+
+def scenario_names() -> tuple[str, ...]:
+    """Every scenario name :func:`get_scenario` knows, sorted."""
+    return tuple(sorted({**SCENARIOS, **REALISTIC_SCENARIOS}))
+
+
 def get_scenario(name: str) -> Scenario:
-    """A scenario of the library by name."""
-    try:
-        return SCENARIOS[name]
-    except KeyError:
-        raise ValueError(f"unknown scenario {name!r}; choose from {sorted(SCENARIOS)}") from None
+    """A scenario of the library (:data:`SCENARIOS`, :data:`REALISTIC_SCENARIOS`) by name."""
+    found = SCENARIOS.get(name, REALISTIC_SCENARIOS.get(name))
+    if found is None:
+        raise ValueError(f"unknown scenario {name!r}; choose from {list(scenario_names())}")
+    return found

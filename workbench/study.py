@@ -139,10 +139,20 @@ _CONTROLLER_CACHE: dict = {}
 
 
 def _controller_for(case: Case, scenario: Scenario):
-    """One controller object per configuration and process (its compiled code is reused)."""
-    key = (case.controller, repr(scenario.nominal), case.controller_options, scenario.input_limits)
+    """One controller object per configuration and process (its compiled code is reused).
+
+    The controller gets the scenario's nominal parameters and nominal plant variant
+    (:meth:`Scenario.controller_options`; the case's options override them).
+    """
+    key = (
+        case.controller,
+        repr(scenario.nominal),
+        repr(scenario.controller_variant),
+        case.controller_options,
+        scenario.input_limits,
+    )
     if key not in _CONTROLLER_CACHE:
-        opts = dict(case.controller_options)
+        opts = {**scenario.controller_options(), **dict(case.controller_options)}
         fields = {f.name for f in dataclasses.fields(controller_class(case.controller))}
         if scenario.input_limits is not None and "input_limits" in fields:
             opts.setdefault("input_limits", tuple(scenario.input_limits))

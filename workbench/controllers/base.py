@@ -12,6 +12,35 @@ object. Two kinds exist:
 * a natively **sampled** controller (NMPC) sets ``sample_period`` and overrides
   :meth:`Controller.discrete_step`; it is stepped once per period with a zero-order
   hold and the plant is integrated in between.
+
+**Plant variants.** Every controller of the workbench carries its nominal plant variant
+as configuration fields (:data:`VARIANT_FIELDS`: ``model``, ``modes``, ``damping_ratio``,
+``actuation``, ``cylinders``, with the paper's defaults ``"paper"``, 2, 0, ``"full"``,
+None) and builds its nominal :class:`~workbench.model.FlexibleBoom` from them
+(:func:`nominal_plant`). Its law then works on ``n = 2 + 2 modes`` coordinates and
+returns ``n`` generalized forces (full actuation) or the two cylinder forces.
+
+Three conventions make one controller usable with any variant:
+
+* **References** are 6-vectors ``[theta1, theta2, delta11, delta12, delta21, delta22]``
+  (:mod:`workbench.reference`). :func:`coordinate_reference` maps one to ``n``
+  coordinates: the angles as given, modal reference ``k`` of beam ``i`` from the
+  reference for ``k <= 2`` and zero for ``k > 2`` (with one mode per beam the reference's
+  second modal entries are dropped). With 2 modes the map is the identity, so the
+  paper's controllers see exactly the paper's reference. A reference that already has
+  ``n`` entries is used as it is.
+* **Measurements** of a plant with a different number of modes are projected onto the
+  controller's coordinates (:func:`project_state`): the angles and the first modes of
+  each beam that the controller models; modes it does not model are not measured, and
+  modes it models that the plant lacks read zero. This is what an unmodelled-mode
+  study needs (a 3-mode plant under a 2-mode controller); with the same variant it is
+  the identity.
+* **Cylinders** (``actuation="cylinders"``): two inputs, the modes are not directly
+  actuated. The laws assign the acceleration of two outputs, ``y'' = A(x) F + g(x)``
+  (:class:`CollocatedModel`): by default the cylinder lengths (collocated with the
+  forces) with the rigid boom's inertia; :mod:`.backstepping` explains the choice (the
+  beams' chord angles have unstable zero dynamics). The laws clip ``F`` to the nominal
+  cylinders' force limits.
 """
 
 from __future__ import annotations
@@ -21,7 +50,373 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["Controller", "ReferenceSignals", "StepInfo"]
+__all__ = [
+    "Controller",
+    "ReferenceSignals",
+    "StepInfo",
+    "VARIANT_FIELDS",
+    "nominal_plant",
+    "coordinate_reference",
+    "project_state",
+    "rigid_reduction",
+    "collocated_forces",
+    "length_output",
+    "length_reference",
+    "CollocatedModel",
+    "CYLINDER_OUTPUTS",
+    "INVERSIONS",
+    "clip_inputs",
+    "solve2",
+]
+
+VARIANT_FIELDS: tuple[str, ...] = ("model", "modes", "damping_ratio", "actuation", "cylinders")
+"""Configuration fields of every controller that select its nominal plant variant."""
+
+
+def nominal_plant(
+    owner: str, nominal, model="paper", modes=2, damping_ratio=0.0, actuation="full", cylinders=None
+):
+    """The controller's nominal :class:`~workbench.model.FlexibleBoom` (validated).
+
+    Parameters
+    ----------
+    owner : str
+        The controller's class name, for error messages.
+    nominal : PlatformParams
+        The controller's parameters.
+    model, modes, damping_ratio, actuation, cylinders
+        The variant (see :class:`~workbench.model.FlexibleBoom`).
+
+    Raises
+    ------
+    ValueError, TypeError
+        Naming the controller and the field, e.g. ``"Backstepping.modes: ..."``.
+    """
+    from ..model.boom import FlexibleBoom  # the model imports nothing from here
+
+    try:
+        return FlexibleBoom(
+            nominal,
+            model=model,
+            modes=modes,
+            damping_ratio=damping_ratio,
+            actuation=actuation,
+            cylinders=cylinders,
+        )
+    except (ValueError, TypeError) as err:
+        text = str(err)
+        order = ("damping_ratio", "modes", "actuation", "cylinders", "model", "Cylinder")
+        name = next((f for f in order if f in text), None)
+        name = "cylinders" if name == "Cylinder" else name
+        prefix = f"{owner}.{name}" if name else owner
+        raise type(err)(f"{prefix}: {text}") from None
+
+
+def _modes_of(n_states: int) -> int:
+    if n_states % 4 or n_states < 8:
+        raise ValueError(
+            f"a boom state has 2 (2 + 2 modes) entries (8, 12, 16 or 20), got {n_states}"
+        )
+    return n_states // 4 - 1
+
+
+def _modal_rows(modes_from: int, modes_to: int) -> list:
+    """Index map of coordinates ``modes_to`` from ``modes_from`` (None: absent, zero)."""
+    rows: list = [0, 1]
+    for beam in range(2):
+        for k in range(modes_to):
+            rows.append(2 + beam * modes_from + k if k < modes_from else None)
+    return rows
+
+
+def _pick(v, rows, zero):
+    """``v[rows]`` with None rows replaced by zeros (CasADi or NumPy)."""
+    if isinstance(v, np.ndarray):
+        return np.array([v[r] if r is not None else 0.0 for r in rows])
+    return ca.vertcat(*[v[r] if r is not None else zero for r in rows])
+
+
+def project_state(x, modes: int):
+    """A measured plant state in the coordinates of a controller with ``modes`` modes.
+
+    ``x`` (CasADi column or NumPy vector) has ``2 (2 + 2 m)`` entries; the result has
+    ``2 (2 + 2 modes)``: the angles and rates, and per beam the first ``min(m, modes)``
+    modal coordinates and rates (zeros for modes the plant does not have). The identity
+    when ``m == modes``.
+    """
+    n = int(x.numel()) if hasattr(x, "numel") else int(np.size(x))
+    m = _modes_of(n)
+    if m == modes:
+        return x
+    if isinstance(x, np.ndarray):
+        x = x.ravel()
+    nc = 2 + 2 * m
+    rows = _modal_rows(m, modes)
+    q = _pick(x[:nc], rows, 0)
+    dq = _pick(x[nc:], rows, 0)
+    return np.concatenate([q, dq]) if isinstance(x, np.ndarray) else ca.vertcat(q, dq)
+
+
+def coordinate_reference(ref: ReferenceSignals, modes: int) -> ReferenceSignals:
+    """The 6-entry reference mapped to ``2 + 2 modes`` coordinates (module docstring).
+
+    The identity for ``modes = 2`` and for a reference that already has ``2 + 2 modes``
+    entries.
+    """
+    nc = 2 + 2 * modes
+    xd = ref.xd
+    size = int(xd.numel()) if hasattr(xd, "numel") else int(np.size(xd))
+    if size == nc:
+        return ref
+    if size != 6:
+        raise ValueError(f"a reference has 6 entries (or one per coordinate, {nc}), got {size}")
+    rows = _modal_rows(2, modes)
+    return ReferenceSignals(*[_pick(v, rows, 0) for v in (ref.xd, ref.dxd, ref.ddxd)])
+
+
+def _solve_diagonal(H, rhs):
+    """``H^-1 rhs`` for the modal mass block (diagonal for sine modes; else a solve)."""
+    n = H.shape[0]
+    off = [H[i, j] for i in range(n) for j in range(n) if i != j]
+    if all(ca.SX(e).is_zero() for e in off):
+        hinv = ca.vertcat(*[1 / H[i, i] for i in range(n)])
+        return rhs * ca.repmat(hinv, 1, rhs.shape[1])
+    return ca.solve(H, rhs)
+
+
+def rigid_reduction(plant, x, p):
+    """The rigid-coordinate dynamics with the modes eliminated (collocated form).
+
+    From ``Hbar x2' + bias = B(q) u`` with ``Hbar = [[M, V], [V^T, H]]``,
+    ``bias = [b_theta; b_q]`` and ``B = [B_theta; B_q]``, eliminating the modal
+    accelerations ``q'' = H^-1 (B_q u - b_q - V^T theta'')`` gives
+
+        S theta'' + c = B_s u,   S = M - V H^-1 V^T,   c = b_theta - V H^-1 b_q,
+                                 B_s = B_theta - V H^-1 B_q.
+
+    Parameters
+    ----------
+    plant : FlexibleBoom
+        The (nominal) model.
+    x : casadi.SX
+        State of ``plant``.
+    p : casadi.DM or SX
+        Parameter vector.
+
+    Returns
+    -------
+    S, c, Bs : casadi.SX
+        2x2, 2x1 and 2 x ``n_inputs``.
+    """
+    Hbar = plant.mass_matrix(x, p)
+    bias = plant.bias(x, p)
+    B = plant.input_matrix(x, p)
+    M, V, H = Hbar[:2, :2], Hbar[:2, 2:], Hbar[2:, 2:]
+    nu = B.shape[1]
+    # one product V H^-1 [V^T, b_q, B_q]
+    VHi = ca.mtimes(V, _solve_diagonal(H, ca.horzcat(V.T, bias[2:], B[2:, :])))
+    S = M - VHi[:, :2]
+    c = bias[:2] - VHi[:, 2]
+    Bs = B[:2, :] - VHi[:, 3 : 3 + nu]
+    return S, c, Bs
+
+
+def solve2(A, b):
+    """``A^-1 b`` for a 2x2 ``A`` (explicit inverse: a short expression graph)."""
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    inv = ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
+    return ca.mtimes(inv, b)
+
+
+def collocated_forces(plant, x, p, a_theta):
+    """Inputs that give the beam angles the acceleration ``a_theta`` (nominal model).
+
+    ``u = B_s^-1 (S a_theta + c)`` (:func:`rigid_reduction`): with the nominal model
+    equal to the plant, ``theta'' = a_theta`` exactly, whatever the modes do (partial
+    feedback linearization of the angles). Needs two inputs (cylinders). On the cylinder
+    boom the angles are not collocated with the forces and the zero dynamics of this
+    map are unstable (:mod:`.backstepping`), so the controllers use the cylinder
+    lengths by default (:class:`CollocatedModel`).
+    """
+    S, c, Bs = rigid_reduction(plant, x, p)
+    if Bs.shape[1] != 2:
+        raise ValueError(f"collocated_forces needs a 2-input plant, got {Bs.shape[1]} inputs")
+    return solve2(Bs, ca.mtimes(S, a_theta) + c)
+
+
+def _mass_solve(Hbar, R):
+    """``Hbar^-1 R`` for a matrix ``R`` by block elimination (2x2 Schur complement)."""
+    M, V, H = Hbar[:2, :2], Hbar[:2, 2:], Hbar[2:, 2:]
+    HiVt_Rq = _solve_diagonal(H, ca.horzcat(V.T, R[2:, :]))
+    S = M - ca.mtimes(V, HiVt_Rq[:, :2])
+    a_t = solve2(S, R[:2, :] - ca.mtimes(V, HiVt_Rq[:, 2:]))
+    a_q = HiVt_Rq[:, 2:] - ca.mtimes(HiVt_Rq[:, :2], a_t)
+    return ca.vertcat(a_t, a_q)
+
+
+def length_output(plant) -> ca.Function:
+    """The cylinder lengths as the collocated output of a cylinder-actuated plant.
+
+    With ``y = L(q)`` and ``Q = J^T F``, ``J = dL/dq`` (:mod:`workbench.model.cylinders`),
+
+        y'' = J q'' + J' q' = Lambda^-1 F + g_y,   Lambda^-1 = J Hbar^-1 J^T,
+                                                  g_y = J' q' - J Hbar^-1 bias,
+
+    so ``F = Lambda (v_y - g_y)`` gives ``y'' = v_y`` for the model. ``Lambda^-1`` is
+    positive definite wherever ``J`` has full rank, and the zero dynamics (the motion
+    with both lengths held) are those of a passive structure: undamped or damped by the
+    modal damping, never unstable.
+
+    Returns
+    -------
+    casadi.Function
+        ``length_output(x, p) -> (y, dy, Lambda_inv, g_y, J, Jdot_dq)``.
+    """
+    if plant.actuation != "cylinders":
+        raise ValueError("length_output needs a plant with actuation='cylinders'")
+    nc = plant.n_coordinates
+    xs = ca.SX.sym("x", plant.n_states)
+    ps = ca.SX.sym("p", plant.n_params)
+    q, dq = xs[:nc], xs[nc:]
+    JT = plant.input_matrix(xs, ps)
+    J = JT.T
+    y = plant.cylinder_lengths(xs, ps)
+    sol = _mass_solve(plant.mass_matrix(xs, ps), ca.horzcat(JT, plant.bias(xs, ps)))
+    dy = ca.mtimes(J, dq)
+    jdot_dq = ca.jtimes(dy, q, dq)
+    lam_inv = ca.mtimes(J, sol[:, :2])
+    g_y = jdot_dq - ca.mtimes(J, sol[:, 2])
+    return ca.Function(
+        "length_output",
+        [xs, ps],
+        [y, dy, lam_inv, g_y, J, jdot_dq],
+        ["x", "p"],
+        ["y", "dy", "Lambda_inv", "g_y", "J", "Jdot_dq"],
+    )
+
+
+def length_reference(yfn: ca.Function, ref: ReferenceSignals, p) -> ReferenceSignals:
+    """The reference of the cylinder lengths: ``y_d = L(x_d)``, ``y_d' = J x_d'``,
+    ``y_d'' = J x_d'' + J' x_d'`` at the reference configuration (``ref`` on the
+    plant's coordinates; the paper's modal references are zero)."""
+    yd, dyd, _, _, J, jdot = yfn(ca.vertcat(ref.xd, ref.dxd), p)
+    return ReferenceSignals(yd, dyd, ca.mtimes(J, ref.ddxd) + jdot)
+
+
+CYLINDER_OUTPUTS = ("lengths", "angles")
+"""Outputs of the cylinder laws: the cylinder lengths (collocated) or the beam angles."""
+
+INVERSIONS = ("rigid", "flexible")
+"""Models the cylinder laws invert: the rigid boom (modes quasi-static) or the full model."""
+
+
+def _rigid_state(x, nc: int):
+    """``x`` with the modal coordinates and rates set to zero (the rigid boom's state)."""
+    z = ca.SX.zeros(nc - 2)
+    return ca.vertcat(x[:2], z, x[nc : nc + 2], z)
+
+
+class CollocatedModel:
+    """A cylinder-actuated plant seen from two outputs: ``y'' = A(x) F + g(x)``.
+
+    The form of the collocated laws of :mod:`.backstepping` and :mod:`.nn_backstepping`:
+    with it, ``F = A^-1 (v - g)`` gives ``y'' = v`` for the model inverted, and the
+    paper's laws (14) and (18) apply to ``y`` with ``A^-1`` in the place of ``Hbar``.
+
+    Parameters
+    ----------
+    plant : FlexibleBoom
+        The nominal plant (``actuation="cylinders"``).
+    output : {"lengths", "angles"}
+        ``y = L(q)``, the cylinder lengths, collocated with the forces
+        (:func:`length_output`); or ``y = theta``, the chord angles of the beams
+        (:func:`rigid_reduction`).
+    inversion : {"rigid", "flexible"}
+        ``"flexible"``: ``A``, ``g`` of the full nominal model (exact input-output
+        linearization: ``y'' = v`` exactly for it). ``"rigid"``: of the rigid boom,
+        the nominal model with its modes and modal rates at zero, ``M theta'' + b_theta
+        = B_theta F`` (the slow model of a singular-perturbation reduction: the modes
+        are fast and stiff next to a 20 rad/s loop): ``A = J_theta M^-1 J_theta^T``,
+        ``g = J_theta' theta' - J_theta M^-1 b_theta`` on the lengths, ``A = M^-1
+        B_theta``, ``g = -M^-1 b_theta`` on the angles. The measured ``y`` is the same.
+
+    Attributes
+    ----------
+    function : casadi.Function
+        ``(x, p) -> (y, dy, A, g)``.
+    reference_function : casadi.Function
+        ``(x_d, dx_d, ddx_d, p) -> (y_d, dy_d, ddy_d)``: ``y`` along the reference
+        (with the coordinates' references, the modal ones zero in the paper's case).
+    """
+
+    def __init__(self, plant, output: str = "lengths", inversion: str = "rigid") -> None:
+        if plant.actuation != "cylinders":
+            raise ValueError("CollocatedModel needs a plant with actuation='cylinders'")
+        if output not in CYLINDER_OUTPUTS:
+            raise ValueError(f"output must be one of {CYLINDER_OUTPUTS}, got {output!r}")
+        if inversion not in INVERSIONS:
+            raise ValueError(f"inversion must be one of {INVERSIONS}, got {inversion!r}")
+        self.plant, self.output, self.inversion = plant, output, inversion
+        nc = plant.n_coordinates
+        xs = ca.SX.sym("x", plant.n_states)
+        ps = ca.SX.sym("p", plant.n_params)
+        yfn = length_output(plant)
+        y, dy, lam_inv, g_y, _, _ = yfn(xs, ps)
+        if output == "angles":
+            y, dy = xs[:2], xs[nc : nc + 2]
+        if inversion == "flexible":
+            if output == "lengths":
+                A, g = lam_inv, g_y
+            else:
+                S, c, Bs = rigid_reduction(plant, xs, ps)
+                A, g = solve2(S, Bs), -solve2(S, c)
+        else:
+            xr = _rigid_state(xs, nc)
+            M = plant.mass_matrix(xr, ps)[:2, :2]
+            b = plant.bias(xr, ps)[:2]
+            Bt = plant.input_matrix(xr, ps)[:2, :]
+            if output == "lengths":
+                _, _, _, _, J, jdot = yfn(xr, ps)
+                Jt = J[:, :2]
+                MiJt = solve2(M, ca.horzcat(Jt.T, b))
+                A = ca.mtimes(Jt, MiJt[:, :2])
+                g = jdot - ca.mtimes(Jt, MiJt[:, 2])
+            else:
+                A, g = solve2(M, Bt), -solve2(M, b)
+        self.function = ca.Function(
+            "collocated", [xs, ps], [y, dy, A, g], ["x", "p"], ["y", "dy", "A", "g"]
+        )
+        xd = ca.SX.sym("xd", nc)
+        dxd = ca.SX.sym("dxd", nc)
+        ddxd = ca.SX.sym("ddxd", nc)
+        if output == "lengths":
+            r = length_reference(yfn, ReferenceSignals(xd, dxd, ddxd), ps)
+        else:
+            r = ReferenceSignals(xd[:2], dxd[:2], ddxd[:2])
+        self.reference_function = ca.Function(
+            "collocated_reference", [xd, dxd, ddxd, ps], [r.xd, r.dxd, r.ddxd]
+        )
+
+    def __call__(self, x, p):
+        """``(y, dy, A, g)`` at the state ``x``."""
+        return self.function(x, p)
+
+    def reference(self, ref: ReferenceSignals, p) -> ReferenceSignals:
+        """The output's reference for a reference on the plant's coordinates."""
+        return ReferenceSignals(*self.reference_function(ref.xd, ref.dxd, ref.ddxd, p))
+
+    def forces(self, x, p, v):
+        """``F = A^-1 (v - g)``: the inputs that give ``y'' = v`` for the model."""
+        _, _, A, g = self.function(x, p)
+        return solve2(A, v - g)
+
+
+def clip_inputs(u, limits):
+    """``u`` clipped to ``|u_i| <= limits_i`` (None: unchanged)."""
+    if limits is None:
+        return u
+    lim = ca.DM(np.asarray(limits, dtype=float))
+    return ca.fmin(ca.fmax(u, -lim), lim)
 
 
 @dataclass(frozen=True)
@@ -82,16 +477,18 @@ class Controller:
         t : casadi.SX
             Time.
         x : casadi.SX
-            Measured plant state (12).
+            Measured plant state (12 for the paper's plant; ``2 (2 + 2 modes)``).
         z : casadi.SX
             Controller state.
         ref : ReferenceSignals
-            Reference and its derivatives at ``t``.
+            Reference and its derivatives at ``t`` (6 entries, mapped to the
+            coordinates by :func:`coordinate_reference`).
 
         Returns
         -------
         u : casadi.SX
-            Generalized forces (6).
+            Generalized forces (6; ``2 + 2 modes`` with full actuation) or the two
+            cylinder forces.
         dz : casadi.SX
             Controller state derivative (same size as ``z``).
         """
@@ -117,17 +514,34 @@ class Controller:
         The default holds the continuous law's ``u`` over the period and advances the
         controller state by forward Euler (a digital implementation of :meth:`law`).
         """
-        u, zn = self._discrete_fn(reference, period)(t, x, z)
+        x = np.asarray(x, dtype=float).ravel()
+        u, zn = self._discrete_fn(reference, period, x.size)(t, x, z)
         return np.asarray(u).ravel(), np.asarray(zn).ravel(), StepInfo()
 
-    def _discrete_fn(self, reference, period: float):
+    @property
+    def nominal_plant(self):
+        """The controller's nominal :class:`~workbench.model.FlexibleBoom` (or None)."""
+        return self.__dict__.get("_plant")
+
+    @property
+    def n_plant_states(self) -> int:
+        """Size of the plant state the controller measures by default (its nominal
+        plant's; 12 for a controller without one)."""
+        plant = self.nominal_plant
+        return 12 if plant is None else plant.n_states
+
+    def _discrete_fn(self, reference, period: float, n_x: int | None = None):
+        """The sampled law ``(t, x, z) -> (u, z + period dz)``, compiled once per
+        reference, period and measured-state size ``n_x`` (default
+        :attr:`n_plant_states`; another size is projected, :func:`project_state`)."""
+        n_x = self.n_plant_states if n_x is None else int(n_x)
         cache = self.__dict__.setdefault("_discrete_cache", {})
-        key = (reference, float(period))
+        key = (reference, float(period), n_x)
         if key not in cache:
             if not self.is_continuous:
                 raise NotImplementedError(f"{type(self).__name__} must define discrete_step")
             ts = ca.SX.sym("t")
-            xs = ca.SX.sym("x", 12)
+            xs = ca.SX.sym("x", n_x)
             zs = ca.SX.sym("z", self.n_states)
             u, dz = self.law(ts, xs, zs, ReferenceSignals(*reference.signals(ts)))
             cache[key] = ca.Function("discrete_step", [ts, xs, zs], [u, zs + period * dz])

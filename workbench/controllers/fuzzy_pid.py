@@ -77,6 +77,21 @@ closed-loop ODE stays well posed. Pass the same limits as the scenario's
 ``input_limits`` (the simulator's saturation is then idempotent); the simulator does
 not tell the controller its limits, and without them the integrators wind up.
 
+**Plant variants** (:mod:`.base`). Full actuation: one channel per coordinate of the
+nominal model (``2 + 2 modes``: two PIDs and ``2 modes`` modal D channels per beam, with
+:func:`base_gains` of that model). Cylinders (``actuation="cylinders"``): two PID
+channels with the same triple pole, no modal channels (the modes are not actuated). With
+``output="lengths"`` (default) the channels are the cylinder lengths, ``e = L(q) -
+L(x_d)``, with ``J`` of :func:`cylinder_base_gains` the rigid boom's inertia seen by
+each cylinder, and their outputs are the forces; the gravity feed-forward is the rigid
+boom's holding force ``B_theta^-1 b_theta`` at the measured angles. With
+``output="angles"`` the channels are ``theta1, theta2`` and their torques are mapped to
+forces by ``F = B_theta^-1 Q_theta``: non-collocated, and on the ``"realistic"`` plant
+the loop destabilizes the modes (``delta21`` 0.17 m, forces at their limits), while the
+lengths track to 2.3 mrad with the unknown load. The error scale of the lengths is
+1e-3 m (about 1 mrad with the 1 m moment arms). The output is clipped to the nominal
+cylinders' force limits by default, with the back-calculation anti-windup below.
+
 **Fast and reference inference.** The closed-loop ODE evaluates the three surfaces as
 CasADi interpolants (bilinear on a 241 x 241 grid of the normalized universe, from
 the exact NumPy inference of :class:`.fuzzy_inference.FuzzyRuleBase`); they accept SX
@@ -96,13 +111,20 @@ import casadi as ca
 import numpy as np
 
 from ..model.boom import FlexibleBoom
+from ..model.cylinders import CylinderGeometry
 from ..params import PlatformParams
-from .base import Controller
+from .base import (
+    CYLINDER_OUTPUTS,
+    CollocatedModel,
+    Controller,
+    coordinate_reference,
+    nominal_plant,
+    project_state,
+    solve2,
+)
 from .fuzzy_inference import FuzzyRuleBase
 
-__all__ = ["FuzzyPID", "base_gains"]
-
-_COORDS = ("theta1", "theta2", "delta11", "delta12", "delta21", "delta22")
+__all__ = ["FuzzyPID", "base_gains", "cylinder_base_gains"]
 
 
 def _is_number(v) -> bool:
@@ -143,33 +165,65 @@ def base_gains(
     bandwidth: float = 20.0,
     modal_damping: float = 0.2,
     model: str = "paper",
+    *,
+    modes: int = 2,
+    damping_ratio: float = 0.0,
 ) -> dict[str, np.ndarray]:
-    """Base gains ``K0`` of the six channels from the nominal model.
+    """Base gains ``K0`` of the ``2 + 2 modes`` channels from the nominal model.
 
     Joint channels: triple closed-loop pole at ``-bandwidth`` on ``J s^2`` with ``J`` the
     diagonal entry of the nominal mass matrix; modal channels: velocity feedback giving
     damping ratio ``modal_damping`` at the mode's frequency ``sqrt(C_ii / H_ii)``. See the
-    module docstring.
+    module docstring. The nominal plant is fully actuated (``model``, ``modes``,
+    ``damping_ratio`` its variant).
 
     Returns
     -------
     dict
-        ``kp0``, ``ki0``, ``kd0`` (6 each), and the ``inertia`` (6: J or H) and
-        ``frequency`` (6: the bandwidth, or the modal frequency in rad/s) used.
+        ``kp0``, ``ki0``, ``kd0`` (one per coordinate), and the ``inertia`` (J or H) and
+        ``frequency`` (the bandwidth, or the modal frequency in rad/s) used.
     """
-    plant = FlexibleBoom(nominal, model=model)
+    plant = FlexibleBoom(nominal, model=model, modes=modes, damping_ratio=damping_ratio)
+    n = plant.n_coordinates
     eq = plant.equilibrium(2 * np.pi / 3, 0.0, nominal)
     inertia = np.diag(plant.mass(eq.x, nominal)).copy()
     stiffness = np.diag(plant.bias_jacobians(eq.x, nominal)[0]).copy()
     w = float(bandwidth)
-    freq = np.full(6, w)
+    freq = np.full(n, w)
     freq[2:] = np.sqrt(stiffness[2:] / inertia[2:])
-    kp0, ki0, kd0 = np.zeros(6), np.zeros(6), np.zeros(6)
+    kp0, ki0, kd0 = np.zeros(n), np.zeros(n), np.zeros(n)
     kp0[:2] = 3 * inertia[:2] * w**2
     ki0[:2] = inertia[:2] * w**3
     kd0[:2] = 3 * inertia[:2] * w
     kd0[2:] = 2 * float(modal_damping) * freq[2:] * inertia[2:]
     return {"kp0": kp0, "ki0": ki0, "kd0": kd0, "inertia": inertia, "frequency": freq}
+
+
+def cylinder_base_gains(model: CollocatedModel, nominal: PlatformParams, bandwidth: float = 20.0):
+    """Base gains of the two channels of the cylinder-actuated fuzzy PID.
+
+    The same triple pole at ``-bandwidth`` on ``J s^2`` as the joint channels of
+    :func:`base_gains`, with ``J`` the diagonal of the rigid boom's inertia seen by the
+    channel at (2 pi/3, 0): ``A^-1`` of the collocated model (:class:`.base.CollocatedModel`,
+    rigid inversion): ``(J_theta M^-1 J_theta^T)^-1`` on the lengths, ``M^-1 B_theta``'s
+    inverse on the angles (then mapped to forces by ``B_theta^-1``, so ``M``).
+    """
+    plant = model.plant
+    x = np.zeros(plant.n_states)
+    x[0] = 2 * np.pi / 3
+    A = np.asarray(model.function(x, nominal.to_vector())[2])
+    if model.output == "angles":
+        inertia = np.diag(plant.mass(x, nominal))[:2].copy()
+    else:
+        inertia = np.diag(np.linalg.inv(A)).copy()
+    w = float(bandwidth)
+    return {
+        "kp0": 3 * inertia * w**2,
+        "ki0": inertia * w**3,
+        "kd0": 3 * inertia * w,
+        "inertia": inertia,
+        "frequency": np.full(2, w),
+    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,17 +239,18 @@ class FuzzyPID(Controller):
         Triple closed-loop pole of the joint channels in rad/s (default 20).
     modal_damping : float
         Damping ratio the modal D channels add (default 0.2; 0 switches them off).
-    error_scale : float or array_like (6,), optional
-        Error that maps to the edge (3) of the normalized universe, per coordinate.
-        Default: 1e-3 rad on the angles, 1e-4 m on the modes.
-    rate_scale : float or array_like (6,), optional
+    error_scale : float or array_like (n_channels,), optional
+        Error that maps to the edge (3) of the normalized universe, per channel.
+        Default: 1e-3 rad on the angles, 1e-4 m on the modes; 1e-3 m on the cylinder
+        lengths.
+    rate_scale : float or array_like (n_channels,), optional
         Same for the error rate. Default: ``bandwidth * error_scale`` on the angles,
         ``omega_i * error_scale`` on the modes.
     output_range : float or array_like (3,)
         Largest correction as a fraction ``r`` of ``K0`` for (Kp, Ki, Kd), in [0, 1]:
         ``K = K0 (1 + r y / 3)`` with the defuzzified ``y`` in [-8/3, 8/3]. 0 gives a
         fixed-gain PID (same K0). Default 0.5.
-    kp0, ki0, kd0 : array_like (6,), optional
+    kp0, ki0, kd0 : array_like (n_channels,), optional
         Base gains (>= 0) replacing the derived ones (:func:`base_gains`, divided by
         ``1 + r y(0, 0) / 3``). A channel with ``ki0 > 0`` has an integrator.
     rules : FuzzyRuleBase
@@ -206,10 +261,14 @@ class FuzzyPID(Controller):
         CasADi interpolant of the surfaces.
     feedforward : {"gravity", "none"}
         Nominal gravity compensation at the measured angles, or none.
-    input_limits : float or array_like (6,), optional
-        Saturation of the controller's output, with back-calculation anti-windup.
-    model : str
-        Model variant of the nominal model (``"paper"``).
+    input_limits : float or array_like (n_inputs,), optional
+        Saturation of the controller's output, with back-calculation anti-windup. With
+        cylinders the default is the nominal cylinders' force limits.
+    model, modes, damping_ratio, actuation, cylinders
+        The nominal plant variant (defaults: the paper's plant, :mod:`.base`). With full
+        actuation there is one channel per coordinate (``2 + 2 modes``).
+    output : {"lengths", "angles"}
+        With cylinders: the two channels' measured output (module docstring).
 
     Examples
     --------
@@ -234,6 +293,11 @@ class FuzzyPID(Controller):
     feedforward: str = "gravity"
     input_limits: object = None
     model: str = "paper"
+    modes: int = 2
+    damping_ratio: float = 0.0
+    actuation: str = "full"
+    cylinders: CylinderGeometry | None = None
+    output: str = "lengths"
     name = "fuzzy-pid"
 
     def __post_init__(self) -> None:
@@ -267,10 +331,41 @@ class FuzzyPID(Controller):
             raise ValueError(
                 f"{own}.feedforward must be 'gravity' or 'none', got {self.feedforward!r}"
             )
-        plant = FlexibleBoom(self.nominal, model=self.model)
+        plant = nominal_plant(
+            own,
+            self.nominal,
+            self.model,
+            self.modes,
+            self.damping_ratio,
+            self.actuation,
+            self.cylinders,
+        )
         set_(self, "_plant", plant)
+        if self.output not in CYLINDER_OUTPUTS:
+            raise ValueError(f"{own}.output must be one of {CYLINDER_OUTPUTS}, got {self.output!r}")
+        if plant.actuation == "full":
+            n = plant.n_coordinates
+            set_(self, "_channels", plant.coordinate_names)
+            set_(self, "_collocated", None)
+            derived = base_gains(
+                self.nominal,
+                self.bandwidth,
+                self.modal_damping,
+                self.model,
+                modes=plant.modes,
+                damping_ratio=plant.damping_ratio,
+            )
+        else:
+            n = 2
+            model = CollocatedModel(plant, self.output, "rigid")
+            set_(self, "_collocated", model)
+            set_(
+                self,
+                "_channels",
+                ("L1", "L2") if self.output == "lengths" else ("theta1", "theta2"),
+            )
+            derived = cylinder_base_gains(model, self.nominal, self.bandwidth)
 
-        derived = base_gains(self.nominal, self.bandwidth, self.modal_damping, self.model)
         # the rule base's corrections at zero error (dKd(ZO, ZO) = NS): derived K0 are
         # scaled so that the gains at rest, K0 (1 + r dK(0, 0) / U), are the designed ones
         at_rest = self.rules.infer(np.zeros(1), np.zeros(1))
@@ -279,44 +374,67 @@ class FuzzyPID(Controller):
             if v is None:
                 v = derived[name] / (1.0 + frac * float(at_rest[out][0]) / self.rules.universe)
             else:
-                v = _vector(own, name, v, 6, allow_zero=True)
+                v = _vector(own, name, v, n, allow_zero=True)
             set_(self, name, tuple(float(a) for a in v))
         if self.error_scale is None:
-            es = (1e-3, 1e-3, 1e-4, 1e-4, 1e-4, 1e-4)
+            es = (1e-3, 1e-3) + (1e-4,) * (n - 2)
         else:
-            es = _vector(own, "error_scale", self.error_scale, 6, allow_zero=False)
+            es = _vector(own, "error_scale", self.error_scale, n, allow_zero=False)
         set_(self, "error_scale", tuple(es))
         if self.rate_scale is None:
             rs = tuple(float(f * e) for f, e in zip(derived["frequency"], es, strict=True))
         else:
-            rs = _vector(own, "rate_scale", self.rate_scale, 6, allow_zero=False)
+            rs = _vector(own, "rate_scale", self.rate_scale, n, allow_zero=False)
         set_(self, "rate_scale", tuple(rs))
-        if self.input_limits is not None:
+        limits = self.input_limits
+        if limits is None and plant.actuation == "cylinders":
+            limits = tuple(plant.input_limits)
+        if limits is not None:
             set_(
                 self,
                 "input_limits",
-                _vector(own, "input_limits", self.input_limits, 6, allow_zero=False),
+                _vector(own, "input_limits", limits, plant.n_inputs, allow_zero=False),
             )
         set_(self, "_surfaces", self.rules.casadi_surfaces(int(g), self.interpolation))
-        set_(self, "_integrating", tuple(i for i in range(6) if self.ki0[i] > 0))
+        set_(self, "_integrating", tuple(i for i in range(n) if self.ki0[i] > 0))
 
     # ------------------------------------------------------------------ state
     @property
+    def n_channels(self) -> int:
+        """PID channels: one per coordinate (full actuation) or two (cylinders)."""
+        return len(self._channels)
+
+    @property
     def state_names(self) -> tuple[str, ...]:
-        return tuple(f"z_{_COORDS[i]}" for i in self._integrating)
+        return tuple(f"z_{self._channels[i]}" for i in self._integrating)
 
     # ------------------------------------------------------------------ parts
+    def _measure(self, x, ref):
+        """The plant state and the reference in the controller's coordinates."""
+        modes = self._plant.modes
+        return project_state(x, modes), coordinate_reference(ref, modes)
+
+    def errors(self, x, ref):
+        """``(e, ec)``: the channels' errors and error rates (CasADi)."""
+        x, ref = self._measure(x, ref)
+        if self._collocated is None:
+            n = self._plant.n_coordinates
+            return x[:n] - ref.xd, x[n:] - ref.dxd
+        p = ca.DM(self.nominal.to_vector())
+        y, dy, _, _ = self._collocated(x, p)
+        yref = self._collocated.reference(ref, p)
+        return y - yref.xd, dy - yref.dxd
+
     def normalized_inputs(self, x, ref):
-        """``(e, ec, e_n, ec_n)``: errors and their clipped normalized values (6 each)."""
+        """``(e, ec, e_n, ec_n)``: errors and their clipped normalized values."""
         U = self.rules.universe
-        e = x[:6] - ref.xd
-        ec = x[6:] - ref.dxd
+        e, ec = self.errors(x, ref)
         en = ca.fmin(ca.fmax(U * e / ca.DM(self.error_scale), -U), U)
         ecn = ca.fmin(ca.fmax(U * ec / ca.DM(self.rate_scale), -U), U)
         return e, ec, en, ecn
 
     def gains(self, x, ref):
-        """The tuned gains ``(Kp, Ki, Kd)`` (6 each) at state ``x`` (CasADi)."""
+        """The tuned gains ``(Kp, Ki, Kd)`` (one per channel) at state ``x`` (CasADi)."""
         _, _, en, ecn = self.normalized_inputs(x, ref)
         U = self.rules.universe
         out = []
@@ -324,28 +442,56 @@ class FuzzyPID(Controller):
             (self.kp0, self.ki0, self.kd0), self.output_range, ("dkp", "dki", "dkd"), strict=True
         ):
             f = self._surfaces[name]
-            dk = ca.vertcat(*[f(en[i], ecn[i]) for i in range(6)])
+            dk = ca.vertcat(*[f(en[i], ecn[i]) for i in range(self.n_channels)])
             out.append(ca.DM(k0) * (1 + (r / U) * dk))
         return tuple(out)
 
+    def _rest_state(self, x):
+        """The measured angles with zero deflections and rates."""
+        return ca.vertcat(x[0], x[1], ca.DM.zeros(self._plant.n_states - 2))
+
     def feedforward_torque(self, x):
-        """Nominal gravity torques ``[N1, N2, 0, 0, 0, 0]`` at the measured angles."""
+        """Nominal gravity load at the measured angles (zero rates and deflections).
+
+        Full actuation: ``[N1, N2, 0, ...]`` (the generalized forces that hold the
+        nominal boom there; the energy model's modal rows carry their gravity load).
+        Cylinders: on the angles ``b_theta``, on the lengths the holding forces of the
+        rigid boom ``B_theta^-1 b_theta``.
+        """
+        n = self.n_channels
         if self.feedforward == "none":
-            return ca.DM.zeros(6)
-        xg = ca.vertcat(x[0], x[1], ca.DM.zeros(10))
-        return self._plant.bias(xg, ca.DM(self.nominal.to_vector()))
+            return ca.DM.zeros(n)
+        x = project_state(x, self._plant.modes)
+        xg = self._rest_state(x)
+        b = self._plant.bias(xg, ca.DM(self.nominal.to_vector()))
+        if self._collocated is None:
+            return b
+        if self.output == "angles":
+            return b[:2]
+        B = self._plant.input_matrix(xg, ca.DM(self.nominal.to_vector()))
+        return solve2(B[:2, :], b[:2])
 
     def integral_terms(self, z):
-        """The integral terms ``I = Ki0 * z`` (6, N m or N; 0 where no integrator)."""
-        rows = [ca.DM(0)] * 6
+        """The integral terms ``I = Ki0 * z`` (one per channel; 0 where no integrator)."""
+        rows = [ca.DM(0)] * self.n_channels
         for k, i in enumerate(self._integrating):
             rows[i] = self.ki0[i] * z[k]
         return ca.vertcat(*rows)
 
+    def _to_inputs(self, x):
+        """``T`` with ``u = T w`` for the channel output ``w`` (None: the identity)."""
+        if self._collocated is None or self.output == "lengths":
+            return None
+        xg = self._rest_state(project_state(x, self._plant.modes))
+        B = self._plant.input_matrix(xg, ca.DM(self.nominal.to_vector()))
+        return solve2(B[:2, :], ca.DM.eye(2))  # angles: F = B_theta^-1 Q_theta
+
     def law(self, t, x, z, ref):
         e, ec, _, _ = self.normalized_inputs(x, ref)
         Kp, Ki, Kd = self.gains(x, ref)
-        u_raw = self.feedforward_torque(x) - (Kp * e + self.integral_terms(z) + Kd * ec)
+        w_raw = self.feedforward_torque(x) - (Kp * e + self.integral_terms(z) + Kd * ec)
+        T = self._to_inputs(x)
+        u_raw = w_raw if T is None else ca.mtimes(T, w_raw)
         idx = list(self._integrating)
         if not idx:
             dz = ca.SX.zeros(0)
@@ -357,9 +503,12 @@ class FuzzyPID(Controller):
         lim = ca.DM(self.input_limits)
         u = ca.fmin(ca.fmax(u_raw, -lim), lim)
         if idx:
-            # back-calculation dI/dt += (u_raw - u_sat) / T_t, T_t = sqrt(Kd0 / Ki0)
+            # back-calculation dI/dt += (w_raw - w_sat) / T_t, T_t = sqrt(Kd0 / Ki0)
             tt = ca.DM([math.sqrt(self.kd0[i] / self.ki0[i]) for i in idx])
-            dz = dz + (u_raw - u)[idx] / (ki0 * tt)
+            excess = u_raw - u
+            if T is not None:
+                excess = solve2(T, excess)
+            dz = dz + excess[idx] / (ki0 * tt)
         return u, dz
 
     def monitors(self, t, x, z, ref):

@@ -73,6 +73,17 @@ Modes
     ``tolerance`` (at most ``max_iterations``). ``"ipopt"``: the same discretized NLP
     solved by IPOPT (exact Hessian), warm started from the shifted plan.
 
+Plant variants
+    The prediction model is the nominal plant of the controller's variant
+    (:mod:`.base`): ``n_states`` and ``n_inputs`` follow it, with the state and input
+    scales of :func:`default_state_scales` and :func:`default_input_scales`. With the
+    two cylinders the inputs are the forces, limited by default to the nominal
+    cylinders' force limits (so the QP is DAQP's), and ``u_ref`` is the rigid boom's
+    inverse dynamics through the cylinders. On the ``"realistic"`` scenario (unknown
+    200 kg load) the default 100 Hz loop excites the modes in bursts (``delta21`` up to
+    0.048 m, forces at their limits 17 % of the time); at ``sample_period=0.005`` with
+    ``horizon=40`` (the same 0.2 s) it tracks to 0.7 mrad with 1.7 ms median solves.
+
 Warm start, state and fallback
     The controller state ``z`` is an ``initialized`` flag and the plan (states and
     inputs), shifted to start at the next sample. It is passed in and returned
@@ -94,12 +105,27 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..model.boom import FlexibleBoom
+from ..model.cylinders import CylinderGeometry
 from ..params import PlatformParams
 from . import nmpc_build
-from .base import Controller, StepInfo
+from .base import (
+    CollocatedModel,
+    Controller,
+    ReferenceSignals,
+    StepInfo,
+    coordinate_reference,
+    nominal_plant,
+    project_state,
+)
 
-__all__ = ["NMPC", "MODES", "QP_SOLVERS", "DEFAULT_INPUT_SCALES", "default_state_scales"]
+__all__ = [
+    "NMPC",
+    "MODES",
+    "QP_SOLVERS",
+    "DEFAULT_INPUT_SCALES",
+    "default_state_scales",
+    "default_input_scales",
+]
 
 MODES = ("rti", "sqp", "ipopt")
 """Solution modes: real-time iteration, SQP to convergence, IPOPT to convergence."""
@@ -115,8 +141,10 @@ RATE_SCALE = 0.3
 """Default angular rate error scale (rad/s)."""
 
 
-def default_state_scales(params: PlatformParams) -> tuple[float, ...]:
+def default_state_scales(params: PlatformParams, modes: int = 2) -> tuple[float, ...]:
     """Default ``state_scales``: angles in rad, modal coordinates scaled by beam length.
+
+    ``modes`` per beam (the state has ``2 (2 + 2 modes)`` entries; 12 by default).
 
     The deflection of beam ``i`` costs like the tip displacement ``d_i theta`` of an
     angle error: scale ``d_i * ANGLE_SCALE`` (7.5 and 8.5 mm) for deflections and
@@ -130,11 +158,21 @@ def default_state_scales(params: PlatformParams) -> tuple[float, ...]:
     """
     d1, d2 = params.beam1_length, params.beam2_length
     a, r = ANGLE_SCALE, RATE_SCALE
-    return (a, a, d1 * a, d1 * a, d2 * a, d2 * a, r, r, d1 * r, d1 * r, d2 * r, d2 * r)
+    m = int(modes)
+    return (a, a) + (d1 * a,) * m + (d2 * a,) * m + (r, r) + (d1 * r,) * m + (d2 * r,) * m
+
+
+def default_input_scales(n_inputs: int = 6, actuation: str = "full") -> tuple[float, ...]:
+    """Default ``input_scales``: 5e4 N m on the joint torques and 1e4 N on the modal
+    forces (:data:`DEFAULT_INPUT_SCALES` for the paper's six inputs); 5e4 N on each
+    cylinder force (the holding forces are up to 60 kN, the moment arms about 1 m)."""
+    if actuation == "cylinders":
+        return (5e4,) * n_inputs
+    return (5e4, 5e4) + (1e4,) * (n_inputs - 2)
 
 
 DEFAULT_INPUT_SCALES: tuple[float, ...] = (5e4, 5e4, 1e4, 1e4, 1e4, 1e4)
-"""Typical joint torques (N m) and modal forces (N)."""
+"""Typical joint torques (N m) and modal forces (N) of the paper's plant."""
 
 _INF = float("inf")
 
@@ -188,15 +226,17 @@ class NMPC(Controller):
         One-step scheme of the prediction model. Only ``"exponential"`` (the
         default) gives a stable closed loop with the flexible plant at 100 Hz (see
         the module docstring). The implicit rules are there for comparison.
-    input_limits : float or sequence of 6 floats or None
+    input_limits : float or sequence of n_inputs floats or None
         Actuator limits ``|u_i| <= limit_i`` (N m, N) imposed in the optimization.
-        None: unbounded.
-    state_scales : float or sequence of 12 floats or None
+        None: unbounded with full actuation, the nominal cylinders' force limits with
+        cylinders.
+    state_scales : float or sequence of n_states floats or None
         State error that costs as much as one input scale (rad, m, rad/s, m/s). The
         weight of state ``i`` is ``1 / state_scales[i]**2``. None (default):
         :func:`default_state_scales` of the nominal model.
-    input_scales : float or sequence of 6 floats
-        Deviation from the feedforward input with unit cost (N m, N).
+    input_scales : float or sequence of n_inputs floats or None
+        Deviation from the feedforward input with unit cost (N m, N). None (default):
+        :func:`default_input_scales`.
     terminal_weight : float
         Multiplier of the state cost at the end of the horizon (default 10).
     max_iterations : int
@@ -213,9 +253,14 @@ class NMPC(Controller):
     cache_dir : str or None
         Directory of the compiled libraries (default
         :func:`workbench.controllers.nmpc_build.default_cache_dir`).
-    model : str
-        Model variant of the nominal model (``"paper"`` or ``"lagrange"``, 2 modes per
-        beam and full actuation: 12 states, 6 inputs).
+    model, modes, damping_ratio, actuation, cylinders
+        The nominal plant variant, which is also the prediction model (defaults: the
+        paper's plant, :mod:`.base`). With cylinders the predictions have the two
+        cylinder forces as inputs, and the feedforward ``u_ref`` is the rigid boom's
+        inverse dynamics through the cylinders, ``B_theta^-1 (M theta_d'' + b_theta)``
+        at the reference (modes at zero). The modal references are 0 (the paper's), so
+        the modes' static gravity deflection costs a little: with the default scales
+        (7.5-8.5 mm) it is negligible.
 
     Attributes
     ----------
@@ -241,7 +286,7 @@ class NMPC(Controller):
     scheme: str = "exponential"
     input_limits: float | tuple | None = None
     state_scales: float | tuple | None = None
-    input_scales: float | tuple = DEFAULT_INPUT_SCALES
+    input_scales: float | tuple | None = None
     terminal_weight: float = 10.0
     max_iterations: int = 20
     tolerance: float = 1e-6
@@ -249,6 +294,10 @@ class NMPC(Controller):
     compile: bool = True
     cache_dir: str | None = None
     model: str = "paper"
+    modes: int = 2
+    damping_ratio: float = 0.0
+    actuation: str = "full"
+    cylinders: CylinderGeometry | None = None
     name = "nmpc"
 
     # ------------------------------------------------------------------ configuration
@@ -267,12 +316,26 @@ class NMPC(Controller):
             )
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(f"{own}.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
+        plant = nominal_plant(
+            own,
+            self.nominal,
+            self.model,
+            self.modes,
+            self.damping_ratio,
+            self.actuation,
+            self.cylinders,
+        )
+        nx, nu = plant.n_states, plant.n_inputs
+        if self.input_limits is None and plant.input_limits is not None:
+            set_(self, "input_limits", tuple(plant.input_limits))
         if self.input_limits is not None:
-            set_(self, "input_limits", _vector(own, "input_limits", self.input_limits, 6))
+            set_(self, "input_limits", _vector(own, "input_limits", self.input_limits, nu))
         if self.state_scales is None:
-            set_(self, "state_scales", default_state_scales(self.nominal))
-        set_(self, "state_scales", _vector(own, "state_scales", self.state_scales, 12))
-        set_(self, "input_scales", _vector(own, "input_scales", self.input_scales, 6))
+            set_(self, "state_scales", default_state_scales(self.nominal, plant.modes))
+        set_(self, "state_scales", _vector(own, "state_scales", self.state_scales, nx))
+        if self.input_scales is None:
+            set_(self, "input_scales", default_input_scales(nu, plant.actuation))
+        set_(self, "input_scales", _vector(own, "input_scales", self.input_scales, nu))
         set_(self, "terminal_weight", _number(own, "terminal_weight", self.terminal_weight))
         set_(self, "max_iterations", _number(own, "max_iterations", self.max_iterations, True))
         set_(self, "tolerance", _number(own, "tolerance", self.tolerance))
@@ -282,19 +345,18 @@ class NMPC(Controller):
             )
         if self.qp_solver not in ("auto", "riccati") and not ca.has_conic(self.qp_solver):
             raise ValueError(f"{own}.qp_solver {self.qp_solver!r} is not available in CasADi")
-        plant = FlexibleBoom(self.nominal, model=self.model)
-        if (plant.n_states, plant.n_inputs) != (12, 6):
-            raise ValueError(
-                f"{own}.model: the NMPC supports the 12-state, 6-input plants (2 modes per "
-                f"beam, full actuation), got {plant.n_states} states and {plant.n_inputs} inputs"
-            )
         set_(self, "_plant", plant)
+        rigid = (
+            CollocatedModel(plant, "angles", "rigid") if plant.actuation == "cylinders" else None
+        )
+        set_(self, "_rigid", rigid)
         self._setup()
 
     def _setup(self) -> None:
         """Build, compile (or load from the cache) and warm up the functions once."""
         t0 = time.perf_counter()
-        N, nx, nu, npar = self.horizon, 12, 6, self._plant.n_params
+        N, npar = self.horizon, self._plant.n_params
+        nx, nu = self._plant.n_states, self._plant.n_inputs
         h = self.sample_period
         p = self.nominal.to_vector()
         solver = self.qp_solver
@@ -349,7 +411,7 @@ class NMPC(Controller):
             qp = ca.conic(
                 "nmpc_qp", solver, {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)}, opts
             )
-        lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(6, _INF)
+        lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(nu, _INF)
         d = self.__dict__
         d.update(
             _fns=fns,
@@ -389,17 +451,29 @@ class NMPC(Controller):
 
     @property
     def n_states(self) -> int:
-        return 1 + 12 * (self.horizon + 1) + 6 * self.horizon
+        nx, nu = self._plant.n_states, self._plant.n_inputs
+        return 1 + nx * (self.horizon + 1) + nu * self.horizon
+
+    def _inverse_dynamics(self, x, ddq, p):
+        """Input that gives the nominal model the acceleration ``ddq`` at ``x`` (CasADi):
+        ``Hbar ddq + bias`` with full actuation; the rigid boom's through the cylinders,
+        ``B_theta^-1 (M ddtheta + b_theta)`` (modes at zero), with cylinders."""
+        if self._rigid is None:
+            return ca.mtimes(self._plant.mass_matrix(x, p), ddq) + self._plant.bias(x, p)
+        return self._rigid.forces(x, p, ddq[:2])
 
     def initial_state(self, x0: np.ndarray) -> np.ndarray:
         """An uninitialized plan: ``x0`` held, with the nominal holding input.
 
         The first :meth:`discrete_step` iterates from it to convergence.
         """
-        x0 = np.asarray(x0, dtype=float).ravel()
+        x0 = project_state(np.asarray(x0, dtype=float).ravel(), self._plant.modes)
+        nc = self._plant.n_coordinates
         rest = x0.copy()
-        rest[6:] = 0.0
-        u_hold = np.asarray(self._plant.bias(rest, self._p)).ravel()
+        rest[nc:] = 0.0
+        ddq = ca.DM.zeros(nc)
+        u_hold = np.asarray(self._inverse_dynamics(ca.DM(rest), ddq, ca.DM(self._p)))
+        u_hold = u_hold.ravel()
         X = np.tile(x0[:, None], (1, self.horizon + 1))
         U = np.tile(u_hold[:, None], (1, self.horizon))
         return self._pack(X, U, initialized=False)
@@ -411,12 +485,13 @@ class NMPC(Controller):
 
     def _unpack(self, z):
         N = self.horizon
+        nx, nu = self._plant.n_states, self._plant.n_inputs
         z = np.asarray(z, dtype=float).ravel()
         if z.shape != (self.n_states,):
             raise ValueError(f"NMPC state must have {self.n_states} entries, got {z.shape}")
-        nX = 12 * (N + 1)
-        X = z[1 : 1 + nX].reshape((12, N + 1), order="F")
-        U = z[1 + nX :].reshape((6, N), order="F")
+        nX = nx * (N + 1)
+        X = z[1 : 1 + nX].reshape((nx, N + 1), order="F")
+        U = z[1 + nX :].reshape((nu, N), order="F")
         return bool(z[0] > 0.5), X, U
 
     @staticmethod
@@ -429,7 +504,7 @@ class NMPC(Controller):
 
     # ------------------------------------------------------------------ reference
     def _reference_fn(self, reference):
-        """``ref(t) -> (Xref[12 x N+1], Uref[6 x N])`` for a reference, cached."""
+        """``ref(t) -> (Xref[nx x N+1], Uref[nu x N])`` for a reference, cached."""
         cache = self.__dict__["_ref_cache"]
         fn = cache.get(reference)
         if fn is None:
@@ -437,16 +512,19 @@ class NMPC(Controller):
             t = ca.SX.sym("t")
             p = ca.DM(self._p)
             cols_x, cols_u = [], []
+            modes = self._plant.modes
+
+            def signals(tk):
+                r = coordinate_reference(ReferenceSignals(*reference.signals(tk)), modes)
+                return r.xd, r.dxd, r.ddxd
+
             for k in range(N + 1):
-                xd, dxd, _ = reference.signals(t + k * h)
+                xd, dxd, _ = signals(t + k * h)
                 cols_x.append(ca.vertcat(xd, dxd))
             for k in range(N):
                 # feedforward of the held input: inverse dynamics at mid-sample
-                xd, dxd, ddxd = reference.signals(t + (k + 0.5) * h)
-                xr = ca.vertcat(xd, dxd)
-                cols_u.append(
-                    ca.mtimes(self._plant.mass_matrix(xr, p), ddxd) + self._plant.bias(xr, p)
-                )
+                xd, dxd, ddxd = signals(t + (k + 0.5) * h)
+                cols_u.append(self._inverse_dynamics(ca.vertcat(xd, dxd), ddxd, p))
             fn = ca.Function("nmpc_reference", [t], [ca.horzcat(*cols_x), ca.horzcat(*cols_u)])
             cache[reference] = fn
         return fn
@@ -455,7 +533,8 @@ class NMPC(Controller):
         """``Psi_k`` of the exponential scheme over the horizon, memoized by node time."""
         N, h = self.horizon, self.sample_period
         if self.scheme != "exponential":
-            return np.zeros((12, 12 * N))
+            nx = self._plant.n_states
+            return np.zeros((nx, nx * N))
         cache = self.__dict__["_psi_cache"]
         fn = self._fns["psi"]
         blocks = []
@@ -522,7 +601,8 @@ class NMPC(Controller):
         t : float
             Sample instant.
         x : numpy.ndarray
-            Measured plant state (12).
+            Measured plant state (``n_states`` of the nominal plant, or of a plant with
+            another number of modes: projected, :func:`.base.project_state`).
         z : numpy.ndarray
             Controller state (plan and flag, :attr:`state_names`).
         reference : workbench.reference.Reference
@@ -532,7 +612,7 @@ class NMPC(Controller):
         Returns
         -------
         u : numpy.ndarray
-            Input to hold until the next sample (6).
+            Input to hold until the next sample (``n_inputs``).
         z_next : numpy.ndarray
             The new plan, shifted to start at the next sample.
         info : StepInfo
@@ -549,7 +629,7 @@ class NMPC(Controller):
             self.__dict__["_ipopt"] = self._build_ipopt()
         start = time.perf_counter()
         t = float(t)
-        x0 = np.asarray(x, dtype=float).ravel()
+        x0 = project_state(np.asarray(x, dtype=float).ravel(), self._plant.modes)
         initialized, X, U = self._unpack(z)
         Xr, Ur = ref_fn(t)
         Xref, Uref = np.asarray(Xr), np.asarray(Ur)
@@ -587,9 +667,10 @@ class NMPC(Controller):
     def _solve_ipopt(self, x0, X, U, Xref, Uref, psi):
         solver = self.__dict__["_ipopt"]
         N = self.horizon
-        nX = 12 * (N + 1)
+        nx, nu = self._plant.n_states, self._plant.n_inputs
+        nX = nx * (N + 1)
         w0 = np.concatenate([X.ravel(order="F"), U.ravel(order="F")])
-        w0[:12] = x0
+        w0[:nx] = x0
         lbw = np.full(w0.size, -_INF)
         ubw = np.full(w0.size, _INF)
         lbw[nX:] = np.tile(self._lbu, N)
@@ -600,20 +681,21 @@ class NMPC(Controller):
         sol = solver(x0=w0, p=par, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
         st = solver.stats()
         w = np.asarray(sol["x"]).ravel()
-        Xn = w[:nX].reshape((12, N + 1), order="F")
-        Un = w[nX:].reshape((6, N), order="F")
+        Xn = w[:nX].reshape((nx, N + 1), order="F")
+        Un = w[nX:].reshape((nu, N), order="F")
         ok = bool(st.get("success", False)) and bool(np.all(np.isfinite(w)))
         return Xn, Un, ok, f"ipopt: {st.get('return_status', 'unknown')}"
 
     def _build_ipopt(self):
         """The same discretized NLP for IPOPT, in scaled variables."""
         N, h = self.horizon, self.sample_period
-        X = ca.SX.sym("X", 12, N + 1)
-        U = ca.SX.sym("U", 6, N)
-        x0 = ca.SX.sym("x0", 12)
-        Xref = ca.SX.sym("Xref", 12, N + 1)
-        Uref = ca.SX.sym("Uref", 6, N)
-        Psi = ca.SX.sym("Psi", 12, 12 * N)
+        nx, nu = self._plant.n_states, self._plant.n_inputs
+        X = ca.SX.sym("X", nx, N + 1)
+        U = ca.SX.sym("U", nu, N)
+        x0 = ca.SX.sym("x0", nx)
+        Xref = ca.SX.sym("Xref", nx, N + 1)
+        Uref = ca.SX.sym("Uref", nu, N)
+        Psi = ca.SX.sym("Psi", nx, nx * N)
         p = ca.DM(self._p)
         wx = ca.DM(self._wx)
         us = ca.DM(self._us)
@@ -628,7 +710,7 @@ class NMPC(Controller):
                 U[:, k],
                 p,
                 h,
-                Psi[:, 12 * k : 12 * (k + 1)],
+                Psi[:, nx * k : nx * (k + 1)],
             )
             g.append(res * wx)  # defects in the cost's units: balanced constraints
             wk = self.terminal_weight if k == N - 1 else 1.0

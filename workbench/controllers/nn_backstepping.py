@@ -18,6 +18,34 @@ default): zero at eta = 0, differentiable everywhere, and within ``eps`` of ``||
 everywhere, so the leakage term differs from the paper's by at most
 ``gamma * eps * |W|``.
 
+**Plant variants** (:mod:`.base`). With full actuation the law is (18) on all
+``n = 2 + 2 modes`` coordinates; the network has ``n_states`` inputs and ``n`` outputs.
+With the two cylinders (``actuation="cylinders"``) the law is backstepping's
+collocated one (:mod:`.backstepping`) with the drift learned instead of modelled: with
+the nominal ``y'' = A(x) F + g(x)`` of the chosen output and inversion
+(:class:`.base.CollocatedModel`; default: the cylinder lengths, the rigid boom's
+inertia),
+
+    F = A^-1 (v_y - ghat_y),     ghat_y = W^T zeta(x)   (2 outputs)
+    dW/dt = (zeta e2_y^T - gamma ||eta||_eps W) Sigma,   eta = [e1_y; e2_y]
+
+with ``v_y``, ``e1_y = y - y_d``, ``e2_y`` eq. (14)'s terms on ``y``: the paper's law (18)
+and adaptive law (20) on two outputs, where only ``A^-1`` (the nominal inertia seen by
+the cylinders) is model knowledge, as only ``Hbar`` is in (18). The network still sees
+the whole measured state. ``F`` is clipped to the nominal cylinders' force limits; the
+adaptation does not see the clipping.
+
+On the cylinder boom the paper's adaptation gain is too high: with ``zeta ~ 1`` the ten
+units act as one integrator of gain ``10 * 250`` on ``e2``, which puts the loop's
+oscillatory poles near -10 +- 49j rad/s (7.8 Hz), next to the 9.8 Hz mode of the boom
+with its cylinders locked; with the unknown 200 kg load the loop diverges to the force
+limits. ``sigma = 25`` (poles near -10 +- 12j and -20) is stable there. The default
+stays the paper's 250 (so the paper's cases are unchanged); the realistic study
+(``studies/realistic_boom.py``) shows both.
+With ``inversion="flexible"`` the law diverges for any ``sigma``: its ``A^-1`` is the
+small local modal mass at the pins, so without a model of gravity the boom sags by
+0.45 rad before the network has learned it.
+
 **What the paper's network is.** With every center at 0 and one width of 50, the ten
 units are identical and each is 0.997-0.999 over the operating range: the network acts
 as one adaptive bias per output. :func:`spread_centers` builds a network whose centers
@@ -31,12 +59,22 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..model.boom import FlexibleBoom
+from ..model.cylinders import CylinderGeometry
 from ..params import PlatformParams
-from .backstepping import _check_gain, backstepping_acceleration
-from .base import Controller
+from .backstepping import _check_gain, backstepping_acceleration, collocated_model
+from .base import (
+    Controller,
+    clip_inputs,
+    coordinate_reference,
+    nominal_plant,
+    project_state,
+    solve2,
+)
 
 __all__ = ["NNBackstepping", "RBFNetwork", "spread_centers"]
+
+
+_STATE_SIZES = tuple(2 * (2 + 2 * m) for m in range(1, 5))
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,8 +83,9 @@ class RBFNetwork:
 
     Parameters
     ----------
-    centers : array_like, shape (m, 12)
-        Centers ``b_j`` (paper: all zero, m = 10).
+    centers : array_like, shape (m, n_inputs)
+        Centers ``b_j`` (paper: all zero, m = 10, 12 inputs: the state of the paper's
+        plant; ``2 (2 + 2 modes)`` for another variant).
     widths : array_like, shape (m,)
         Widths ``sigma_j`` > 0 (paper: 50).
     """
@@ -57,8 +96,11 @@ class RBFNetwork:
     def __post_init__(self) -> None:
         c = np.atleast_2d(np.asarray(self.centers, dtype=float))
         w = np.atleast_1d(np.asarray(self.widths, dtype=float)).ravel()
-        if c.ndim != 2 or c.shape[1] != 12 or c.shape[0] < 1:
-            raise ValueError(f"RBFNetwork.centers must have shape (m, 12), got {c.shape}")
+        if c.ndim != 2 or c.shape[1] not in _STATE_SIZES or c.shape[0] < 1:
+            raise ValueError(
+                "RBFNetwork.centers must have shape (m, n_inputs) with n_inputs a boom state "
+                f"size {_STATE_SIZES} (12 for the paper's plant), got {c.shape}"
+            )
         if w.size == 1:
             w = np.full(c.shape[0], w[0])
         if w.shape != (c.shape[0],):
@@ -78,8 +120,17 @@ class RBFNetwork:
     def n_units(self) -> int:
         return self.centers.shape[0]
 
+    @property
+    def n_inputs(self) -> int:
+        return self.centers.shape[1]
+
+    @classmethod
+    def paper(cls, n_inputs: int = 12) -> RBFNetwork:
+        """The paper's layer (10 units, centers 0, widths 50) on ``n_inputs`` inputs."""
+        return cls(centers=np.zeros((10, int(n_inputs))), widths=np.full(10, 50.0))
+
     def activations(self, x):
-        """``zeta(x)`` (m,) as a CasADi expression of the 12 inputs."""
+        """``zeta(x)`` (m,) as a CasADi expression of the ``n_inputs`` inputs."""
         out = []
         for b, s in zip(self.centers, self.widths, strict=True):
             d = x - ca.DM(b)
@@ -107,83 +158,133 @@ def spread_centers(n_per_axis: int = 5, width: float = 0.6) -> RBFNetwork:
 
 @dataclass(frozen=True, eq=False)
 class NNBackstepping(Controller):
-    """RBF-NN backstepping, eqs. (15)-(20).
+    """RBF-NN backstepping, eqs. (15)-(20); on the angles only with cylinders.
 
     Parameters
     ----------
     nominal : PlatformParams
-        The controller's nominal model; only its mass matrix ``Hbar`` is used (eq. 18).
-    network : RBFNetwork
-        The RBF layer (paper: 12-10-6, centers 0, widths 50).
+        The controller's nominal model; only its mass matrix ``Hbar`` is used (eq. 18)
+        (with cylinders: ``S`` and ``B_s``, see the module docstring).
+    network : RBFNetwork, optional
+        The RBF layer (default: the paper's 12-10-6, centers 0, widths 50, on the
+        nominal plant's ``n_states`` inputs, :meth:`RBFNetwork.paper`).
     c1, c2 : float
         Backstepping gains (paper: 20, 20).
-    sigma : float or array_like (6,)
-        Adaptation gains, the diagonal of ``Sigma`` (paper: 250).
+    sigma : float or array_like (n_outputs,)
+        Adaptation gains, the diagonal of ``Sigma`` (paper: 250); one value, or one per
+        network output (``n_coordinates`` with full actuation, 2 with cylinders).
     gamma : float
         Leakage (sigma-modification) gain (paper: 0.005).
     eps : float
         Smoothing of ``||eta||`` at 0 (see the module docstring).
-    model : str
-        Model variant of the nominal model.
+    model, modes, damping_ratio, actuation, cylinders
+        The nominal plant variant (as :class:`~workbench.controllers.Backstepping`;
+        defaults: the paper's plant).
+    output : {"lengths", "angles"}
+        With cylinders: the output of the law (:mod:`.backstepping`).
+    inversion : {"rigid", "flexible"}
+        With cylinders: the nominal model whose inertia ``A^-1`` the law uses.
 
     Notes
     -----
-    The controller state is the weight matrix ``W`` (units x 6), stored column by
+    The controller state is the weight matrix ``W`` (units x outputs), stored column by
     column (``W[j,i]`` for unit j and output i); it starts at zero.
     """
 
     nominal: PlatformParams = field(default_factory=lambda: PlatformParams(load_mass=0.0))
-    network: RBFNetwork = field(default_factory=RBFNetwork)
+    network: RBFNetwork | None = None
     c1: float = 20.0
     c2: float = 20.0
     sigma: object = 250.0
     gamma: float = 0.005
     eps: float = 1e-6
     model: str = "paper"
+    modes: int = 2
+    damping_ratio: float = 0.0
+    actuation: str = "full"
+    cylinders: CylinderGeometry | None = None
+    output: str = "lengths"
+    inversion: str = "rigid"
     name = "nn-backstepping"
 
     def __post_init__(self) -> None:
+        own = "NNBackstepping"
         if not isinstance(self.nominal, PlatformParams):
-            raise TypeError(f"NNBackstepping.nominal must be PlatformParams, got {self.nominal!r}")
+            raise TypeError(f"{own}.nominal must be PlatformParams, got {self.nominal!r}")
+        plant = nominal_plant(
+            own,
+            self.nominal,
+            self.model,
+            self.modes,
+            self.damping_ratio,
+            self.actuation,
+            self.cylinders,
+        )
+        if self.network is None:
+            object.__setattr__(self, "network", RBFNetwork.paper(plant.n_states))
         if not isinstance(self.network, RBFNetwork):
-            raise TypeError(f"NNBackstepping.network must be an RBFNetwork, got {self.network!r}")
-        object.__setattr__(self, "c1", _check_gain("NNBackstepping", "c1", self.c1))
-        object.__setattr__(self, "c2", _check_gain("NNBackstepping", "c2", self.c2))
-        object.__setattr__(self, "eps", _check_gain("NNBackstepping", "eps", self.eps))
+            raise TypeError(f"{own}.network must be an RBFNetwork, got {self.network!r}")
+        if self.network.n_inputs != plant.n_states:
+            raise ValueError(
+                f"{own}.network has {self.network.n_inputs} inputs but the nominal plant has "
+                f"{plant.n_states} states (use RBFNetwork.paper({plant.n_states}))"
+            )
+        object.__setattr__(self, "c1", _check_gain(own, "c1", self.c1))
+        object.__setattr__(self, "c2", _check_gain(own, "c2", self.c2))
+        object.__setattr__(self, "eps", _check_gain(own, "eps", self.eps))
         g = float(self.gamma)
         if not (np.isfinite(g) and g >= 0):
-            raise ValueError(f"NNBackstepping.gamma must be finite and >= 0, got {self.gamma!r}")
+            raise ValueError(f"{own}.gamma must be finite and >= 0, got {self.gamma!r}")
         object.__setattr__(self, "gamma", g)
+        n_out = plant.n_coordinates if plant.actuation == "full" else 2
         s = np.atleast_1d(np.asarray(self.sigma, dtype=float)).ravel()
         if s.size == 1:
-            s = np.full(6, s[0])
-        if s.shape != (6,) or not np.all(np.isfinite(s) & (s > 0)):
-            raise ValueError(
-                f"NNBackstepping.sigma must be > 0 (one or 6 values), got {self.sigma!r}"
-            )
+            s = np.full(n_out, s[0])
+        if s.shape != (n_out,) or not np.all(np.isfinite(s) & (s > 0)):
+            raise ValueError(f"{own}.sigma must be > 0 (one or {n_out} values), got {self.sigma!r}")
         object.__setattr__(self, "sigma", tuple(float(v) for v in s))
-        object.__setattr__(self, "_plant", FlexibleBoom(self.nominal, model=self.model))
+        object.__setattr__(self, "_plant", plant)
+        object.__setattr__(self, "_collocated", collocated_model(own, self, plant))
+
+    @property
+    def n_outputs(self) -> int:
+        """Network outputs: one per coordinate (full actuation) or per angle (cylinders)."""
+        return len(self.sigma)
 
     @property
     def state_names(self) -> tuple[str, ...]:
         m = self.network.n_units
-        return tuple(f"W[{j},{i}]" for i in range(6) for j in range(m))
+        return tuple(f"W[{j},{i}]" for i in range(self.n_outputs) for j in range(m))
 
     def weights(self, z):
-        """The weight matrix ``W`` (units x 6) from the controller state."""
-        return ca.reshape(z, self.network.n_units, 6)
+        """The weight matrix ``W`` (units x outputs) from the controller state."""
+        return ca.reshape(z, self.network.n_units, self.n_outputs)
 
     def _parts(self, x, z, ref):
-        v, e1, e2 = backstepping_acceleration(x, ref, self.c1, self.c2)
+        plant = self._plant
+        x = project_state(x, plant.modes)
+        ref = coordinate_reference(ref, plant.modes)
+        p = ca.DM(self.nominal.to_vector())
+        A = None
+        if self.actuation == "full":
+            v, e1, e2 = backstepping_acceleration(x, ref, self.c1, self.c2)
+        else:
+            model = self._collocated
+            y, dy, A, _ = model(x, p)
+            yref = model.reference(ref, p)
+            v, e1, e2 = backstepping_acceleration(ca.vertcat(y, dy), yref, self.c1, self.c2)
         zeta = self.network.activations(x)
         W = self.weights(z)
         ghat = ca.mtimes(W.T, zeta)  # eq. (17)
-        return v, e1, e2, zeta, W, ghat
+        return x, p, A, v, e1, e2, zeta, W, ghat
 
     def law(self, t, x, z, ref):
-        v, e1, e2, zeta, W, ghat = self._parts(x, z, ref)
-        Hbar = self._plant.mass_matrix(x, ca.DM(self.nominal.to_vector()))
-        u = ca.mtimes(Hbar, v - ghat)  # eq. (18)
+        x, p, A, v, e1, e2, zeta, W, ghat = self._parts(x, z, ref)
+        if self.actuation == "full":
+            Hbar = self._plant.mass_matrix(x, p)
+            u = ca.mtimes(Hbar, v - ghat)  # eq. (18)
+        else:
+            u = clip_inputs(solve2(A, v - ghat), self._plant.input_limits)
         eta_sq = ca.sumsqr(e1) + ca.sumsqr(e2)
         eta_norm = ca.sqrt(eta_sq + self.eps**2) - self.eps
         dW = ca.mtimes(
