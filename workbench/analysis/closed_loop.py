@@ -32,9 +32,10 @@ Operating point
       not appear in the linearization; the paper's non-smooth ``||eta||`` has no
       linearization there at all (see :mod:`workbench.controllers.nn_backstepping`).
     * a sampled controller (NMPC): the plan ``z`` is iterated to its fixed point
-      with ``x`` held (``discrete_step`` on the constant reference), then Newton on
-      ``x1`` with the finite-difference gain, for a controller without integral action
-      under a model error.
+      with ``x`` held (``discrete_step`` on the constant reference); under a model
+      error (no integral action, so an offset) a Broyden iteration on ``x1`` and the
+      plan together, started from the finite-difference gain, finds the offset
+      equilibrium (:func:`_sampled_operating_point`).
 
 Controller linearization
     A continuous controller's law ``(u, dz) = law(t, x, z, ref)`` is differentiated by
@@ -283,22 +284,48 @@ class LoopLinearizer:
         return u, z
 
     def sampled_gain(
-        self, x, z, reference, *, rel_step: float = 1e-6, columns=None, check: bool = True
+        self,
+        x,
+        z,
+        reference,
+        *,
+        rel_step: float = 1e-6,
+        columns=None,
+        check: bool = True,
+        scheme: str = "central",
     ):
-        """Checked central differences ``d kappa / dx`` (nu x nx) and their discrepancy.
+        """Checked finite differences ``d kappa / dx`` (nu x nx) and their discrepancy.
+
+        Parameters
+        ----------
+        x, z, reference
+            Where to differentiate (the plan ``z`` is held).
+        rel_step : float
+            Step ``h``: ``rel_step`` times the state's size or its typical size (1 rad,
+            0.1 mm, 1 rad/s, 1 cm/s).
+        columns : iterable of int, optional
+            Only these columns (the others stay zero).
+        check : bool
+            Also difference with ``h / 4`` and return the discrepancy.
+        scheme : {"central", "forward"}
+            Central differences (2 solves per column) or forward ones (1 per column,
+            plus one at ``x``): exact for a law affine in ``x`` such as one real-time
+            Gauss-Newton iteration.
 
         Returns
         -------
         K : numpy.ndarray
-            The gain from steps ``h`` (``rel_step`` times the state's size or its
-            typical size: 1 rad, 0.1 mm, 1 rad/s, 1 cm/s).
+            The gain from steps ``h``.
         fd_error : float or None
             ``max |K_h - K_{h/4}| / max |K_h|`` (None if ``check`` is False).
         """
+        if scheme not in ("central", "forward"):
+            raise ValueError(f"scheme must be 'central' or 'forward', got {scheme!r}")
         x = np.asarray(x, dtype=float)
         nx, nu = self.plant.n_states, self.plant.n_inputs
         typical = _state_typical(self.plant)
         cols = range(nx) if columns is None else columns
+        u0 = self.sampled_law(x, z, reference) if scheme == "forward" else None
         K = np.zeros((nu, nx))
         K4 = np.zeros((nu, nx))
         for j in cols:
@@ -307,9 +334,11 @@ class LoopLinearizer:
                 xp, xm = x.copy(), x.copy()
                 xp[j] += step
                 xm[j] -= step
-                out[:, j] = (
-                    self.sampled_law(xp, z, reference) - self.sampled_law(xm, z, reference)
-                ) / (2 * step)
+                up = self.sampled_law(xp, z, reference)
+                if scheme == "forward":
+                    out[:, j] = (up - u0) / step
+                else:
+                    out[:, j] = (up - self.sampled_law(xm, z, reference)) / (2 * step)
         if not check:
             return K, None
         scale = max(float(np.max(np.abs(K))), 1e-300)
@@ -403,12 +432,18 @@ def solve_steady_states(
     return x, np.asarray(u).T.reshape(n, nu), z, np.asarray(res).ravel(), it
 
 
-def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, max_iter: int = 10):
-    """Steady state of a sampled controller: plan fixed point, then chord Newton on ``x1``.
+def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, gain=None, max_iter: int = 25):
+    """Steady state of a sampled controller: Broyden iteration on ``x1`` and the plan.
 
-    The chord Jacobian ``A21 + B2 K`` uses the finite-difference gain of the first
-    iterate (12 calls of ``discrete_step``); only needed when the controller's model
-    differs from the plant (otherwise ``x1 = x_d`` holds at once).
+    Each iteration takes one ``discrete_step`` at the current coordinates (the plan warm
+    started: the plan and ``x1`` converge together), then a quasi-Newton step on the
+    accelerations with ``J = A21 + B2 K`` updated by Broyden's rank-one rule. ``K`` is
+    ``gain`` (e.g. the gain of a neighbouring grid point) or the finite-difference gain
+    of the first iterate (2 nc solves), and is recomputed once if the iteration stalls.
+    A final plan fixed point confirms the solution. Only needed when the controller's
+    model differs from the plant (otherwise ``x1 = x_d`` holds at once).
+
+    Returns the state, input, plan, reference, residual, iterations and the gain used.
     """
     plant = lin.plant
     pv = plant.param_vector(params)
@@ -418,22 +453,33 @@ def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, max_iter: int =
     x[:2] = xd[:2]
     z = lin.controller.initial_state(x)
     u, z = lin.sampled_fixed_point(x, z, ref)
-    scale = 1.0 + float(np.max(np.abs(np.asarray(plant.dynamics(x, 0 * u, pv)))))
-    r = np.asarray(plant.dynamics(x, u, pv)).ravel()[nc:]
+
+    def accel(u):
+        return np.asarray(plant.dynamics(x, u, pv)).ravel()[nc:]
+
+    tol = 1e-9 * (1.0 + float(np.max(np.abs(np.asarray(plant.dynamics(x, 0 * u, pv))))))
+    r = accel(u)
     J = None
+    fresh = gain is None
     it = 0
-    while it < max_iter:
-        if np.max(np.abs(r)) <= 1e-10 * scale:
-            break
+    while it < max_iter and np.max(np.abs(r)) > tol:
         it += 1
         if J is None:
             A, B = plant.jacobians(x, u, params)
-            K, _ = lin.sampled_gain(x, z, ref, columns=range(nc), check=False)
-            J = A[nc:, :nc] + B[nc:, :] @ K[:, :nc]
-        x[:nc] -= np.linalg.lstsq(J, r, rcond=None)[0]
-        u, z = lin.sampled_fixed_point(x, z, ref)
-        r = np.asarray(plant.dynamics(x, u, pv)).ravel()[nc:]
-    return x, u, z, ref, float(np.max(np.abs(r))), it
+            if gain is None:
+                gain, _ = lin.sampled_gain(x, z, ref, columns=range(nc), check=False)
+            J = A[nc:, :nc] + B[nc:, :] @ gain[:, :nc]
+        dx = -np.linalg.lstsq(J, r, rcond=None)[0]
+        x[:nc] += dx
+        u, z, _ = lin.controller.discrete_step(0.0, x, z, ref, lin.controller.sample_period)
+        r_new = accel(np.asarray(u, dtype=float).ravel())
+        J = J + np.outer(r_new - r - J @ dx, dx) / max(float(dx @ dx), 1e-300)
+        r = r_new
+        if it == max_iter // 2 and not fresh and np.max(np.abs(r)) > tol:
+            gain, J, fresh = None, None, True  # a stale gain: start again from a fresh one
+    u, z = lin.sampled_fixed_point(x, z, ref)
+    r = accel(u)
+    return x, u, z, ref, float(np.max(np.abs(r))), it, gain
 
 
 def operating_point(
@@ -479,7 +525,7 @@ def operating_point(
         x, u, z, res = x[0], u[0], z[0], float(res[0])
         ref = ConstantReference(tuple(float(v) for v in xd))
     else:
-        x, u, z, ref, res, it = _sampled_operating_point(lin, xd, params)
+        x, u, z, ref, res, it, _ = _sampled_operating_point(lin, xd, params)
     return OperatingPoint(
         theta1=float(theta1),
         theta2=float(theta2),
@@ -500,6 +546,7 @@ def linearize_controller(
     linearizer: LoopLinearizer | None = None,
     plant: FlexibleBoom | None = None,
     check: bool = True,
+    scheme: str = "central",
 ) -> ControllerLinearization:
     """Linearize a controller about an operating point, with its own states.
 
@@ -516,6 +563,8 @@ def linearize_controller(
     check : bool
         Sampled controllers: repeat the differences with a step four times smaller and
         report the discrepancy (``fd_error``); doubles the number of solves.
+    scheme : {"central", "forward"}
+        Sampled controllers: the finite-difference scheme (:meth:`LoopLinearizer.sampled_gain`).
 
     Returns
     -------
@@ -539,7 +588,7 @@ def linearize_controller(
             measurement_names=names,
             input_names=tuple(lin.plant.input_names),
         )
-    K, err = lin.sampled_gain(op.x, op.z, op.reference, check=check)
+    K, err = lin.sampled_gain(op.x, op.z, op.reference, check=check, scheme=scheme)
     return ControllerLinearization(
         A=np.zeros((0, 0)),
         B=np.zeros((0, nx)),

@@ -49,8 +49,10 @@ tuned for the sampled plant, whose modes alias), so only ``"discrete"`` is meani
 
 Two engines compute the numbers: :func:`margin_report` (one configuration) uses the
 python-control functions above; :func:`margin_batch` and :func:`margin_map` (grids) use
-the vectorized engine of :mod:`._frequency` on compiled, mapped CasADi Jacobians. The
-tests check that both agree and that both agree with a plain frequency sweep.
+the vectorized engine of :mod:`._frequency` on compiled, mapped CasADi Jacobians (for
+a sampled controller: checked central differences at the first point, forward ones at
+the others). The tests check that both agree and that both agree with a plain
+frequency sweep.
 """
 
 from __future__ import annotations
@@ -74,6 +76,7 @@ from .closed_loop import (
     ControllerLinearization,
     LoopLinearizer,
     OperatingPoint,
+    _sampled_operating_point,
     closed_loop_jacobian,
     linearize_controller,
     operating_point,
@@ -333,13 +336,17 @@ class MarginReport:
             f"||S||inf = {f(self.peak_sensitivity, '.3f')} at "
             f"{f(self.peak_sensitivity_frequency, '.4g')} rad/s"
         )
-        re = np.real(np.asarray(self.poles))
-        if self.domain == "discrete":
-            lines.append(f"max |z| of the poles = {np.max(np.abs(self.poles)):.6f}")
-        else:
-            lines.append(f"max Re of the poles = {np.max(re):.6g}")
+        slow = f"slowest decay rate {self.decay_rate:.4g} 1/s" + (
+            " (marginal)" if self.marginal else ""
+        )
+        if self.domain == "discrete" and len(self.poles):
+            slow += f", max |z| = {np.max(np.abs(self.poles)):.7f}"
+        lines.append(slow)
         if self.hidden_poles:
-            lines.append(f"{len(self.hidden_poles)} hidden controller modes")
+            lines.append(
+                f"{len(self.hidden_poles)} hidden controller modes (largest |pole| "
+                f"{np.max(np.abs(self.hidden_poles)):.1e}): not in the minimal loop"
+            )
         return "\n".join(lines)
 
 
@@ -853,7 +860,9 @@ class MarginBatch:
         sampled controller: the finite differences through ``discrete_step``),
         ``margins``, ``total``.
     fd_error : float or None
-        Sampled controllers: the finite-difference check at the first point.
+        Sampled controllers: at the first point, the larger of the central differences'
+        step check (``h`` against ``h / 4``) and the forward differences' distance from
+        the central ones (the other points use forward differences).
     """
 
     controller: str
@@ -1017,22 +1026,28 @@ def margin_batch(
     if lin.continuous:
         X, U, Z, res, _ = solve_steady_states(lin, xd, P)
     else:
-        ops = [
-            operating_point(controller, plant, th1[k], th2[k], plist[k], linearizer=lin)
-            for k in range(G)
-        ]
+        ops, gain = [], None
+        for k in range(G):
+            # the chord Newton reuses the gain of the previous point
+            x, u, z, ref, r, it, gain = _sampled_operating_point(lin, xd[k], plist[k], gain=gain)
+            ops.append(OperatingPoint(th1[k], th2[k], x, u, np.asarray(z), ref, plist[k], r, it))
         X = np.array([op.x for op in ops])
         U = np.array([op.u for op in ops])
         res = np.array([op.residual for op in ops])
     t1 = time.perf_counter()
     fd_error = None
     if not lin.continuous:
-        # the finite differences are checked (step h / 4) at the first point only
-        klins = [
-            linearize_controller(controller, op, linearizer=lin, check=k == 0)
-            for k, op in enumerate(ops)
+        # checked central differences at the first point, and there the forward
+        # differences used at the others (one solve per state instead of two)
+        first = linearize_controller(controller, ops[0], linearizer=lin, check=True)
+        fwd = linearize_controller(controller, ops[0], linearizer=lin, check=False,
+                                   scheme="forward")  # fmt: skip
+        scale = max(float(np.max(np.abs(first.D))), 1e-300)
+        fd_error = max(first.fd_error, float(np.max(np.abs(fwd.D - first.D))) / scale)
+        klins = [first] + [
+            linearize_controller(controller, op, linearizer=lin, check=False, scheme="forward")
+            for op in ops[1:]
         ]
-        fd_error = klins[0].fd_error
     # ---- Jacobians (mapped)
     nx, nu = plant.n_states, plant.n_inputs
     Aj, Bj = _jacobian_map(plant, G)(X.T, U.T, P.T)
