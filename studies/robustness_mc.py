@@ -90,8 +90,10 @@ def _worst_cases(result: wb.StudyResult, n: int = 3) -> pd.DataFrame:
 
 def _figures(result: wb.StudyResult, out: Path) -> list[str]:
     tab = result.table
-    err = tab[tab.metric == "max_platform_error_m"]
-    controllers = sorted(err.controller.unique())
+    every = tab[tab.metric == "max_platform_error_m"]
+    err = every[every.status == "ok"]
+    failed = every[every.status != "ok"]
+    controllers = sorted(every.controller.unique())
     written = []
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     data = [
@@ -103,16 +105,27 @@ def _figures(result: wb.StudyResult, out: Path) -> list[str]:
     axes[0].axhline(wb.SUCCESS_PLATFORM_ERROR_M, color="k", ls=":", lw=0.8)
     axes[0].set_ylabel("max platform error (m)")
     axes[0].set_title("Error distribution (finished runs; whiskers 5-95 %)")
+    top = 3 * max(float(err["value"].max()) if len(err) else 1.0, wb.SUCCESS_PLATFORM_ERROR_M)
     for c in controllers:
         sub = err[err.controller == c]
-        axes[1].scatter(
+        pts = axes[1].scatter(
             sub["load_mass"], np.clip(sub["value"], 1e-6, None), s=8, label=c, alpha=0.6
         )
+        bad = failed[failed.controller == c]
+        if len(bad):
+            axes[1].scatter(
+                bad["load_mass"],
+                np.full(len(bad), top),
+                s=12,
+                marker="x",
+                color=pts.get_facecolor()[0],
+                label=f"{c}: did not finish",
+            )
     axes[1].set_yscale("log")
     axes[1].axhline(wb.SUCCESS_PLATFORM_ERROR_M, color="k", ls=":", lw=0.8)
     axes[1].set_xlabel("plant load mass (kg)")
-    axes[1].set_title("Error against the unknown load")
-    axes[1].legend(fontsize=8)
+    axes[1].set_title("Error against the unknown load (x: run did not finish)")
+    axes[1].legend(fontsize=7)
     fig.tight_layout()
     path = out / "robustness_errors.png"
     fig.savefig(path, dpi=110)

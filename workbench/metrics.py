@@ -38,7 +38,7 @@ def tracking_metrics(result: SimResult, t_settle: float = 1.0) -> dict[str, floa
     """
     if result.reference is None:
         raise ValueError("tracking_metrics needs a closed-loop result with a reference")
-    e = result.x[:, :6] - result.reference
+    e = result.x[:, :2] - result.reference[:, :2]
     late = result.t >= t_settle
     ep = np.linalg.norm(result.platform - result.reference_platform, axis=1)
     m = {
@@ -48,9 +48,14 @@ def tracking_metrics(result: SimResult, t_settle: float = 1.0) -> dict[str, floa
         "max_platform_error_m": _max(ep),
         "rms_platform_error_m": _rms(ep[late]),
     }
-    for i, n in enumerate(("delta11", "delta12", "delta21", "delta22"), start=2):
-        m[f"max_abs_{n}_m"] = _max(result.x[:, i])
-    m["final_abs_delta21_m"] = float(abs(result.x[-1, 4])) if len(result.t) else float("nan")
+    # the modal coordinates by name, for any number of modes per beam
+    for i, n in enumerate(result.state_names):
+        if n.startswith("delta"):
+            m[f"max_abs_{n}_m"] = _max(result.x[:, i])
+    if "delta21" in result.state_names:
+        i21 = result.state_names.index("delta21")
+        m["final_abs_delta21_m"] = float(abs(result.x[-1, i21])) if len(result.t) else np.nan
+    # the first two inputs: joint torques Q1, Q2 (full actuation) or cylinder forces F1, F2
     m["peak_abs_Q1"] = _max(result.u[:, 0])
     m["peak_abs_Q2"] = _max(result.u[:, 1])
     m["t_reached_s"] = float(result.t_reached)

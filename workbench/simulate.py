@@ -374,8 +374,7 @@ def _build_continuous(plant, controller, rel, u, reference, solver, limits, extr
         u_expr = _saturate(ca.reshape(u_ctrl, -1, 1), limits)
         monitors = controller.monitors(tt, x_meas, zs, ref)
         ref_expr = ref.xd
-    u_plant = u_expr + extras.disturbance_forces(tt, xs, p_plant, plant.n_inputs)
-    dx = plant.dynamics(xs, u_plant, p_plant)
+    dx = _plant_ode(plant, xs, u_expr, p_plant, extras.disturbance_forces(tt, xs, p_plant, plant))
     w = ca.vertcat(xs, zs)
     pw = ca.vertcat(ps, t_off, pe)
     solver, stepper = _make_stepper(ts, w, pw, ca.vertcat(dx, dz), solver, rel, name="closed_loop")
@@ -429,10 +428,28 @@ class _Extras:
             return x
         return x + ca.reshape(ca.vertcat(self.measurement_noise(t)), -1, 1)
 
-    def disturbance_forces(self, t, x, p, n_inputs: int):
+    def disturbance_forces(self, t, x, p, plant):
+        """Generalized forces of the disturbance (one per coordinate), or None."""
         if self.disturbance is None:
-            return ca.DM.zeros(n_inputs)
-        return ca.reshape(ca.vertcat(self.disturbance(t, x, p)), -1, 1)
+            return None
+        q = ca.reshape(ca.vertcat(self.disturbance(t, x, p)), -1, 1)
+        if q.shape[0] != plant.n_coordinates:
+            raise ValueError(
+                f"disturbance(t, x, p) must return {plant.n_coordinates} generalized forces, "
+                f"got {q.shape[0]}"
+            )
+        return q
+
+
+def _plant_ode(plant, x, u, p, q_dist):
+    """``dx/dt`` of the plant with input ``u`` and generalized disturbance forces."""
+    if q_dist is None:
+        return plant.dynamics(x, u, p)
+    if plant.actuation == "full":  # Q = u: the disturbance adds to the input
+        return plant.dynamics(x, u + q_dist, p)
+    dx = plant.dynamics(x, u, p)
+    nc = plant.n_coordinates
+    return dx + ca.vertcat(ca.DM.zeros(nc), ca.solve(plant.mass_matrix(x, p), q_dist))
 
 
 class _SundialsStepper:
@@ -660,8 +677,9 @@ def _simulate_sampled(
     t_off = ca.SX.sym("t_off")
     pe = ca.SX.sym("p_extra", extras.n_params(plant.n_params))
     p_plant = extras.plant_params(ts + t_off, ps, pe)
-    u_plant = us + extras.disturbance_forces(ts + t_off, xs, p_plant, nu)
-    ode = plant.dynamics(xs, u_plant, p_plant)
+    ode = _plant_ode(
+        plant, xs, us, p_plant, extras.disturbance_forces(ts + t_off, xs, p_plant, plant)
+    )
     pz = ca.vertcat(ps, t_off, us, pe)
     p_extra = extras.param_values(p_true)
     solver, stepper = _make_stepper(ts, xs, pz, ode, solver, [0.0, period], name="plant_zoh")

@@ -34,6 +34,7 @@ import pandas as pd
 
 from .controllers.registry import CONTROLLERS, controller_class, make_controller
 from .metrics import tracking_metrics
+from .model.boom import COORDINATE_NAMES
 from .params import PlatformParams
 from .scenarios import Scenario, get_scenario
 
@@ -289,7 +290,10 @@ def result_to_xarray(res, record: dict | None = None):
     }
     if res.reference is not None:
         data["reference"] = (("t", "coordinate"), np.asarray(res.reference))
-        coords["coordinate"] = list(res.state_names[:6])
+        # references are 6-vectors in the paper's coordinates, whatever the plant's modes
+        n_ref = res.reference.shape[1]
+        names = list(COORDINATE_NAMES[:n_ref])
+        coords["coordinate"] = names + [f"ref{k}" for k in range(len(names), n_ref)]
     if res.z.shape[1]:
         data["z"] = (("t", "controller_state"), np.asarray(res.z))
         coords["controller_state"] = list(res.controller_state_names)
