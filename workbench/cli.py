@@ -141,6 +141,7 @@ def _cmd_simulate(args) -> int:
 STUDIES = {
     "paper": "studies.paper_reproduction",
     "comparison": "studies.controller_comparison",
+    "margins": "studies.margins_map",
     "realistic": "studies.realistic_boom",
 }
 
