@@ -209,12 +209,18 @@ def _cmd_report(args) -> int:
 
 def _cmd_margins(args) -> int:
     """Stability margins of a controller at one configuration (issue 6)."""
-    from . import FlexibleBoom, get_scenario, make_controller, margin_report
+    from . import get_scenario, margin_report
 
     scenario = get_scenario(args.scenario)
-    controller = make_controller(args.controller, nominal=scenario.nominal)
+    # the scenario's controller (its nominal model and variant) on the scenario's plant
+    controller = scenario.controller(args.controller)
     rep = margin_report(
-        controller, FlexibleBoom(scenario.plant), args.theta1, args.theta2, sampled=args.sampled
+        controller,
+        scenario.plant_model(),
+        args.theta1,
+        args.theta2,
+        params=scenario.plant,
+        sampled=args.sampled,
     )
     if args.json:
         _print_json({"scenario": args.scenario, **rep.to_dict()})
@@ -287,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--theta1", type=float, default=2 * math.pi / 3, help="rad (default 2 pi/3)")
     p.add_argument("--theta2", type=float, default=0.0, help="rad (default 0)")
     p.add_argument(
-        "--scenario", default="paper", choices=sorted(SCENARIOS), help="plant and nominal model"
+        "--scenario", default="paper", choices=scenario_names(), help="plant and nominal model"
     )
     p.add_argument(
         "--sampled",
