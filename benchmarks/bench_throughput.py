@@ -24,23 +24,29 @@ import workbench as wb
 
 def run(samples: int = 200, workers: int | None = None, save: bool = True) -> dict:
     workers = workers or os.cpu_count() or 1
-    study = wb.Study(scenarios=("paper",), controllers=("nn-backstepping",), samples=samples,
-                     seed=123)
+    study = wb.Study(
+        scenarios=("paper",), controllers=("nn-backstepping",), samples=samples, seed=123
+    )
     wb.Study(scenarios=("paper",), controllers=("nn-backstepping",), samples=1).run(
-        None, executor="serial", progress=False)  # warm the on-disk compile cache
+        None, executor="serial", progress=False
+    )  # warm the on-disk compile cache
     out = {}
     tables = {}
-    for name, kw in (("serial", dict(executor="serial")),
-                     ("pool", dict(executor="pool", workers=workers))):
+    for name, kw in (
+        ("serial", dict(executor="serial")),
+        ("pool", dict(executor="pool", workers=workers)),
+    ):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            res = study.run(tmp if save else None, progress=False, save_trajectories=False,
-                            **kw)
+            res = study.run(tmp if save else None, progress=False, save_trajectories=False, **kw)
             wall = time.perf_counter() - t0
         tables[name] = res.table
-        out[name] = {"wall_time_s": wall, "runs": res.counts["cases"],
-                     "runs_per_second": res.counts["cases"] / wall,
-                     "completed": res.counts["ok"]}
+        out[name] = {
+            "wall_time_s": wall,
+            "runs": res.counts["cases"],
+            "runs_per_second": res.counts["cases"] / wall,
+            "completed": res.counts["ok"],
+        }
     identical = tables["serial"].equals(tables["pool"])
     return {
         "problem": "10 s NN backstepping, paper scenario, Monte Carlo over load/EI/masses",
@@ -66,9 +72,11 @@ def main(argv=None) -> int:
     if a.json:
         print(json.dumps(r, indent=2))
     else:
-        print(f"serial {r['serial']['runs_per_second']:.1f} runs/s, pool ({r['workers']} "
-              f"workers) {r['pool']['runs_per_second']:.1f} runs/s, speed-up "
-              f"{r['pool_speedup']:.2f}x, tables identical: {r['tables_identical']}")
+        print(
+            f"serial {r['serial']['runs_per_second']:.1f} runs/s, pool ({r['workers']} "
+            f"workers) {r['pool']['runs_per_second']:.1f} runs/s, speed-up "
+            f"{r['pool_speedup']:.2f}x, tables identical: {r['tables_identical']}"
+        )
     return 0
 
 

@@ -166,6 +166,7 @@ def run(
         "max abs e_theta2 (rad) | max abs delta21 (m) | peak abs Q2 (N m) |",
         "|---|---|---|---|---|---|---|---|",
     ]
+
     def fmt(row, k):
         v = row.get(k, np.nan)
         return "-" if pd.isna(v) else f"{v:.3g}"
