@@ -40,18 +40,6 @@ __all__ = ["run"]
 PAPER_THETA1 = 2 * math.pi / 3
 
 
-def _jsonable(obj):
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    return obj
-
-
 def _grid(quick: bool):
     n = 5 if quick else 20
     return np.linspace(math.pi / 6, 5 * math.pi / 6, n), np.linspace(-math.pi / 2, math.pi / 2, n)
@@ -165,7 +153,9 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
             )  # fmt: skip
             reports[f"{scen}/{name}"] = rep
     path = out / "margins_paper.json"
-    path.write_text(json.dumps(_jsonable({k: r.to_dict() for k, r in reports.items()}), indent=2))
+    path.write_text(
+        json.dumps(wb.to_jsonable({k: r.to_dict() for k, r in reports.items()}), indent=2)
+    )
     written["margins_paper"] = str(path)
 
     lines = [

@@ -31,7 +31,7 @@ from .metrics import tracking_metrics
 from .model import COORDINATE_NAMES, INPUT_NAMES, STATE_NAMES, Equilibrium, FlexibleBoom
 from .params import PARAM_NAMES, PlatformParams
 from .reference import ConstantReference, PaperReference, PointToPointReference, Reference
-from .result import SimResult, Status
+from .result import SimResult, Status, to_jsonable
 from .scenarios import (
     REALISTIC_SCENARIOS,
     SCENARIOS,
@@ -59,6 +59,7 @@ from .study import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "to_jsonable",
     "BandLimitedNoise",
     "Case",
     "PlatformGust",

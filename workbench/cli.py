@@ -9,24 +9,13 @@ import sys
 
 import numpy as np
 
+from .result import to_jsonable
+
 __all__ = ["main"]
 
 
-def _jsonable(obj):
-    """Replace non-finite floats by None so the output is strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    return obj
-
-
 def _print_json(obj) -> None:
-    print(json.dumps(_jsonable(obj), indent=2, allow_nan=False))
+    print(json.dumps(to_jsonable(obj), indent=2, allow_nan=False))
 
 
 def _cmd_modal(args) -> int:

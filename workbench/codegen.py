@@ -54,14 +54,14 @@ def _warn(key: str, text: str) -> None:
         warnings.warn(text, RuntimeWarning, stacklevel=3)
 
 
-def compile_library(src: str, name: str, flags=FLAGS) -> Path | None:
+def compile_library(src: str, name: str, flags=FLAGS, folder=None) -> Path | None:
     """Compile C source into a shared library in the cache; its path, or None.
 
     The library is ``<cache>/<name>_<hash>.so`` with the hash over the source, the CasADi
     version, the compiler and the flags, so an unchanged source is compiled once and then
     loaded from the cache. The file appears atomically (parallel workers never see a
-    partial library). Returns None, with one warning, when no compiler is found,
-    compilation fails, or ``WORKBENCH_COMPILE=0``.
+    partial library). ``folder`` defaults to :func:`cache_dir`. Returns None, with one
+    warning, when no compiler is found, compilation fails, or ``WORKBENCH_COMPILE=0``.
     """
     if os.environ.get("WORKBENCH_COMPILE", "1") == "0":
         return None
@@ -74,7 +74,8 @@ def compile_library(src: str, name: str, flags=FLAGS) -> Path | None:
         )
         return None
     key = hashlib.sha256("|".join([src, ca.__version__, cc, *flags]).encode()).hexdigest()[:20]
-    folder = cache_dir()
+    folder = cache_dir() if folder is None else Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
     so = folder / f"{name}_{key}.so"
     if so.exists():
         return so

@@ -9,7 +9,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-__all__ = ["SimResult", "Status"]
+__all__ = ["SimResult", "Status", "to_jsonable"]
 
 
 class Status(enum.StrEnum):
@@ -21,6 +21,23 @@ class Status(enum.StrEnum):
     """The integrator stopped with an error (see the message); data up to ``t_reached``."""
     DIVERGED = "diverged"
     """The state left the divergence bound or became non-finite; data up to ``t_reached``."""
+
+
+def to_jsonable(obj):
+    """A copy of ``obj`` that ``json.dumps(..., allow_nan=False)`` accepts.
+
+    Non-finite floats become None (strict JSON has no inf or NaN; infinite margins carry a
+    flag beside them), NumPy scalars become Python numbers, tuples become lists.
+    """
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    return obj
 
 
 def _frozen(a) -> np.ndarray:

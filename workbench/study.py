@@ -36,6 +36,7 @@ from .controllers.registry import CONTROLLERS, controller_class, make_controller
 from .metrics import tracking_metrics
 from .model.boom import COORDINATE_NAMES
 from .params import PlatformParams
+from .result import to_jsonable
 from .scenarios import Scenario, get_scenario
 
 __all__ = [
@@ -239,20 +240,8 @@ def _save_case(out: Path, case: Case, record: dict, res) -> None:
         ds = result_to_xarray(res, record)
         _atomic_write(nc, lambda p: ds.to_netcdf(p, engine="scipy"))
     # the JSON is written last: it marks the case as finished
-    text = json.dumps(_clean(record), indent=1, sort_keys=True, allow_nan=False)
+    text = json.dumps(to_jsonable(record), indent=1, sort_keys=True, allow_nan=False)
     _atomic_write(js, lambda p: Path(p).write_text(text))
-
-
-def _clean(obj):
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _clean(obj.item())
-    return obj
 
 
 def _read_record(path: Path) -> dict:
@@ -309,7 +298,7 @@ def result_to_xarray(res, record: dict | None = None):
         "integrator": res.integrator,
     }
     if record is not None:
-        attrs["record"] = json.dumps(_clean(record), sort_keys=True)
+        attrs["record"] = json.dumps(to_jsonable(record), sort_keys=True)
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 

@@ -24,10 +24,7 @@ MX on dense blocks, so the generated C code stays small.
 
 from __future__ import annotations
 
-import hashlib
 import os
-import subprocess
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -365,8 +362,7 @@ def compile_functions(functions, name: str, cache_dir=None, flags=FLAGS):
     """
     if os.environ.get("WORKBENCH_COMPILE", "1") == "0":
         return None
-    cc = codegen.compiler()
-    if cc is None:
+    if codegen.compiler() is None:
         warnings.warn(
             "NMPC: no C compiler found (install gcc or set $CC); using CasADi's virtual "
             "machine, which gives the same steps but is about 2x slower per sample.",
@@ -375,37 +371,10 @@ def compile_functions(functions, name: str, cache_dir=None, flags=FLAGS):
         )
         return None
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in functions:
         gen.add(f)
-    src = gen.dump()
-    key = hashlib.sha256("|".join([src, ca.__version__, cc, *flags]).encode()).hexdigest()[:20]
-    lib = folder / f"{name}_{key}.so"
-    if not lib.exists():
-        fd, c_file = tempfile.mkstemp(suffix=".c", dir=folder)
-        os.close(fd)
-        tmp_lib = c_file[:-2] + ".so"
-        try:
-            Path(c_file).write_text(src)
-            subprocess.run(
-                [cc, *flags, "-fPIC", "-shared", c_file, "-o", tmp_lib, "-lm"],
-                check=True,
-                capture_output=True,
-                text=True,
-            )
-            os.replace(tmp_lib, lib)  # atomic: concurrent runs never load a partial file
-        except (OSError, subprocess.CalledProcessError) as err:
-            detail = getattr(err, "stderr", None) or str(err)
-            warnings.warn(
-                f"NMPC: compiling the generated C code failed ({detail.strip()[-300:]}); "
-                "using CasADi's virtual machine (same steps, slower).",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            return None
-        finally:
-            for path in (c_file, tmp_lib):
-                if os.path.exists(path):
-                    os.remove(path)
+    lib = codegen.compile_library(gen.dump(), name, flags=flags, folder=folder)
+    if lib is None:
+        return None
     return [ca.external(f.name(), str(lib)) for f in functions]
