@@ -8,7 +8,6 @@ import matplotlib
 
 matplotlib.use("Agg", force=False)
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 from .result import SimResult  # noqa: E402
 
@@ -20,7 +19,7 @@ STYLE = {
 }
 
 
-def signal_getters(plant_g: Callable | None = None) -> dict[str, tuple[str, Callable]]:
+def signal_getters() -> dict[str, tuple[str, Callable]]:
     """Named signals of a closed-loop result: label and ``f(result) -> (t, y)``."""
 
     def err(i):
@@ -102,8 +101,3 @@ def save(fig, path) -> str:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
-
-
-def error_band(values: np.ndarray) -> float:
-    """Largest absolute value (for annotations)."""
-    return float(np.max(np.abs(values))) if np.size(values) else float("nan")

@@ -137,8 +137,7 @@ def _input_expression(u, t_sym, n_inputs: int):
     if u is None:
         return ca.DM.zeros(n_inputs)
     if callable(u):
-        expr = ca.vertcat(*[u_i for u_i in [u(t_sym)]])
-        expr = ca.reshape(expr, -1, 1)
+        expr = ca.reshape(ca.vertcat(u(t_sym)), -1, 1)
         if expr.shape != (n_inputs, 1):
             raise ValueError(f"u(t) must return {n_inputs} values, got shape {expr.shape}")
         return expr
