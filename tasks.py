@@ -41,9 +41,21 @@ def _install_key() -> str:
 def ensure_env() -> Path:
     """Create the virtual environment and install the package if needed."""
     py = _venv_python()
-    if not py.exists():
+    has_pip = (
+        py.exists()
+        and subprocess.call(
+            [str(py), "-m", "pip", "--version"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        == 0
+    )
+    if not has_pip:
+        # a missing or broken environment (e.g. created without pip) is made anew
         print(f"[tasks] creating virtual environment in {VENV}", flush=True)
-        venv.EnvBuilder(with_pip=True).create(VENV)
+        venv.EnvBuilder(with_pip=True, clear=True).create(VENV)
+        if MARKER.exists():
+            MARKER.unlink()
     key = _install_key()
     if not MARKER.exists() or MARKER.read_text().strip() != key:
         print("[tasks] installing the workbench and its dependencies", flush=True)

@@ -123,3 +123,41 @@ def test_result_exports_to_xarray_and_plots(boom):
     assert len(axes) == 3
     with pytest.raises(KeyError, match="theta9"):
         res.plot(("theta9",))
+
+
+def test_build_cache_never_mixes_up_disturbances(boom):
+    """Fresh callables (whose ids Python may reuse) each get their own closed loop."""
+    import workbench as wb
+
+    sc = wb.get_scenario("paper")
+    c = wb.Backstepping(sc.nominal)
+    finals = {}
+    for peak in (0.0, 2e4, 5e4, 1e5):
+
+        def gust(t, x, p, peak=peak):
+            return ca.vertcat(0, peak, 0, 0, 0, 0)
+
+        finals[peak] = sc.simulate(c, t_final=0.2, disturbance=gust).state("theta2")[-1]
+        del gust
+    values = list(finals.values())
+    assert len(set(values)) == 4
+    assert values[0] < values[1] < values[2] < values[3]
+
+
+def test_payload_change_survives_the_failure_path(boom):
+    """The interval-by-interval march after a CVODES failure keeps the change time."""
+    eq = boom.equilibrium(2 * np.pi / 3, 0.0)
+
+    def u(t):
+        kick = ca.if_else(t > 0.2, 1e4, 0.0)  # rings the modes: too many steps after 0.2 s
+        return ca.DM(eq.u) + ca.vertcat(0, 0, 0, 0, kick, 0)
+
+    opts = dict(
+        x0=eq.x, u=u, t_final=0.4, dt=0.01, param_change=(0.1, boom.params.replace(load_mass=100.0))
+    )
+    ok = simulate(boom, solver=SolverOptions(integrator="cvodes"), **opts)
+    failing = simulate(boom, solver=SolverOptions(integrator="cvodes", max_num_steps=30), **opts)
+    assert ok.ok and failing.status is Status.FAILED
+    n = len(failing.t)
+    assert failing.t_reached >= 0.05  # it fails at the change; up to there it must agree
+    assert np.allclose(failing.x, ok.x[:n], rtol=0, atol=1e-7)

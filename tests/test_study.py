@@ -131,3 +131,26 @@ def test_serial_pool_and_dask_give_the_same_table(tmp_path):
     pd.testing.assert_frame_equal(serial, dask)
     assert set(serial.controller) == {"backstepping", "nn-backstepping"}
     assert serial["sample"].nunique() == 3
+
+
+def test_array_valued_controller_options_are_recorded(tmp_path):
+    st = wb.Study(
+        scenarios=("paper",),
+        controllers=("nn-backstepping",),
+        controller_options={"nn-backstepping": {"sigma": np.full(6, 25.0)}},
+        t_final=0.5,
+    )
+    res = st.run(tmp_path, executor="serial", progress=False)
+    assert res.counts["ok"] == 1
+    rec = res.records[0]
+    assert list(rec["controller_options"]["sigma"]) == [25.0] * 6
+    back = wb.load_results(tmp_path).records[0]
+    assert back["controller_options"]["sigma"] == [25.0] * 6
+
+
+def test_trajectories_are_written_on_resume_when_asked(tmp_path):
+    st = wb.Study(scenarios=("paper",), controllers=("backstepping",), t_final=0.5)
+    st.run(tmp_path, executor="serial", progress=False, save_trajectories=False)
+    assert not list((tmp_path / "cases").glob("*.nc"))
+    st.run(tmp_path, executor="serial", progress=False, save_trajectories=True)
+    assert len(list((tmp_path / "cases").glob("*.nc"))) == 1

@@ -74,13 +74,21 @@ def compile_library(src: str, name: str, flags=FLAGS, folder=None) -> Path | Non
         )
         return None
     key = hashlib.sha256("|".join([src, ca.__version__, cc, *flags]).encode()).hexdigest()[:20]
-    folder = cache_dir() if folder is None else Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    so = folder / f"{name}_{key}.so"
-    if so.exists():
-        return so
-    fd, c_file = tempfile.mkstemp(suffix=".c", dir=folder)
-    os.close(fd)
+    try:
+        folder = cache_dir() if folder is None else Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        so = folder / f"{name}_{key}.so"
+        if so.exists():
+            return so
+        fd, c_file = tempfile.mkstemp(suffix=".c", dir=folder)
+        os.close(fd)
+    except OSError as err:
+        _warn(
+            "cachefail",
+            f"the compile cache folder is not usable ({err}; set $WORKBENCH_CACHE): running "
+            "uncompiled CasADi functions instead (slower, same results).",
+        )
+        return None
     tmp_so = c_file[:-2] + ".so"
     try:
         Path(c_file).write_text(src)

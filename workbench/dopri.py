@@ -72,6 +72,7 @@ int wb_dopri5(const double* p, double t0, const double* tout, int nout, const do
   const double e1 = 71.0/57600, e3 = -71.0/16695, e4 = 71.0/1920, e5 = -17253.0/339200,
                e6 = 22.0/525, e7 = -1.0/40;
   long nsteps = 0, nacc = 0, nrej = 0, nfev = 0, since_output = 0;
+  int last_rejected = 0, last_nonfinite = 0;
   int status = 0, iout = 0, i;
   double t = t0, tt;
   memcpy(y, x0, sizeof(double) * n);
@@ -112,7 +113,7 @@ int wb_dopri5(const double* p, double t0, const double* tout, int nout, const do
     int lands = 0;
     double hs = h;
     if (t + hs >= tnext - 1e-14 * fabs(tnext)) { hs = tnext - t; lands = 1; }
-    if (hs < 1e-14 * (fabs(t) > 1 ? fabs(t) : 1)) { status = 2; break; }
+    if (hs < 1e-14 * (fabs(t) > 1 ? fabs(t) : 1)) { status = last_nonfinite ? 3 : 2; break; }
     nsteps++;
     since_output++;
     for (i = 0; i < n; i++) ys[i] = y[i] + hs * a21 * k1[i];
@@ -145,7 +146,10 @@ int wb_dopri5(const double* p, double t0, const double* tout, int nout, const do
     double fac = err == 0 ? 10.0 : 0.9 * pow(err, -0.2);
     if (fac > 10) fac = 10;
     if (fac < 0.2) fac = 0.2;
+    if (err <= 1.0 && last_rejected && fac > 1.0) fac = 1.0; /* no growth right after a reject */
+    last_nonfinite = !finite;
     if (err <= 1.0) {
+      last_rejected = 0;
       nacc++;
       t = lands ? tnext : t + hs;
       memcpy(y, yn, sizeof(double) * n);
@@ -164,6 +168,7 @@ int wb_dopri5(const double* p, double t0, const double* tout, int nout, const do
       }
     } else {
       nrej++;
+      last_rejected = 1;
       h = hs * (fac < 1 ? fac : 0.5);
       if (!finite && hs < 1e-12) { status = 3; break; }
     }

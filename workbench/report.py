@@ -73,7 +73,6 @@ def build_report(
     try:
         import nbformat
         from nbclient import NotebookClient
-        from nbclient.exceptions import CellExecutionError
         from nbconvert import HTMLExporter
     except ImportError as err:
         raise RuntimeError(
@@ -92,6 +91,12 @@ def build_report(
     os.environ["WORKBENCH_REPORT_QUICK"] = "1" if quick else "0"
     os.environ["WORKBENCH_REPORT_DATA"] = str(data)
     os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
+    # a kernelspec for this very interpreter, ahead of any user-level "python3" spec
+    specs = out / ".kernels"
+    _write_kernelspec(specs)
+    os.environ["JUPYTER_PATH"] = os.pathsep.join(
+        [str(specs), *filter(None, [env_before.get("JUPYTER_PATH")])]
+    )
     exporter = HTMLExporter(template_name="lab")
     pages = []
     try:
@@ -102,14 +107,15 @@ def build_report(
             ok, error = True, ""
             client = NotebookClient(
                 nb,
-                timeout=timeout,
-                kernel_name="python3",
+                timeout=timeout if not quick else min(timeout, 900),
+                kernel_name=KERNEL_NAME,
                 resources={"metadata": {"path": str(out)}},
             )
             try:
                 client.execute()
-            except CellExecutionError as err:
-                ok, error = False, str(err).splitlines()[-1] if str(err) else "error"
+            except Exception as err:  # cell error, timeout, dead kernel: report, go on
+                text = str(err).strip()
+                ok, error = False, f"{type(err).__name__}: {text.splitlines()[-1] if text else ''}"
             body, _ = exporter.from_notebook_node(nb)
             target = out / f"{path.stem}.html"
             target.write_text(body, encoding="utf-8")
@@ -124,6 +130,26 @@ def build_report(
                 os.environ[k] = v
     _index(out, pages, quick)
     return pages
+
+
+KERNEL_NAME = "workbench-python"
+
+
+def _write_kernelspec(folder: Path) -> None:
+    import json
+    import sys
+
+    spec = folder / "kernels" / KERNEL_NAME
+    spec.mkdir(parents=True, exist_ok=True)
+    (spec / "kernel.json").write_text(
+        json.dumps(
+            {
+                "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+                "display_name": "Python (workbench)",
+                "language": "python",
+            }
+        )
+    )
 
 
 def _index(out: Path, pages: list[ReportPage], quick: bool) -> None:

@@ -11,6 +11,9 @@ import numpy as np
 
 __all__ = ["SimResult", "Status", "to_jsonable"]
 
+REFERENCE_NAMES = ("theta1", "theta2", "delta11", "delta12", "delta21", "delta22")
+"""Entries of a reference ``x_d`` (the paper's coordinates)."""
+
 
 class Status(enum.StrEnum):
     """Outcome of a simulation."""
@@ -152,7 +155,8 @@ class SimResult:
         cols["platform_x"] = self.platform[:, 0]
         cols["platform_y"] = self.platform[:, 1]
         if self.reference is not None:
-            for i, n in enumerate(self.state_names[:6]):
+            # references are 6-vectors in the paper's coordinates, whatever the plant's modes
+            for i, n in enumerate(REFERENCE_NAMES[: self.reference.shape[1]]):
                 cols[f"ref_{n}"] = self.reference[:, i]
         if self.reference_platform is not None:
             cols["ref_platform_x"] = self.reference_platform[:, 0]
@@ -196,8 +200,8 @@ class SimResult:
         for ax, name in zip(axes, signals, strict=True):
             if name in self.state_names:
                 y = self.state(name)
-                i = self.state_names.index(name)
-                if self.reference is not None and i < self.reference.shape[1]:
+                if self.reference is not None and name in REFERENCE_NAMES:
+                    i = REFERENCE_NAMES.index(name)
                     ax.plot(self.t, self.reference[:, i], "k:", lw=1, label="reference")
             elif name in self.input_names:
                 y = self.input(name)

@@ -270,13 +270,18 @@ _BUILD_CACHE_SIZE = 32
 
 
 def _build_key(*parts):
-    """A key for the cache of built closed loops, or None if a part has no stable repr."""
+    """A key for the cache of built closed loops, or None if a part is unhashable.
+
+    The key holds the objects themselves: frozen dataclasses (references, solver options,
+    gusts, noise) compare by value, controllers and callables by identity, and holding
+    them keeps their identity from being reused while the entry lives.
+    """
+    key = tuple(parts)
     try:
-        return hash(
-            tuple(repr(p) if not callable(p) or p is None else ("fn", id(p)) for p in parts)
-        )
+        hash(key)
     except TypeError:
         return None
+    return key
 
 
 def _simulate_continuous(
@@ -376,7 +381,9 @@ def _build_continuous(plant, controller, rel, u, reference, solver, limits, extr
     dx = _plant_ode(plant, xs, u_expr, p_plant, extras.disturbance_forces(tt, xs, p_plant, plant))
     w = ca.vertcat(xs, zs)
     pw = ca.vertcat(ps, t_off, pe)
-    solver, stepper = _make_stepper(ts, w, pw, ca.vertcat(dx, dz), solver, rel, name="closed_loop")
+    solver, stepper = _make_stepper(
+        ts, w, pw, ca.vertcat(dx, dz), solver, rel, name="closed_loop", t_index=plant.n_params
+    )
     out_list = [u_expr, plant.platform(xs, p_plant)]
     out_names = ["u", "platform"]
     if ref_expr is not None:
@@ -398,14 +405,9 @@ class _Extras:
     param_change: tuple | None = None  # (t_change, PlatformParams)
 
     def key(self):
-        pc = None
-        if self.param_change is not None:
-            pc = (float(self.param_change[0]), repr(self.param_change[1]))
-        return (
-            None if self.disturbance is None else id(self.disturbance),
-            None if self.measurement_noise is None else id(self.measurement_noise),
-            pc is not None,
-        )
+        # the change time and parameters are numeric inputs of the built ODE: only whether
+        # there is a change shapes it
+        return (self.disturbance, self.measurement_noise, self.param_change is not None)
 
     def n_params(self, n_plant: int) -> int:
         return 0 if self.param_change is None else n_plant + 1
@@ -454,8 +456,8 @@ def _plant_ode(plant, x, u, p, q_dist):
 class _SundialsStepper:
     """CVODES / IDAS over a fixed relative output grid."""
 
-    def __init__(self, dae, solver: SolverOptions, rel) -> None:
-        self.dae, self.solver = dae, solver
+    def __init__(self, dae, solver: SolverOptions, rel, t_index: int | None = None) -> None:
+        self.dae, self.solver, self.t_index = dae, solver, t_index
         opts = solver.casadi_options()
         self.F = ca.integrator("sim", solver.integrator, dae, 0.0, list(rel), opts)
 
@@ -466,16 +468,16 @@ class _SundialsStepper:
         except RuntimeError as err:
             # redo interval by interval to keep the trajectory up to the failure
             W, message, stats = _march_until_failure(
-                self.dae, self.solver, tgrid, w0, pnum, str(err)
+                self.dae, self.solver, tgrid, w0, pnum, str(err), self.t_index
             )
             return W, Status.FAILED, message, stats
 
     def step(self, x, p):
         try:
             xf = np.asarray(self.F(x0=x, p=p)["xf"])[:, -1]
-            return True, xf, "", _stats(self.F)
+            return Status.OK, xf, "", _stats(self.F)
         except RuntimeError as err:
-            return False, None, _short(str(err)), {}
+            return Status.FAILED, None, _short(str(err)), {}
 
 
 class _DopriStepper:
@@ -520,11 +522,12 @@ class _DopriStepper:
     def step(self, x, p):
         X, code, t_reached, stats = self._call(x, p, self.rel)
         if code != 0:
-            return False, None, f"DOPRI5: {DOPRI_STATUS.get(code)}", stats
-        return True, X[-1], "", stats
+            status = Status.DIVERGED if code in (3, 4) else Status.FAILED
+            return status, None, f"DOPRI5: {DOPRI_STATUS.get(code)}", stats
+        return Status.OK, X[-1], "", stats
 
 
-def _make_stepper(t, x, p, ode, solver: SolverOptions, rel, *, name: str):
+def _make_stepper(t, x, p, ode, solver: SolverOptions, rel, *, name: str, t_index=None):
     """The integrator for ``ode(t, x, p)`` on the relative grid ``rel``.
 
     Returns ``(solver_used, stepper)``; ``dopri5`` falls back to CVODES without a compiler.
@@ -542,7 +545,7 @@ def _make_stepper(t, x, p, ode, solver: SolverOptions, rel, *, name: str):
             )
         solver = dataclasses.replace(solver, integrator="cvodes")
     dae = compiled_ode(t, x, p, ode, name=name, compile=solver.compiled)
-    return solver, _SundialsStepper(dae, solver, rel)
+    return solver, _SundialsStepper(dae, solver, rel, t_index)
 
 
 def _stats(F) -> dict:
@@ -551,7 +554,7 @@ def _stats(F) -> dict:
     return {k: int(s[k]) for k in keep if k in s}
 
 
-def _march_until_failure(dae, solver, tgrid, w0, pnum, first_error: str):
+def _march_until_failure(dae, solver, tgrid, w0, pnum, first_error: str, t_index=None):
     """Integrate output interval by output interval up to the first failing one."""
     cache: dict = {}
     cols = [np.asarray(w0, dtype=float)]
@@ -564,7 +567,7 @@ def _march_until_failure(dae, solver, tgrid, w0, pnum, first_error: str):
                 "step", solver.integrator, dae, 0.0, h, solver.casadi_options()
             )
         p = np.array(pnum, dtype=float)
-        p[-1] = tgrid[k]
+        p[-1 if t_index is None else t_index] = tgrid[k]
         try:
             wn = np.asarray(cache[h](x0=cols[-1], p=p)["xf"]).ravel()
         except RuntimeError as err:
@@ -721,12 +724,13 @@ def _simulate_sampled(
             stats["failed_steps"] += 1
         U.append(uk)
         p = np.concatenate([p_true, [tk], uk, p_extra])
-        ok, x_new, err, st = stepper.step(x, p)
-        if not ok:
-            status = Status.FAILED
+        step_status, x_new, err, st = stepper.step(x, p)
+        if step_status is not Status.OK:
+            status = step_status
             message = (
-                f"integrator failed between samples at t = {tk:g} s: {err}. "
-                "The loop may be diverging; check the gains, period and input limits."
+                f"integrator {'diverged' if status is Status.DIVERGED else 'failed'} between "
+                f"samples at t = {tk:g} s: {err}. The loop may be diverging; check the "
+                "gains, period and input limits."
             )
             break
         x = x_new

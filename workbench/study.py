@@ -123,6 +123,7 @@ class Case:
             {
                 "format": FORMAT,
                 "version": __version__,
+                "code": code_fingerprint(),
                 "case": dataclasses.asdict(self),
                 "scenario": repr(get_scenario(self.scenario)),
             },
@@ -170,13 +171,8 @@ def run_case(
     The record holds the case, ``status``, ``message``, the metrics, timings and the
     case key. It never raises for a failing simulation: the failure is the record.
     """
-    if out_dir is not None:
-        done = _case_paths(Path(out_dir), case)[0]
-        if done.exists():
-            try:
-                return _read_record(done)
-            except StudyFileError as err:
-                warnings.warn(f"{err}; running the case again", RuntimeWarning, stacklevel=2)
+    if out_dir is not None and _finished(Path(out_dir), case, save_trajectory):
+        return _read_record(_case_paths(Path(out_dir), case)[0])
     t0 = time.perf_counter()
     scenario = get_scenario(case.scenario)
     if case.overrides:
@@ -342,7 +338,10 @@ class StudyResult:
                 k: v for k, v in r.items() if k not in ("metrics", "stats", "controller_options")
             }
             rows.append(row)
-        df = pd.DataFrame(rows)
+        df = pd.DataFrame(
+            rows,
+            columns=None if rows else ["scenario", "controller", "sample", "status", "message"],
+        )
         return df.sort_values(["scenario", "controller", "sample"]).reset_index(drop=True)
 
     @property
@@ -448,7 +447,9 @@ class Study:
                 ]
             )
             for c in self.controllers:
-                opts = tuple(sorted(self.controller_options.get(c, {}).items()))
+                opts = tuple(
+                    sorted((k, _hashable(v)) for k, v in self.controller_options.get(c, {}).items())
+                )
                 for i, ov in draws:
                     out.append(Case(s, c, i, ov, opts, self.t_final))
         return out
@@ -486,7 +487,7 @@ class Study:
         out_s = None if out is None else str(Path(out))
         if out is not None:
             Path(out).mkdir(parents=True, exist_ok=True)
-            todo = [c for c in cases if not _finished(Path(out), c)]
+            todo = [c for c in cases if not _finished(Path(out), c, save_trajectories)]
         else:
             todo = list(cases)
         records: dict[str, dict] = {}
@@ -510,16 +511,44 @@ class Study:
         return result
 
 
-def _finished(out: Path, case: Case) -> bool:
-    js = _case_paths(out, case)[0]
+def _hashable(value):
+    """Arrays and lists as (nested) tuples: hashable, JSON-safe controller options."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        return tuple(_hashable(v) for v in value)
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+_FINGERPRINT: str | None = None
+
+
+def code_fingerprint() -> str:
+    """Hash of the workbench's source files: a result cached by older code is not reused."""
+    global _FINGERPRINT
+    if _FINGERPRINT is None:
+        h = hashlib.sha256()
+        root = Path(__file__).resolve().parent
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root)).encode())
+            h.update(path.read_bytes())
+        _FINGERPRINT = h.hexdigest()[:16]
+    return _FINGERPRINT
+
+
+def _finished(out: Path, case: Case, need_trajectory: bool = False) -> bool:
+    js, nc = _case_paths(out, case)
     if not js.exists():
         return False
     try:
-        _read_record(js)
-        return True
+        rec = _read_record(js)
     except StudyFileError as err:
         warnings.warn(f"{err}; running the case again", RuntimeWarning, stacklevel=3)
         return False
+    # a case run without its trajectory is run again when the trajectory is wanted
+    return not (need_trajectory and rec["status"] != "error" and not nc.exists())
 
 
 def _progress(total: int, initial: int, enabled: bool):
