@@ -60,3 +60,13 @@ def test_unknown_controller_is_an_argparse_error(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--controller", "pid9000"])
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_cache_command_reports_and_clears(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "cache" / "x.so").write_bytes(b"0" * 1000)
+    assert main(["cache"]) == 0
+    assert "1 compiled libraries" in capsys.readouterr().out
+    assert main(["cache", "--clear"]) == 0
+    assert not (tmp_path / "cache").exists()

@@ -218,6 +218,21 @@ def _cmd_margins(args) -> int:
     return 0
 
 
+def _cmd_cache(args) -> int:
+    import shutil
+
+    from .codegen import cache_dir
+
+    folder = cache_dir()
+    files = [p for p in folder.rglob("*") if p.is_file()]
+    size = sum(p.stat().st_size for p in files)
+    print(f"{folder}: {len(files)} compiled libraries, {size / 1e6:.1f} MB")
+    if args.clear:
+        shutil.rmtree(folder)
+        print("cleared (libraries are compiled again when next needed)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench", description="Control-design workbench for the folding-boom platform"
@@ -292,6 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_margins)
+
+    p = sub.add_parser("cache", help="size of the compiled-code cache; --clear empties it")
+    p.add_argument("--clear", action="store_true")
+    p.set_defaults(func=_cmd_cache)
 
     p = sub.add_parser("demo", help="the main job with defaults")
     p.set_defaults(func=_cmd_demo)
