@@ -110,14 +110,12 @@ def stage_function(dynamics, scheme: str, nx: int, nu: int, n_params: int) -> ca
     )
 
 
-def prepare_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int) -> ca.Function:
-    """The condensed Gauss-Newton QP of the tracking problem (see the module docstring).
+def _lifted_problem(stage: ca.Function, N: int, nx: int, nu: int, n_params: int):
+    """Symbols of the lifted Gauss-Newton problem and the stage linearizations along the plan.
 
-    Cost of the plan ``(X, U)`` (``X`` 12 x (N+1), ``U`` 6 x N)::
-
-        1/2 sum_{k=1..N} w_k |wx * (x_k - xref_k)|^2 + 1/2 sum_{k=0..N-1} |(u_k - uref_k)/us|^2
-
-    with ``w_k = 1`` and ``w_N = wN`` (terminal weight); ``x_0`` is the measured state.
+    Shared by :func:`prepare_function` and :func:`riccati_function`: the inputs
+    ``(x0, X, U, Xref, Uref, p, h, wx, wN, us, lbu, ubu, Psi)``, the mapped stage outputs
+    ``(Phi_all, Gam_all, c_all, F_all)`` and their per-stage blocks ``(Phi, Gam, c)``.
     """
     x0 = ca.MX.sym("x0", nx)
     X = ca.MX.sym("X", nx, N + 1)
@@ -140,6 +138,61 @@ def prepare_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int
     Phi = [Phi_all[:, k * nx : (k + 1) * nx] for k in range(N)]
     Gam = [Gam_all[:, k * nu : (k + 1) * nu] for k in range(N)]
     c = [c_all[:, k] for k in range(N)]
+    return (
+        x0,
+        X,
+        U,
+        Xref,
+        Uref,
+        p,
+        h,
+        wx,
+        wN,
+        us,
+        lbu,
+        ubu,
+        Psi,
+        Phi_all,
+        Gam_all,
+        c_all,
+        F_all,
+        Phi,
+        Gam,
+        c,
+    )
+
+
+def prepare_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int) -> ca.Function:
+    """The condensed Gauss-Newton QP of the tracking problem (see the module docstring).
+
+    Cost of the plan ``(X, U)`` (``X`` 12 x (N+1), ``U`` 6 x N)::
+
+        1/2 sum_{k=1..N} w_k |wx * (x_k - xref_k)|^2 + 1/2 sum_{k=0..N-1} |(u_k - uref_k)/us|^2
+
+    with ``w_k = 1`` and ``w_N = wN`` (terminal weight); ``x_0`` is the measured state.
+    """
+    (
+        x0,
+        X,
+        U,
+        Xref,
+        Uref,
+        p,
+        h,
+        wx,
+        wN,
+        us,
+        lbu,
+        ubu,
+        Psi,
+        Phi_all,
+        Gam_all,
+        c_all,
+        F_all,
+        Phi,
+        Gam,
+        c,
+    ) = _lifted_problem(stage, N, nx, nu, n_params)
 
     # free response of the linearized plan: d_0 = x0 - X_0, d_{k+1} = Phi_k d_k + c_k
     d = [x0 - X[:, 0]]
@@ -202,27 +255,28 @@ def riccati_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int
     ``P_k = Q_k + Phi' P Phi + (Gam' P Phi)' K`` costs ``O(N nx^3)`` on 12x12 blocks,
     against ``O(N^2 nx^2 nu + (N nu)^3)`` for condensing and factorizing the dense QP.
     """
-    x0 = ca.MX.sym("x0", nx)
-    X = ca.MX.sym("X", nx, N + 1)
-    U = ca.MX.sym("U", nu, N)
-    Xref = ca.MX.sym("Xref", nx, N + 1)
-    Uref = ca.MX.sym("Uref", nu, N)
-    p = ca.MX.sym("p", n_params)
-    h = ca.MX.sym("h")
-    wx = ca.MX.sym("wx", nx)
-    wN = ca.MX.sym("wN")
-    us = ca.MX.sym("us", nu)
-    lbu = ca.MX.sym("lbu", nu)
-    ubu = ca.MX.sym("ubu", nu)
-    Psi = ca.MX.sym("Psi", nx, nx * N)
-
-    smap = stage.map(N)
-    Phi_all, Gam_all, c_all, F_all = smap(
-        X[:, :N], X[:, 1:], U, ca.repmat(p, 1, N), ca.repmat(h, 1, N), ca.repmat(us, 1, N), Psi
-    )
-    Phi = [Phi_all[:, k * nx : (k + 1) * nx] for k in range(N)]
-    Gam = [Gam_all[:, k * nu : (k + 1) * nu] for k in range(N)]
-    c = [c_all[:, k] for k in range(N)]
+    (
+        x0,
+        X,
+        U,
+        Xref,
+        Uref,
+        p,
+        h,
+        wx,
+        wN,
+        us,
+        lbu,
+        ubu,
+        Psi,
+        Phi_all,
+        Gam_all,
+        c_all,
+        F_all,
+        Phi,
+        Gam,
+        c,
+    ) = _lifted_problem(stage, N, nx, nu, n_params)
     q2 = wx**2
     Pk = ca.diag(wN * q2)
     pk = wN * q2 * (X[:, N] - Xref[:, N])
