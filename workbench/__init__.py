@@ -4,6 +4,7 @@ One symbolic CasADi model of the flexible two-beam boom drives simulation (SUNDI
 exact linearization, modal analysis and the controllers' nominal models.
 """
 
+from ._version import __version__  # noqa: F401
 from .analysis import (
     MarginReport,
     ModalMap,
@@ -26,12 +27,13 @@ from .controllers import (
     make_controller,
     spread_centers,
 )
+from .io import to_jsonable
 from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
 from .metrics import tracking_metrics
 from .model import COORDINATE_NAMES, INPUT_NAMES, STATE_NAMES, Equilibrium, FlexibleBoom
 from .params import PARAM_NAMES, PlatformParams
 from .reference import ConstantReference, PaperReference, PointToPointReference, Reference
-from .result import SimResult, Status, to_jsonable
+from .result import SimResult, Status
 from .scenarios import (
     REALISTIC_SCENARIOS,
     SCENARIOS,
@@ -55,8 +57,6 @@ from .study import (
     load_results,
     run_case,
 )
-
-__version__ = "0.1.0"
 
 __all__ = [
     "to_jsonable",

@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-from .result import to_jsonable
+from .io import to_jsonable
 
 __all__ = ["main"]
 

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import html
 import os
+import re
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,8 +74,8 @@ def build_report(
         still shows the cells up to the error.
     """
     try:
+        import nbclient  # noqa: F401
         import nbformat
-        from nbclient import NotebookClient
         from nbconvert import HTMLExporter
     except ImportError as err:
         raise RuntimeError(
@@ -97,28 +100,27 @@ def build_report(
     os.environ["JUPYTER_PATH"] = os.pathsep.join(
         [str(specs), *filter(None, [env_before.get("JUPYTER_PATH")])]
     )
-    exporter = HTMLExporter(template_name="lab")
+    # the page a reader opens shows text, tables and figures; the code is a second page
+    exporter = HTMLExporter(template_name="lab", exclude_input=True, exclude_input_prompt=True)
+    code_exporter = HTMLExporter(template_name="lab")
     pages = []
     try:
         for path in paths:
             path = Path(path)
-            nb = nbformat.read(path, as_version=4)
             t0 = time.perf_counter()
-            ok, error = True, ""
-            client = NotebookClient(
-                nb,
-                timeout=timeout if not quick else min(timeout, 900),
-                kernel_name=KERNEL_NAME,
-                resources={"metadata": {"path": str(out)}},
-            )
             try:
-                client.execute()
-            except Exception as err:  # cell error, timeout, dead kernel: report, go on
-                text = str(err).strip()
-                ok, error = False, f"{type(err).__name__}: {text.splitlines()[-1] if text else ''}"
+                nb = nbformat.read(path, as_version=4)
+            except Exception as err:  # invalid JSON or not a notebook: a failed page
+                nb = nbformat.v4.new_notebook()
+                nb.cells.append(nbformat.v4.new_markdown_cell(f"# {path.stem}"))
+                ok, error = False, f"unreadable notebook: {_plain(str(err)).splitlines()[0]}"
+            else:
+                ok, error = _execute(nb, out, timeout if not quick else min(timeout, 900))
             body, _ = exporter.from_notebook_node(nb)
             target = out / f"{path.stem}.html"
             target.write_text(body, encoding="utf-8")
+            code_body, _ = code_exporter.from_notebook_node(nb)
+            (out / f"{path.stem}.code.html").write_text(code_body, encoding="utf-8")
             pages.append(
                 ReportPage(path.name, target.name, _title(nb), time.perf_counter() - t0, ok, error)
             )
@@ -133,6 +135,34 @@ def build_report(
 
 
 KERNEL_NAME = "workbench-python"
+
+_ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
+
+
+def _plain(text: str) -> str:
+    """``text`` without terminal colour and cursor codes."""
+    return _ANSI.sub("", text)
+
+
+def _execute(nb, out: Path, timeout: int) -> tuple[bool, str]:
+    """Run a notebook in place on a fresh kernel (IPC transport); ``(ok, error)``."""
+    from jupyter_client.manager import KernelManager
+    from nbclient import NotebookClient
+
+    # IPC sockets need a short path (the Unix limit is about 100 characters)
+    sockets = tempfile.mkdtemp(prefix="wb-ipc-")
+    km = KernelManager(kernel_name=KERNEL_NAME, transport="ipc", ip=os.path.join(sockets, "k"))
+    client = NotebookClient(nb, km=km, timeout=timeout, resources={"metadata": {"path": str(out)}})
+    try:
+        client.execute()
+    except Exception as err:  # cell error, timeout, dead kernel: report, go on
+        text = _plain(str(err)).strip()
+        return False, f"{type(err).__name__}: {text.splitlines()[-1] if text else ''}"
+    finally:
+        if km.has_kernel:
+            km.shutdown_kernel(now=True)
+        shutil.rmtree(sockets, ignore_errors=True)
+    return True, ""
 
 
 def _write_kernelspec(folder: Path) -> None:
@@ -155,6 +185,7 @@ def _write_kernelspec(folder: Path) -> None:
 def _index(out: Path, pages: list[ReportPage], quick: bool) -> None:
     rows = "\n".join(
         f"<li><a href='{html.escape(p.html)}'>{html.escape(p.title)}</a> "
+        f"[<a href='{html.escape(p.html[: -len('.html')] + '.code.html')}'>with code</a>] "
         f"<small>({html.escape(p.notebook)}, {p.seconds:.0f} s"
         f"{'' if p.ok else ', FAILED: ' + html.escape(p.error)})</small></li>"
         for p in pages

@@ -9,6 +9,8 @@ from types import MappingProxyType
 
 import numpy as np
 
+from .io import result_to_xarray, to_jsonable
+
 __all__ = ["SimResult", "Status", "to_jsonable"]
 
 REFERENCE_NAMES = ("theta1", "theta2", "delta11", "delta12", "delta21", "delta22")
@@ -24,23 +26,6 @@ class Status(enum.StrEnum):
     """The integrator stopped with an error (see the message); data up to ``t_reached``."""
     DIVERGED = "diverged"
     """The state left the divergence bound or became non-finite; data up to ``t_reached``."""
-
-
-def to_jsonable(obj):
-    """A copy of ``obj`` that ``json.dumps(..., allow_nan=False)`` accepts.
-
-    Non-finite floats become None (strict JSON has no inf or NaN; infinite margins carry a
-    flag beside them), NumPy scalars become Python numbers, tuples become lists.
-    """
-    if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return to_jsonable(obj.item())
-    return obj
 
 
 def _frozen(a) -> np.ndarray:
@@ -176,8 +161,6 @@ class SimResult:
 
     def to_xarray(self):
         """An ``xarray.Dataset`` (dimensions t, state, input, ...), e.g. for NetCDF."""
-        from .study import result_to_xarray
-
         return result_to_xarray(self)
 
     def plot(self, signals=("theta2", "delta21", "Q2"), axes=None):

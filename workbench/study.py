@@ -21,7 +21,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import time
 import warnings
 from collections.abc import Iterable, Sequence
@@ -32,11 +31,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ._version import __version__
 from .controllers.registry import CONTROLLERS, controller_class, make_controller
+from .io import (
+    FileFormatError,
+    atomic_write,
+    atomic_write_text,
+    dumps_json,
+    loads_json,
+    read_netcdf,
+    result_to_xarray,
+)
 from .metrics import tracking_metrics
-from .model.boom import COORDINATE_NAMES
 from .params import PlatformParams
-from .result import to_jsonable
 from .scenarios import Scenario, get_scenario
 
 __all__ = [
@@ -56,7 +63,7 @@ SUCCESS_PLATFORM_ERROR_M = 0.05
 """A run succeeds if it finishes and its platform error stays below 5 cm."""
 
 
-class StudyFileError(ValueError):
+class StudyFileError(FileFormatError):
     """A results file is corrupted or is not a workbench results file."""
 
 
@@ -117,8 +124,6 @@ class Case:
 
     def key(self) -> str:
         """Hash of everything that determines the result (and the workbench version)."""
-        from . import __version__
-
         text = json.dumps(
             {
                 "format": FORMAT,
@@ -218,32 +223,20 @@ def _case_paths(out: Path, case: Case) -> tuple[Path, Path]:
     return folder / f"{key}.json", folder / f"{key}.nc"
 
 
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix + ".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def _save_case(out: Path, case: Case, record: dict, res) -> None:
     js, nc = _case_paths(out, case)
     if res is not None:
-        ds = result_to_xarray(res, record)
-        _atomic_write(nc, lambda p: ds.to_netcdf(p, engine="scipy"))
+        attrs = {"format": FORMAT, "record": dumps_json(record, indent=None)}
+        ds = result_to_xarray(res, attrs)
+        atomic_write(nc, lambda p: ds.to_netcdf(p, engine="scipy"))
     # the JSON is written last: it marks the case as finished
-    text = json.dumps(to_jsonable(record), indent=1, sort_keys=True, allow_nan=False)
-    _atomic_write(js, lambda p: Path(p).write_text(text))
+    atomic_write_text(js, dumps_json(record))
 
 
 def _read_record(path: Path) -> dict:
     try:
-        rec = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        rec = loads_json(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
         raise StudyFileError(f"{path}: not a readable workbench case record ({err})") from None
     if not isinstance(rec, dict) or rec.get("format") != FORMAT:
         fmt = rec.get("format") if isinstance(rec, dict) else None
@@ -256,59 +249,13 @@ def _read_record(path: Path) -> dict:
     return rec
 
 
-# ---------------------------------------------------------------------- trajectories
-def result_to_xarray(res, record: dict | None = None):
-    """A :class:`~workbench.SimResult` as an ``xarray.Dataset`` (for NetCDF)."""
-    import xarray as xr
-
-    t = np.asarray(res.t)
-    data = {
-        "x": (("t", "state"), np.asarray(res.x)),
-        "u": (("t", "input"), np.asarray(res.u)),
-        "platform": (("t", "axis"), np.asarray(res.platform)),
-    }
-    coords = {
-        "t": t,
-        "state": list(res.state_names),
-        "input": list(res.input_names),
-        "axis": ["x", "y"],
-    }
-    if res.reference is not None:
-        data["reference"] = (("t", "coordinate"), np.asarray(res.reference))
-        # references are 6-vectors in the paper's coordinates, whatever the plant's modes
-        n_ref = res.reference.shape[1]
-        names = list(COORDINATE_NAMES[:n_ref])
-        coords["coordinate"] = names + [f"ref{k}" for k in range(len(names), n_ref)]
-    if res.z.shape[1]:
-        data["z"] = (("t", "controller_state"), np.asarray(res.z))
-        coords["controller_state"] = list(res.controller_state_names)
-    for k, v in res.signals.items():
-        v = np.asarray(v).reshape(len(t), -1)
-        data[f"signal_{k}"] = (("t", f"{k}_index"), v)
-    attrs = {
-        "format": FORMAT,
-        "status": res.status.value,
-        "message": res.message,
-        "t_reached": float(res.t_reached),
-        "controller": res.controller,
-        "integrator": res.integrator,
-    }
-    if record is not None:
-        attrs["record"] = json.dumps(to_jsonable(record), sort_keys=True)
-    return xr.Dataset(data, coords=coords, attrs=attrs)
-
-
 def load_case(path: str | os.PathLike):
     """Load a saved trajectory (NetCDF) as an ``xarray.Dataset``, with a clear error."""
-    import xarray as xr
-
     path = Path(path)
-    if not path.exists():
-        raise StudyFileError(f"{path}: no such results file")
     try:
-        ds = xr.open_dataset(path, engine="scipy").load()
-    except Exception as err:  # scipy/xarray raise many types for a bad file
-        raise StudyFileError(f"{path}: not a readable NetCDF results file ({err})") from None
+        ds = read_netcdf(path)
+    except FileFormatError as err:
+        raise StudyFileError(str(err)) from None
     if ds.attrs.get("format") != FORMAT or "x" not in ds:
         raise StudyFileError(
             f"{path}: not a workbench trajectory file (format {ds.attrs.get('format')!r})"

@@ -1,0 +1,170 @@
+"""Files the workbench writes and reads: strict JSON, atomic writes, trajectories as NetCDF.
+
+Every file is written to a temporary name in its folder and renamed into place, so a
+reader never sees half a file. JSON is strict both ways: NaN and infinities are refused
+on write (:func:`to_jsonable` turns them into ``null`` first) and on read.
+
+>>> from workbench.io import dumps_json, loads_json
+>>> loads_json(dumps_json({"a": float("nan"), "b": (1, 2)}))
+{'a': None, 'b': [1, 2]}
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .model.boom import COORDINATE_NAMES
+
+__all__ = [
+    "FileFormatError",
+    "to_jsonable",
+    "dumps_json",
+    "loads_json",
+    "atomic_write",
+    "atomic_write_text",
+    "file_sha256",
+    "result_to_xarray",
+    "read_netcdf",
+]
+
+
+class FileFormatError(ValueError):
+    """A file is unreadable, corrupted, or not the kind of workbench file expected."""
+
+
+def to_jsonable(obj):
+    """A copy of ``obj`` that ``json.dumps(..., allow_nan=False)`` accepts.
+
+    Non-finite floats become None (strict JSON has no inf or NaN; infinite margins carry a
+    flag beside them), NumPy scalars become Python numbers, tuples become lists.
+    """
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    return obj
+
+
+def dumps_json(obj, *, indent: int | None = 1) -> str:
+    """Strict JSON text of ``obj`` (sorted keys, non-finite floats as null)."""
+    return json.dumps(to_jsonable(obj), indent=indent, sort_keys=True, allow_nan=False)
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"non-finite number {name} is not strict JSON")
+
+
+def loads_json(text: str):
+    """Parse strict JSON: ``NaN``, ``Infinity`` and ``-Infinity`` are errors."""
+    return json.loads(text, parse_constant=_refuse_constant)
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
+    """Write a file through ``write(tmp_path)`` and rename it to ``path`` when complete.
+
+    The folder is created if needed; the file gets the usual permissions of new files
+    (``0o666`` less the umask), like every other output.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix + ".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    atomic_write(path, lambda p: Path(p).write_text(text, encoding="utf-8"))
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def result_to_xarray(res, attrs: dict | None = None):
+    """A :class:`~workbench.SimResult` as an ``xarray.Dataset`` (for NetCDF).
+
+    Parameters
+    ----------
+    res : SimResult
+    attrs : dict, optional
+        Extra global attributes (strings or numbers), e.g. a study's format tag and record.
+    """
+    import xarray as xr
+
+    t = np.asarray(res.t)
+    data = {
+        "x": (("t", "state"), np.asarray(res.x)),
+        "u": (("t", "input"), np.asarray(res.u)),
+        "platform": (("t", "axis"), np.asarray(res.platform)),
+    }
+    coords = {
+        "t": t,
+        "state": list(res.state_names),
+        "input": list(res.input_names),
+        "axis": ["x", "y"],
+    }
+    if res.reference is not None:
+        data["reference"] = (("t", "coordinate"), np.asarray(res.reference))
+        # references are 6-vectors in the paper's coordinates, whatever the plant's modes
+        n_ref = res.reference.shape[1]
+        names = list(COORDINATE_NAMES[:n_ref])
+        coords["coordinate"] = names + [f"ref{k}" for k in range(len(names), n_ref)]
+    if res.z.shape[1]:
+        data["z"] = (("t", "controller_state"), np.asarray(res.z))
+        coords["controller_state"] = list(res.controller_state_names)
+    for k, v in res.signals.items():
+        v = np.asarray(v).reshape(len(t), -1)
+        data[f"signal_{k}"] = (("t", f"{k}_index"), v)
+    base = {
+        "status": res.status.value,
+        "message": res.message,
+        "t_reached": float(res.t_reached),
+        "controller": res.controller,
+        "integrator": res.integrator,
+    }
+    return xr.Dataset(data, coords=coords, attrs={**base, **(attrs or {})})
+
+
+def read_netcdf(path: str | os.PathLike):
+    """Load a NetCDF file fully into memory as an ``xarray.Dataset``.
+
+    Raises
+    ------
+    FileFormatError
+        The file is missing or is not readable NetCDF.
+    """
+    import xarray as xr
+
+    path = Path(path)
+    if not path.exists():
+        raise FileFormatError(f"{path}: no such results file")
+    try:
+        with xr.open_dataset(path, engine="scipy") as ds:
+            return ds.load()
+    except Exception as err:  # scipy/xarray raise many types for a bad file
+        raise FileFormatError(f"{path}: not a readable NetCDF results file ({err})") from None
