@@ -4,7 +4,8 @@
 Usage::
 
     python3 tasks.py main      # modal table and the paper reproduction study (out/)
-    python3 tasks.py test      # run the whole test suite
+    python3 tasks.py test      # run the whole test suite (with the docstring examples)
+    python3 tasks.py docs      # build the API reference (Sphinx, warnings are errors) -> out/docs
 
 Each command creates ``.venv`` next to this file on first use and installs the
 workbench (editable, with its test extras) into it. The install is redone only
@@ -24,7 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 MARKER = VENV / ".workbench-installed"
-EXTRAS = "test,notebooks"
+EXTRAS = "test,notebooks,docs"
 
 
 def _venv_python() -> Path:
@@ -72,13 +73,17 @@ def ensure_env() -> Path:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in {"main", "test", "env"}:
+    if not argv or argv[0] not in {"main", "test", "docs", "env"}:
         print(__doc__)
         return 2
     py = ensure_env()
     cmd, rest = argv[0], argv[1:]
     if cmd == "env":
         return 0
+    if cmd == "docs":
+        out = rest[0] if rest else "out/docs"
+        build = [str(py), "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html"]
+        return subprocess.call([*build, "docs/api", out], cwd=ROOT)
     if cmd == "main":
         # the main job: modal table, then the paper reproduction study
         rc = subprocess.call([str(py), "-m", "workbench", "modal"], cwd=ROOT)
