@@ -80,7 +80,7 @@ def test_dopri5_reports_too_many_steps_with_partial_data():
 def test_compiled_integrator_pickles():
     import casadi as ca
 
-    from workbench.dopri import compile_dopri
+    from workbench.integrators.dopri import compile_dopri
 
     t, x, p = ca.SX.sym("t"), ca.SX.sym("x", 2), ca.SX.sym("p")
     lib = compile_dopri(t, x, p, ca.vertcat(x[1], -p * x[0]), name="test_osc")

@@ -221,7 +221,7 @@ def _cmd_margins(args) -> int:
 def _cmd_cache(args) -> int:
     import shutil
 
-    from .codegen import cache_dir
+    from .integrators.cache import cache_dir
 
     folder = cache_dir()
     files = [p for p in folder.rglob("*") if p.is_file()]

@@ -1,121 +1,30 @@
 """Simulation of the boom, open loop or in closed loop with a controller.
 
-:func:`simulate` integrates with CasADi's SUNDIALS integrators (CVODES or IDAS) on an
-output time grid. A continuous controller's law (CasADi) joins the plant in one
-closed-loop ODE over ``[x; z]``; a sampled controller is stepped once per period with a
-zero-order hold while the plant is integrated in between. An integrator failure or a
-diverging state never raises out of :func:`simulate`: the result says so, with the time
-reached and the trajectory up to there.
+:func:`simulate` assembles the ODE and integrates it on an output time grid with the method
+of :class:`SolverOptions` (:mod:`workbench.integrators`). A continuous controller's law
+(CasADi) joins the plant in one closed-loop ODE over ``[x; z]``; a sampled controller is
+stepped once per period with a zero-order hold while the plant is integrated in between.
+An integrator failure or a diverging state never raises out of :func:`simulate`: the result
+says so, with the time reached and the trajectory up to there.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from .codegen import compiled_ode
 from .controllers.base import Controller, ReferenceSignals
-from .dopri import DOPRI_STATUS, compile_dopri
+from .integrators import OdeProblem, SolverOptions, make_integrator
 from .model.boom import FlexibleBoom, _check_vector
 from .params import PlatformParams
 from .reference import PaperReference, Reference
 from .result import SimResult, Status
 
-__all__ = ["simulate", "SolverOptions", "INTEGRATORS"]
-
-INTEGRATORS = ("dopri5", "cvodes", "idas")
-
-
-@dataclass(frozen=True)
-class SolverOptions:
-    """Settings of the SUNDIALS integrator.
-
-    Parameters
-    ----------
-    integrator : {"dopri5", "cvodes", "idas"}
-        ``"dopri5"`` (default): adaptive Dormand-Prince 5(4) with the whole stepping loop
-        compiled to C (:mod:`workbench.dopri`); the fastest on the paper model, whose
-        60-300 Hz modes bound the step of every method (falls back to CVODES with a
-        warning where no C compiler exists). ``"cvodes"``: SUNDIALS CVODES (Adams or BDF).
-        ``"idas"``: SUNDIALS IDAS (BDF on the ODE written as a DAE).
-    rtol, atol : float
-        Relative and absolute tolerances.
-    method : {"adams", "bdf"}
-        Linear multistep method of CVODES (IDAS is always BDF). The default, Adams with
-        functional iteration, is the fastest on the paper model: its 60-300 Hz modes
-        bound the step size of every method (BDF orders 3-5 are unstable for the lightly
-        damped modes unless the step resolves them), so the Newton iteration and the
-        dense LU of a stiff method cost without letting the steps grow. Use ``"bdf"``
-        with ``nonlinear_iteration="newton"`` for stiffer models (more modes).
-    nonlinear_iteration : {"functional", "newton"}
-        Corrector iteration of CVODES.
-    linear_solver : str
-        Dense linear solver of the Newton iteration (``"lapacklu"``, ``"qr"``, ``"csparse"``).
-    max_num_steps : int
-        Maximum internal steps between two output times.
-    max_step : float or None
-        Largest internal step in s (None: no limit).
-    divergence_bound : float
-        A state entry larger in magnitude than this marks the run as diverged.
-    compiled : bool
-        Compile the right-hand side and its Jacobian to C (cached on disk,
-        :mod:`workbench.codegen`); falls back with a warning where no compiler exists.
-    """
-
-    integrator: str = "dopri5"
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    method: str = "adams"
-    nonlinear_iteration: str = "functional"
-    linear_solver: str = "lapacklu"
-    max_num_steps: int = 100_000
-    max_step: float | None = None
-    divergence_bound: float = 1e6
-    compiled: bool = True
-
-    def __post_init__(self) -> None:
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(
-                f"SolverOptions.integrator must be one of {INTEGRATORS}, got {self.integrator!r}"
-            )
-        if self.method not in ("bdf", "adams"):
-            raise ValueError(f"SolverOptions.method must be 'bdf' or 'adams', got {self.method!r}")
-        if self.nonlinear_iteration not in ("functional", "newton"):
-            raise ValueError(
-                "SolverOptions.nonlinear_iteration must be 'functional' or 'newton', "
-                f"got {self.nonlinear_iteration!r}"
-            )
-        for name in ("rtol", "atol", "divergence_bound"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"SolverOptions.{name} must be finite and > 0, got {v!r}")
-        if int(self.max_num_steps) < 1:
-            raise ValueError(
-                f"SolverOptions.max_num_steps must be >= 1, got {self.max_num_steps!r}"
-            )
-        if self.max_step is not None and not (np.isfinite(self.max_step) and self.max_step > 0):
-            raise ValueError(f"SolverOptions.max_step must be > 0 or None, got {self.max_step!r}")
-
-    def casadi_options(self) -> dict:
-        opts = {
-            "abstol": float(self.atol),
-            "reltol": float(self.rtol),
-            "max_num_steps": int(self.max_num_steps),
-        }
-        if self.integrator == "cvodes":
-            opts["linear_multistep_method"] = self.method
-            opts["nonlinear_solver_iteration"] = self.nonlinear_iteration
-        if self.integrator == "idas" or self.nonlinear_iteration == "newton":
-            opts["linear_solver"] = self.linear_solver
-        if self.max_step is not None:
-            opts["max_step_size"] = float(self.max_step)
-        return opts
+__all__ = ["simulate", "SolverOptions"]
 
 
 def _time_grid(t) -> np.ndarray:
@@ -311,7 +220,7 @@ def _simulate_continuous(
             _BUILD_CACHE[key] = built
     else:
         built = cached
-    solver, stepper, out_fn, out_names = built
+    integrator, out_fn, out_names = built
     if controller is None:
         z0 = np.zeros(0)
     else:
@@ -323,9 +232,11 @@ def _simulate_continuous(
 
     pnum = np.concatenate([p_true, [tgrid[0]], extras.param_values(p_true)])
     wall_start = time.perf_counter()
-    W, status, message, stats = stepper.run(w0, pnum, tgrid)
+    run = integrator.integrate(w0, pnum)
     wall = time.perf_counter() - wall_start
-    W, status, message = _check_divergence(W, tgrid, status, message, solver.divergence_bound)
+    W, status, message = _check_divergence(
+        run.x.T, tgrid, Status(run.status.value), run.message, solver.divergence_bound
+    )
     n_ok = W.shape[1]
     tg = tgrid[:n_ok]
     outs = out_fn(
@@ -337,20 +248,19 @@ def _simulate_continuous(
         outs = [outs]
     outs = {name: np.asarray(o)[:, :n_ok].T for name, o in zip(out_names, outs, strict=True)}
     return _make_result(
-        plant,
-        controller,
-        tg,
-        W[:nx].T,
-        outs,
-        W[nx:].T,
-        status,
-        message,
-        wall,
-        build_time,
-        stats,
-        solver,
-        p_true,
-        reference,
+        plant=plant,
+        controller=controller,
+        t=tg,
+        x=W[:nx].T,
+        z=W[nx:].T,
+        outputs=outs,
+        status=status,
+        message=message,
+        wall_time_s=wall,
+        build_time_s=build_time,
+        stats=run.stats,
+        integrator=integrator.name,
+        p_true=p_true,
     )
 
 
@@ -381,9 +291,10 @@ def _build_continuous(plant, controller, rel, u, reference, solver, limits, extr
     dx = _plant_ode(plant, xs, u_expr, p_plant, extras.disturbance_forces(tt, xs, p_plant, plant))
     w = ca.vertcat(xs, zs)
     pw = ca.vertcat(ps, t_off, pe)
-    solver, stepper = _make_stepper(
-        ts, w, pw, ca.vertcat(dx, dz), solver, rel, name="closed_loop", t_index=plant.n_params
+    problem = OdeProblem(
+        ts, w, pw, ca.vertcat(dx, dz), name="closed_loop", time_offset_index=plant.n_params
     )
+    integrator = make_integrator(problem, solver, rel)
     out_list = [u_expr, plant.platform(xs, p_plant)]
     out_names = ["u", "platform"]
     if ref_expr is not None:
@@ -393,7 +304,7 @@ def _build_continuous(plant, controller, rel, u, reference, solver, limits, extr
         out_list.append(ca.reshape(v, -1, 1))
         out_names.append(k)
     out_fn = ca.Function("outputs", [ts, w, pw], out_list).map(len(rel))
-    return solver, stepper, out_fn, out_names
+    return integrator, out_fn, out_names
 
 
 @dataclass(frozen=True)
@@ -453,146 +364,6 @@ def _plant_ode(plant, x, u, p, q_dist):
     return dx + ca.vertcat(ca.DM.zeros(nc), ca.solve(plant.mass_matrix(x, p), q_dist))
 
 
-class _SundialsStepper:
-    """CVODES / IDAS over a fixed relative output grid."""
-
-    def __init__(self, dae, solver: SolverOptions, rel, t_index: int | None = None) -> None:
-        self.dae, self.solver, self.t_index = dae, solver, t_index
-        opts = solver.casadi_options()
-        self.F = ca.integrator("sim", solver.integrator, dae, 0.0, list(rel), opts)
-
-    def run(self, w0, pnum, tgrid):
-        try:
-            W = np.asarray(self.F(x0=w0, p=pnum)["xf"])
-            return W, Status.OK, "integrated to the final time", _stats(self.F)
-        except RuntimeError as err:
-            # redo interval by interval to keep the trajectory up to the failure
-            W, message, stats = _march_until_failure(
-                self.dae, self.solver, tgrid, w0, pnum, str(err), self.t_index
-            )
-            return W, Status.FAILED, message, stats
-
-    def step(self, x, p):
-        try:
-            xf = np.asarray(self.F(x0=x, p=p)["xf"])[:, -1]
-            return Status.OK, xf, "", _stats(self.F)
-        except RuntimeError as err:
-            return Status.FAILED, None, _short(str(err)), {}
-
-
-class _DopriStepper:
-    """Compiled DOPRI5 (:mod:`workbench.dopri`)."""
-
-    def __init__(self, lib, solver: SolverOptions, rel) -> None:
-        self.lib, self.solver, self.rel = lib, solver, np.asarray(rel, dtype=float)
-
-    def _call(self, w0, pnum, rel):
-        s = self.solver
-        return self.lib.integrate(
-            w0,
-            pnum,
-            rel,
-            rtol=s.rtol,
-            atol=s.atol,
-            max_step=s.max_step,
-            max_steps=int(s.max_num_steps),
-            bound=s.divergence_bound,
-        )
-
-    def run(self, w0, pnum, tgrid):
-        X, code, t_reached, stats = self._call(w0, pnum, self.rel)
-        if code == 0:
-            return X.T, Status.OK, "integrated to the final time", stats
-        t_last = tgrid[len(X) - 1] if len(X) else tgrid[0]
-        reason = DOPRI_STATUS.get(code, f"code {code}")
-        if code in (3, 4):
-            message = (
-                f"diverged: {reason} at t = {tgrid[0] + t_reached:g} s; data kept up to "
-                f"t = {t_last:g} s"
-            )
-            return X.T, Status.DIVERGED, message, stats
-        message = (
-            f"integrator failed after t = {t_last:g} s (DOPRI5 stopped at "
-            f"t = {tgrid[0] + t_reached:g} s: {reason}). The system may be diverging or "
-            "stiff; check the controller gains and input limits, raise max_num_steps, or use "
-            "integrator='cvodes' with method='bdf', nonlinear_iteration='newton'."
-        )
-        return X.T, Status.FAILED, message, stats
-
-    def step(self, x, p):
-        X, code, t_reached, stats = self._call(x, p, self.rel)
-        if code != 0:
-            status = Status.DIVERGED if code in (3, 4) else Status.FAILED
-            return status, None, f"DOPRI5: {DOPRI_STATUS.get(code)}", stats
-        return Status.OK, X[-1], "", stats
-
-
-def _make_stepper(t, x, p, ode, solver: SolverOptions, rel, *, name: str, t_index=None):
-    """The integrator for ``ode(t, x, p)`` on the relative grid ``rel``.
-
-    Returns ``(solver_used, stepper)``; ``dopri5`` falls back to CVODES without a compiler.
-    """
-    if solver.integrator == "dopri5":
-        lib = compile_dopri(t, x, p, ode, name=f"{name}_dopri5") if solver.compiled else None
-        if lib is not None:
-            return solver, _DopriStepper(lib, solver, rel)
-        if solver.compiled:
-            warnings.warn(
-                "integrator 'dopri5' needs a C compiler (none found, compilation failed, or "
-                "WORKBENCH_COMPILE=0): falling back to CVODES (Adams), same tolerances.",
-                RuntimeWarning,
-                stacklevel=4,
-            )
-        solver = dataclasses.replace(solver, integrator="cvodes")
-    dae = compiled_ode(t, x, p, ode, name=name, compile=solver.compiled)
-    return solver, _SundialsStepper(dae, solver, rel, t_index)
-
-
-def _stats(F) -> dict:
-    s = F.stats()
-    keep = ("nsteps", "nfevals", "nlinsetups", "netfails", "nniters", "nncfails")
-    return {k: int(s[k]) for k in keep if k in s}
-
-
-def _march_until_failure(dae, solver, tgrid, w0, pnum, first_error: str, t_index=None):
-    """Integrate output interval by output interval up to the first failing one."""
-    cache: dict = {}
-    cols = [np.asarray(w0, dtype=float)]
-    message = first_error
-    stats = {"nsteps": 0, "nfevals": 0}
-    for k in range(len(tgrid) - 1):
-        h = round(float(tgrid[k + 1] - tgrid[k]), 12)
-        if h not in cache:
-            cache[h] = ca.integrator(
-                "step", solver.integrator, dae, 0.0, h, solver.casadi_options()
-            )
-        p = np.array(pnum, dtype=float)
-        p[-1 if t_index is None else t_index] = tgrid[k]
-        try:
-            wn = np.asarray(cache[h](x0=cols[-1], p=p)["xf"]).ravel()
-        except RuntimeError as err:
-            message = _short(str(err))
-            break
-        for key, v in _stats(cache[h]).items():
-            if key in stats:
-                stats[key] += v
-        cols.append(wn)
-        if not np.all(np.isfinite(wn)):
-            break
-    t_fail = tgrid[len(cols) - 1]
-    msg = (
-        f"integrator failed after t = {t_fail:g} s: {message}. "
-        "The system may be diverging; check the controller gains and input limits, or "
-        "loosen the tolerances / raise max_num_steps."
-    )
-    return np.column_stack(cols), msg, stats
-
-
-def _short(err: str) -> str:
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    return lines[-1][:300] if lines else err[:300]
-
-
 def _check_divergence(W, tgrid, status, message, bound):
     bad = ~np.all(np.isfinite(W) & (np.abs(W) <= bound), axis=0)
     if bad.any():
@@ -608,38 +379,43 @@ def _check_divergence(W, tgrid, status, message, bound):
 
 
 def _make_result(
+    *,
     plant,
     controller,
-    tg,
-    X,
-    outs,
-    Z,
+    t,
+    x,
+    z,
+    outputs,
     status,
     message,
-    wall,
-    build_time,
+    wall_time_s,
+    build_time_s,
     stats,
-    solver,
+    integrator,
     p_true,
-    reference,
-    integrator_name=None,
-):
-    nz = Z.shape[1] if Z.ndim == 2 else 0
-    ref = outs.get("reference")
+) -> SimResult:
+    """Pack a run into a :class:`SimResult`.
+
+    ``t``, ``x``, ``z`` are the output times reached and the plant and controller states
+    there; ``outputs`` maps ``"u"``, ``"platform"``, optionally ``"reference"``, and the
+    controller's monitors to arrays with one row per output time.
+    """
+    nz = z.shape[1] if z.ndim == 2 else 0
+    ref = outputs.get("reference")
     ref_platform = None
     if ref is not None:
         xr = np.zeros((ref.shape[0], plant.n_states))
         nref = min(ref.shape[1], plant.n_coordinates)
         xr[:, :nref] = ref[:, :nref]
         ref_platform = plant.platform_position(xr, p_true) if len(xr) else np.zeros((0, 2))
-    signals = {k: v for k, v in outs.items() if k not in ("u", "platform", "reference")}
-    t_reached = float(tg[-1]) if len(tg) else float("nan")
+    signals = {k: v for k, v in outputs.items() if k not in ("u", "platform", "reference")}
+    t_reached = float(t[-1]) if len(t) else float("nan")
     return SimResult(
-        t=tg,
-        x=X,
-        u=outs["u"],
-        z=Z if nz else np.zeros((len(tg), 0)),
-        platform=outs["platform"],
+        t=t,
+        x=x,
+        u=outputs["u"],
+        z=z if nz else np.zeros((len(t), 0)),
+        platform=outputs["platform"],
         state_names=plant.state_names,
         input_names=plant.input_names,
         controller_state_names=controller.state_names if controller is not None else (),
@@ -649,11 +425,11 @@ def _make_result(
         status=status,
         message=message,
         t_reached=t_reached,
-        wall_time_s=wall,
-        build_time_s=build_time,
+        wall_time_s=wall_time_s,
+        build_time_s=build_time_s,
         stats=stats,
         controller=controller.name if controller is not None else "open-loop",
-        integrator=integrator_name or solver.integrator,
+        integrator=integrator,
         params=dict(zip(plant.param_names, map(float, p_true), strict=True)),
     )
 
@@ -684,7 +460,8 @@ def _simulate_sampled(
     )
     pz = ca.vertcat(ps, t_off, us, pe)
     p_extra = extras.param_values(p_true)
-    solver, stepper = _make_stepper(ts, xs, pz, ode, solver, [0.0, period], name="plant_zoh")
+    problem = OdeProblem(ts, xs, pz, ode, name="plant_zoh", time_offset_index=plant.n_params)
+    integrator = make_integrator(problem, solver, [0.0, period])
     noise_fn = None
     if extras.measurement_noise is not None:
         tn = ca.SX.sym("t")
@@ -724,17 +501,17 @@ def _simulate_sampled(
             stats["failed_steps"] += 1
         U.append(uk)
         p = np.concatenate([p_true, [tk], uk, p_extra])
-        step_status, x_new, err, st = stepper.step(x, p)
-        if step_status is not Status.OK:
-            status = step_status
+        step = integrator.integrate(x, p)
+        if not step.success:
+            status = Status(step.status.value)
             message = (
                 f"integrator {'diverged' if status is Status.DIVERGED else 'failed'} between "
-                f"samples at t = {tk:g} s: {err}. The loop may be diverging; check the "
+                f"samples at t = {tk:g} s: {step.reason}. The loop may be diverging; check the "
                 "gains, period and input limits."
             )
             break
-        x = x_new
-        for key, v in st.items():
+        x = step.x[-1]
+        for key, v in step.stats.items():
             if key in stats:
                 stats[key] += v
         z = zn
@@ -776,18 +553,17 @@ def _simulate_sampled(
         stats["solve_time_max_s"] = float(np.max(solve_times))
     stats["sample_period"] = period
     return _make_result(
-        plant,
-        controller,
-        tg,
-        Xa,
-        outs,
-        Za,
-        status,
-        message,
-        wall,
-        build_time,
-        stats,
-        solver,
-        p_true,
-        reference,
+        plant=plant,
+        controller=controller,
+        t=tg,
+        x=Xa,
+        z=Za,
+        outputs=outs,
+        status=status,
+        message=message,
+        wall_time_s=wall,
+        build_time_s=build_time,
+        stats=stats,
+        integrator=integrator.name,
+        p_true=p_true,
     )

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from .. import codegen
+from ..integrators import cache as codegen
 
 __all__ = [
     "SCHEMES",

@@ -1,16 +1,9 @@
-"""Compiled code for the integrators, cached on disk.
+"""The on-disk cache of compiled C libraries.
 
-:func:`compiled_ode` turns an SX ODE ``dx/dt = f(t, x, p)`` into a CasADi Function with the
-DAE signature the SUNDIALS integrators take. With a C compiler it code-generates the
-right-hand side (``daeF``) and its exact Jacobian (``jacF``) into one C file, compiles it
-once into ``<cache>/<name>_<hash>.so`` (keyed by the generated source, the CasADi version,
-the compiler and its flags) and loads it with ``casadi.external``; the integrator's factory
-picks the library's ``daeF`` and ``jacF`` by name, so both run as compiled C. Without a
-compiler (or if compilation fails) it warns once and returns the uncompiled SX Function:
-same results, slower.
-
-The cache folder is ``$WORKBENCH_CACHE`` or ``~/.cache/workbench``. Set
-``WORKBENCH_COMPILE=0`` to disable compilation.
+:func:`compile_library` compiles C source (CasADi-generated code plus a driver) once into
+``<cache>/<name>_<hash>.so`` and returns its path; later calls with the same source load it
+from the cache. The folder is ``$WORKBENCH_CACHE`` or ``~/.cache/workbench``;
+``WORKBENCH_COMPILE=0`` disables compiling (callers then run uncompiled, same results).
 """
 
 from __future__ import annotations
@@ -25,10 +18,10 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compiled_ode", "compile_library", "cache_dir", "compiler", "FLAGS"]
+__all__ = ["compile_library", "cache_dir", "compiler", "FLAGS"]
 
 FLAGS = ("-O1",)
-"""gcc flags: -O1 runs as fast as -O2 on these functions and compiles about 4x faster."""
+"""Compiler flags (-O1: see docs/design/integrators.md)."""
 
 _warned: set[str] = set()
 
@@ -112,49 +105,3 @@ def compile_library(src: str, name: str, flags=FLAGS, folder=None) -> Path | Non
             if os.path.exists(path):
                 os.remove(path)
     return so
-
-
-def _functions(t, x, p, ode):
-    e = ca.SX(0, 1)
-    nx = x.numel()
-    dae = ca.Function("dae", [t, x, e, p, e], [ode, e, e, e], ca.dyn_in(), ca.dyn_out())
-    dae_f = ca.Function("daeF", [t, x, e, p, e], [ode, e], ca.dyn_in(), ["ode", "alg"])
-    jac_f = ca.Function(
-        "jacF",
-        [t, x, e, p, e],
-        [ca.jacobian(ode, x), ca.SX(0, nx), ca.SX(nx, 0), ca.SX(0, 0)],
-        ca.dyn_in(),
-        ["jac_ode_x", "jac_alg_x", "jac_ode_z", "jac_alg_z"],
-    )
-    return dae, dae_f, jac_f
-
-
-def compiled_ode(t, x, p, ode, *, name: str = "ode", compile: bool = True):
-    """A DAE Function for ``casadi.integrator`` from an SX ODE, compiled where possible.
-
-    Parameters
-    ----------
-    t, x, p : casadi.SX
-        Symbolic time, state and parameters.
-    ode : casadi.SX
-        The state derivative.
-    name : str
-        Prefix of the cached library.
-    compile : bool
-        False returns the SX Function without compiling.
-
-    Returns
-    -------
-    casadi.Function
-        ``(t, x, z, p, u) -> (ode, alg, quad, zero)``, compiled (External) or SX.
-    """
-    dae, dae_f, jac_f = _functions(t, x, p, ode)
-    if not compile:
-        return dae
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    for f in (dae, dae_f, jac_f):
-        gen.add(f)
-    so = compile_library(gen.dump(), name)
-    if so is None:
-        return dae
-    return ca.external("dae", str(so))
