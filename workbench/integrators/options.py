@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .base import GENERIC_OPTIONS, integrator_spec
+from .base import GENERIC_OPTIONS, integrator_names, integrator_spec
 
 __all__ = ["SolverOptions", "UnusedOptionWarning", "LMM_METHODS", "NONLINEAR_ITERATIONS"]
 
@@ -82,7 +82,11 @@ class SolverOptions:
     def __post_init__(self) -> None:
         for name in ("integrator", "method", "nonlinear_iteration", "linear_solver"):
             _check_type(name, getattr(self, name), str, "a string")
-        integrator_spec(self.integrator)  # ValueError naming the registered methods
+        if self.integrator not in integrator_names():
+            raise ValueError(
+                f"SolverOptions.integrator must be a registered method {integrator_names()}, "
+                f"got {self.integrator!r}"
+            )
         _check_choice("method", self.method, LMM_METHODS)
         _check_choice("nonlinear_iteration", self.nonlinear_iteration, NONLINEAR_ITERATIONS)
         if not ca.has_linsol(self.linear_solver):
