@@ -4,7 +4,7 @@ Side by side in one process:
 
 * **workbench**: :func:`workbench.simulate` with its default integrator (the CasADi
   closed-loop ODE generated to C with an adaptive Dormand-Prince 5(4) loop, see
-  :mod:`workbench.dopri`); CVODES (Adams, compiled right-hand side) is timed beside it;
+  :mod:`workbench.integrators.dopri`); CVODES (Adams, compiled right-hand side) is timed beside it;
 * **baseline**: what a user would write to mimic the paper's MATLAB ode45 set-up,
   ``scipy.integrate.solve_ivp(method="RK45")`` with a NumPy right-hand side
   (``benchmarks/numpy_model.py``), at the same tolerances.
@@ -76,7 +76,12 @@ def run(repeats: int = 5, baseline_repeats: int = 1) -> dict:
     ref = sc.simulate(
         ctrl,
         solver=wb.SolverOptions(
-            rtol=1e-12, atol=1e-14, method="bdf", nonlinear_iteration="newton", max_num_steps=10**6
+            integrator="cvodes",
+            rtol=1e-12,
+            atol=1e-14,
+            method="bdf",
+            nonlinear_iteration="newton",
+            max_num_steps=10**6,
         ),
     )
 
