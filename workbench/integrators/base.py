@@ -11,14 +11,25 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 if TYPE_CHECKING:
     import casadi as ca
 
-    from .options import SolverOptions
+SolverOptions = Any
+"""Annotation alias: a :class:`~workbench.integrators.SolverOptions` (defined above this
+module, which declares its field names through :func:`declare_option_fields`)."""
+
+_OPTION_FIELDS: frozenset[str] = frozenset()
+
+
+def declare_option_fields(fields: Iterable[str]) -> None:
+    """Set the option names that :func:`register_integrator` accepts (called by ``options``)."""
+    global _OPTION_FIELDS
+    _OPTION_FIELDS = frozenset(fields)
+
 
 __all__ = [
     "GENERIC_OPTIONS",
@@ -132,7 +143,7 @@ class Integrator(Protocol):
         ...
 
 
-Factory = Callable[[OdeProblem, "SolverOptions", np.ndarray], Integrator]
+Factory = Callable[[OdeProblem, SolverOptions, np.ndarray], Integrator]
 
 
 @dataclass(frozen=True)
@@ -178,8 +189,6 @@ def register_integrator(
     -------
     IntegratorSpec
     """
-    from .options import SolverOptions
-
     if not isinstance(name, str) or not name.isidentifier():
         raise ValueError(f"integrator name must be an identifier string, got {name!r}")
     if name in _REGISTRY:
@@ -188,7 +197,7 @@ def register_integrator(
         raise TypeError(f"factory of integrator {name!r} must be callable, got {factory!r}")
     if not callable(options):
         options = frozenset(options)
-        fields = set(SolverOptions.__dataclass_fields__) - set(GENERIC_OPTIONS)
+        fields = set(_OPTION_FIELDS) - set(GENERIC_OPTIONS)
         unknown = sorted(set(options) - fields)
         if unknown:
             raise ValueError(

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .base import GENERIC_OPTIONS, integrator_names, integrator_spec
+from .base import GENERIC_OPTIONS, declare_option_fields, integrator_names, integrator_spec
 
 __all__ = ["SolverOptions", "UnusedOptionWarning", "LMM_METHODS", "NONLINEAR_ITERATIONS"]
 
@@ -147,3 +147,6 @@ def _check_positive(name: str, value, what: str = "a number") -> None:
         )
     if not (np.isfinite(value) and value > 0):
         raise ValueError(f"SolverOptions.{name} must be finite and > 0, got {value!r}")
+
+
+declare_option_fields(f.name for f in dataclasses.fields(SolverOptions))
