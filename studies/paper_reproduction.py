@@ -2,9 +2,13 @@
 
 Runs, on the ``paper`` scenario (the plant carries a 200 kg load that the controllers'
 model does not know), (a) backstepping (eq. 14) and (b) RBF-NN backstepping (eqs. 18, 20),
-with exact-model backstepping (``paper-exact``) as the ideal in every figure. Then an
-ablation of the network: the paper's (10 identical units), centers spread over the
-operating range, and a plain adaptive bias per output (one unit), with the same gains.
+with exact-model backstepping (``paper-exact``) as the ideal in every figure. The claims
+check quotes the sentences of Section 4 (:data:`PAPER_CLAIMS`) and tests each one; the
+ringing of Q2 is reported as a finding of ours, from the spectrum of Q2 and from the
+poles of the linearized NN loop. Then an ablation of the network: the paper's (10
+identical units), centers spread over the operating range, and a plain adaptive bias per
+output (one unit), with the same gains. The readings and the derivations are in
+docs/design/paper_reproduction.md.
 
 Usage::
 
@@ -27,12 +31,33 @@ import pandas as pd
 import workbench as wb
 from workbench import plots
 
-__all__ = ["run", "claims_check"]
+__all__ = ["run", "claims_check", "PAPER_CLAIMS", "q2_spectrum", "ringing_pole"]
 
 LOAD_NOTE = (
     "The load mass is blank in the paper's Table 1; the plant carries 200 kg (a typical "
     "rated platform load), which the controllers' nominal model does not know (0 kg)."
 )
+
+# Section 4 of the paper, verbatim (the text's own notation kept)
+PAPER_COMPARISON = (
+    "To make some necessary comparisons, Figures 4(a)–9(a) represent the simulation "
+    "results of the backstepping controller described in Section 3 when the exact model "
+    "is available."
+)
+PAPER_CLAIMS: dict[str, str] = {
+    "tracking": "From Figures 5, 7, and 9, we can see that the NN-based backstepping "
+    "controller drives tracking error to a smaller value than the backstepping scheme "
+    "even if large modeling uncertainty exists",
+    "delta21": "As shown in Figure 10, the deformation variable δ_{21} converges to a "
+    "small value after a short fluctuation, which means that the vibration in flexible "
+    "beam is effectively suppressed simultaneously.",
+    "input": "As a result, the control objective is achieved by the regulation of control "
+    "input, as shown in Figure 11.",
+    "g2": "Figure 12 shows the process of approaching system uncertainties $g_2(x)$ by "
+    "using the output of the neural network. However, the output of the neural network "
+    "will not converge to the truth value of $g_2(x)$",
+}
+"""The claims of Section 4 in the paper's words, tested by :func:`claims_check`."""
 
 
 def _true_g(result: wb.SimResult, plant: wb.FlexibleBoom) -> np.ndarray:
@@ -80,31 +105,166 @@ def q2_smoothness(result: wb.SimResult, t_from: float = 1.0, f_cut: float = 5.0)
     return {"peak_rate_Q2_Nm_per_s": float(rate), "hf_fraction_Q2": hf}
 
 
+def ringing_band(params: wb.PlatformParams, f_low: float = 1.0) -> tuple[float, float]:
+    """Band (Hz) where the adaptive loop rings: above the reference, below the beams.
+
+    From ``f_low`` (default 1 Hz, six times the reference's 1/(2 pi) Hz) to half the
+    lowest pinned-pinned beam frequency of ``params`` (:func:`workbench.beam_frequencies`).
+    """
+    return float(f_low), 0.5 * min(wb.beam_frequencies(params).values())
+
+
+def q2_spectrum(result: wb.SimResult, band: tuple[float, float], t_from: float = 1.0) -> dict:
+    """Peak of the spectrum of Q2 after ``t_from`` inside ``band`` (Hz).
+
+    Q2 after ``t_from`` is detrended (straight line), Hann-windowed and transformed
+    (periodogram, ``numpy.fft.rfft``); the peak bin inside ``band`` is refined by a
+    parabola through the log power of it and its two neighbours. The spectral
+    resolution is ``1 / T`` with ``T`` the length of the window.
+
+    Returns
+    -------
+    dict
+        ``peak_hz``, ``bin_hz`` (the peak bin's frequency), ``resolution_hz``,
+        ``window_s``, ``frequency_hz`` and ``power`` (the one-sided periodogram).
+    """
+    t, q = result.t, result.u[:, 1]
+    m = t >= t_from
+    t, q = t[m], q[m]
+    if t.size < 16:
+        raise ValueError(f"q2_spectrum needs at least 16 samples after t_from={t_from!r}")
+    dt = float(np.mean(np.diff(t)))
+    q0 = q - np.polyval(np.polyfit(t, q, 1), t)
+    power = np.abs(np.fft.rfft(q0 * np.hanning(q0.size))) ** 2
+    f = np.fft.rfftfreq(q0.size, dt)
+    inside = np.flatnonzero((f >= band[0]) & (f <= band[1]))
+    k = int(inside[np.argmax(power[inside])])
+    a, b, c = np.log(power[k - 1 : k + 2])
+    shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
+    df = float(f[1])
+    return {
+        "peak_hz": float(f[k] + shift * df),
+        "bin_hz": float(f[k]),
+        "resolution_hz": 1.0 / (q0.size * dt),
+        "window_s": float(q0.size * dt),
+        "frequency_hz": f,
+        "power": power,
+    }
+
+
+def ringing_pole(
+    controller: wb.Controller,
+    plant: wb.FlexibleBoom,
+    theta1: float,
+    theta2: float,
+    band: tuple[float, float],
+) -> dict:
+    """Least-damped pole of the linearized closed loop with its frequency inside ``band``.
+
+    The loop is linearized at the configuration by :func:`workbench.margin_report`
+    (plant, controller and the controller's states, the network's weights included).
+
+    Returns
+    -------
+    dict
+        ``frequency_hz`` (imaginary part / 2 pi), ``damping_ratio``, ``real``, ``imag``.
+    """
+    rep = wb.margin_report(controller, plant, theta1, theta2)
+    p = np.asarray(rep.poles, dtype=complex)
+    f = p.imag / (2 * np.pi)
+    p = p[(f >= band[0]) & (f <= band[1])]
+    if p.size == 0:
+        raise ValueError(f"no closed-loop pole with a frequency in {band!r} Hz")
+    zeta = -p.real / np.abs(p)
+    k = int(np.argmin(zeta))
+    return {
+        "frequency_hz": float(p[k].imag / (2 * np.pi)),
+        "damping_ratio": float(zeta[k]),
+        "real": float(p[k].real),
+        "imag": float(p[k].imag),
+    }
+
+
+def q2_ringing(result: wb.SimResult, scenario: wb.Scenario, controller, t_from: float = 1.0):
+    """The ringing of Q2: spectrum peak and the linearized loop's pole (a finding of ours).
+
+    The pole is taken at the paper's initial configuration ``(2 pi/3, 0)`` and, for its
+    spread, at the ends of the motion ``theta2 = -1, 1``.
+    """
+    band = ringing_band(scenario.plant)
+    spec = q2_spectrum(result, band, t_from)
+    plant = wb.FlexibleBoom(scenario.plant)
+    theta1 = scenario.reference.theta1
+    poles = {th2: ringing_pole(controller, plant, theta1, th2, band) for th2 in (-1.0, 0.0, 1.0)}
+    f_pole = poles[0.0]["frequency_hz"]
+    span = [
+        min(p["frequency_hz"] for p in poles.values()),
+        max(p["frequency_hz"] for p in poles.values()),
+    ]
+    return {
+        "band_hz": list(band),
+        "t_from_s": t_from,
+        "spectrum_peak_hz": spec["peak_hz"],
+        "spectrum_bin_hz": spec["bin_hz"],
+        "resolution_hz": spec["resolution_hz"],
+        "window_s": spec["window_s"],
+        "pole_frequency_hz": f_pole,
+        "pole_damping_ratio": poles[0.0]["damping_ratio"],
+        "pole_real": poles[0.0]["real"],
+        "pole_imag": poles[0.0]["imag"],
+        "pole_frequency_span_hz": span,
+        "pole_damping_span": [
+            min(p["damping_ratio"] for p in poles.values()),
+            max(p["damping_ratio"] for p in poles.values()),
+        ],
+        "agree": bool(abs(spec["peak_hz"] - f_pole) <= spec["resolution_hz"]),
+        "_spectrum": spec,
+    }
+
+
 def claims_check(metrics: pd.DataFrame, extra: dict) -> list[dict]:
-    """Check each of the paper's claims (Section 4) against our numbers."""
+    """Test each claim of Section 4 (:data:`PAPER_CLAIMS`, quoted) against our numbers.
+
+    Each entry has ``key``, ``quote`` (the paper's sentence), ``figures``, ``test`` (our
+    reading of the sentence as a test), ``holds`` and ``evidence``. The tracking claim
+    also has ``holds_literal``: the verdict when Figures 4(a)-9(a) are read as
+    backstepping with the exact model in the loop.
+    """
     bs, nn, ideal = (metrics.loc[k] for k in ("backstepping", "nn-backstepping", "ideal"))
     claims = []
     r_max = nn["max_abs_error_theta2_rad"] / bs["max_abs_error_theta2_rad"]
     r_rms = nn["rms_error_theta2_rad"] / bs["rms_error_theta2_rad"]
     r_pf = nn["max_platform_error_m"] / bs["max_platform_error_m"]
+    lit = nn["max_abs_error_theta2_rad"] / ideal["max_abs_error_theta2_rad"]
     claims.append(
         {
-            "claim": "Under model uncertainty NN backstepping drives the tracking error to a "
-            "smaller value than backstepping (Figures 5, 7, 9).",
+            "key": "tracking",
+            "quote": PAPER_CLAIMS["tracking"],
+            "figures": "5, 7, 9",
+            "test": "max |e_theta2|, RMS e_theta2 (t >= 1 s) and max platform error of NN "
+            "backstepping below those of the Section 3 law, both under the unknown load",
             "holds": bool(r_max < 1 and r_rms < 1 and r_pf < 1),
+            "holds_literal": bool(
+                nn["max_abs_error_theta2_rad"] < ideal["max_abs_error_theta2_rad"]
+            ),
             "evidence": f"max |e_theta2| {nn['max_abs_error_theta2_rad']:.2e} vs "
             f"{bs['max_abs_error_theta2_rad']:.2e} rad (ratio {r_max:.3f}); RMS (t >= 1 s) "
             f"{nn['rms_error_theta2_rad']:.2e} vs {bs['rms_error_theta2_rad']:.2e} rad "
             f"(ratio {r_rms:.3f}); max platform error {nn['max_platform_error_m']:.3e} vs "
-            f"{bs['max_platform_error_m']:.3e} m (ratio {r_pf:.3f}).",
+            f"{bs['max_platform_error_m']:.3e} m (ratio {r_pf:.3f}). Literal reading "
+            "(backstepping with the exact model in the loop): max |e_theta2| "
+            f"{ideal['max_abs_error_theta2_rad']:.1e} rad, {lit:.1e} times below NN "
+            "backstepping's, so under that reading the claim fails.",
         }
     )
     d = extra["delta21"]
-    settles = d["nn_late_max"] < 0.5 * d["nn_peak"]
     claims.append(
         {
-            "claim": "delta21 converges to a small value after a short fluctuation (Figure 10).",
-            "holds": bool(settles),
+            "key": "delta21",
+            "quote": PAPER_CLAIMS["delta21"],
+            "figures": "10",
+            "test": "NN: max |delta21| over the last 2 s below half its peak",
+            "holds": bool(d["nn_late_max"] < 0.5 * d["nn_peak"]),
             "evidence": f"NN: peak |delta21| {d['nn_peak']:.2e} m at t = {d['nn_t_peak']:.2f} s, "
             f"max over the last 2 s {d['nn_late_max']:.2e} m (it does not go to zero: it "
             f"follows the quasi-static deflection of the sine motion); backstepping: "
@@ -113,22 +273,34 @@ def claims_check(metrics: pd.DataFrame, extra: dict) -> list[dict]:
         }
     )
     s = extra["q2"]
+    ok_track = nn["rms_platform_error_m"] < bs["rms_platform_error_m"]
+    ok_size = nn["peak_abs_Q2"] < 2.0 * ideal["peak_abs_Q2"]
     claims.append(
         {
-            "claim": "The control input Q2 stays smooth (Figure 11).",
-            "holds": bool(s["nn"]["hf_fraction_Q2"] < 0.01),
-            "evidence": f"share of Q2's variance above 5 Hz (t >= 1 s): NN "
-            f"{s['nn']['hf_fraction_Q2']:.2e}, backstepping {s['bs']['hf_fraction_Q2']:.2e}; "
-            f"peak |dQ2/dt| NN {s['nn']['peak_rate_Q2_Nm_per_s']:.3g}, backstepping "
-            f"{s['bs']['peak_rate_Q2_Nm_per_s']:.3g} N m/s. Peak |Q2| NN "
-            f"{nn['peak_abs_Q2']:.3g} vs backstepping {bs['peak_abs_Q2']:.3g} N m "
-            f"(ideal {ideal['peak_abs_Q2']:.3g}).",
+            "key": "input",
+            "quote": PAPER_CLAIMS["input"],
+            "figures": "11",
+            "test": "the NN law's input achieves the tracking objective (RMS platform error "
+            "for t >= 1 s below backstepping's) with an input of the size the task needs "
+            "(peak |Q2| below twice that of exact-model backstepping)",
+            "holds": bool(ok_track and ok_size),
+            "evidence": f"RMS platform error (t >= 1 s) NN {nn['rms_platform_error_m']:.2e} vs "
+            f"backstepping {bs['rms_platform_error_m']:.2e} m; peak |Q2| NN "
+            f"{nn['peak_abs_Q2']:.3g}, backstepping {bs['peak_abs_Q2']:.3g}, exact-model "
+            f"backstepping {ideal['peak_abs_Q2']:.3g} N m. (The paper says nothing of the "
+            "smoothness of Q2; its ringing is a finding of ours, below: share of Q2's "
+            f"variance above 5 Hz for t >= 1 s NN {s['nn']['hf_fraction_Q2']:.2e}, "
+            f"backstepping {s['bs']['hf_fraction_Q2']:.2e}.)",
         }
     )
     g = extra["g2"]
     claims.append(
         {
-            "claim": "ghat2 follows g2 but does not converge to it (Figure 12).",
+            "key": "g2",
+            "quote": PAPER_CLAIMS["g2"],
+            "figures": "12",
+            "test": "ghat2 approaches g2 (correlation over t >= 1 s above 0.5) without "
+            "converging to it (RMS difference above 5 % of RMS g2)",
             "holds": bool(g["corr"] > 0.5 and g["rel_rms"] > 0.05),
             "evidence": f"correlation of ghat2 with g2 (t >= 1 s) {g['corr']:.3f}; RMS of "
             f"ghat2 - g2 relative to RMS of g2: {g['rel_rms']:.3f}. The network does not "
@@ -262,25 +434,58 @@ def run(out: str | Path, *, ablation: bool = True, verbose: bool = True) -> dict
     )
     written.append(plots.save(fig, out / "fig12_g2_vs_ghat2.png"))
 
+    ringing = q2_ringing(nn, sc, wb.NNBackstepping(sc.nominal))
+    written.append(plots.save(_spectrum_figure(ringing), out / "q2_spectrum.png"))
+    ringing.pop("_spectrum")
+
     claims = claims_check(metrics, extra)
     abl = None
     if ablation:
         abl = _ablation(sc)
         abl.to_csv(out / "ablation.csv")
-    summary = _summary(metrics, claims, abl, runs)
+    summary = _summary(metrics, claims, abl, ringing)
     (out / "summary.md").write_text(summary)
-    (out / "claims.json").write_text(json.dumps(claims, indent=2))
+    (out / "claims.json").write_text(json.dumps(claims, indent=2, ensure_ascii=False))
+    (out / "findings.json").write_text(json.dumps({"q2_ringing": ringing}, indent=2))
     if verbose:
         print(summary)
     return {
         "figures": written,
         "metrics": str(out / "metrics.csv"),
         "claims": claims,
+        "ringing": ringing,
         "summary": str(out / "summary.md"),
     }
 
 
-def _summary(metrics: pd.DataFrame, claims: list[dict], abl: pd.DataFrame | None, runs) -> str:
+def _spectrum_figure(ringing: dict):
+    """Periodogram of Q2 (NN backstepping, t >= 1 s) with the linearized loop's pole."""
+    import matplotlib.pyplot as plt
+
+    spec = ringing["_spectrum"]
+    lo, hi = ringing["band_hz"]
+    f, p = spec["frequency_hz"], spec["power"]
+    m = (f > 0) & (f <= hi)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.semilogy(f[m], p[m] / p[m].max(), color="C1", lw=1.2, label="periodogram of Q2, t >= 1 s")
+    ax.axvline(ringing["spectrum_peak_hz"], color="C1", ls=":", label="spectrum peak")
+    ax.axvline(
+        ringing["pole_frequency_hz"],
+        color="k",
+        ls="--",
+        label=f"linearized NN loop pole (zeta {ringing['pole_damping_ratio']:.3f})",
+    )
+    ax.axvspan(0, lo, color="0.9")
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("power (normalized)")
+    ax.set_title("Q2 under NN backstepping: spectrum and the loop's lightly damped pole")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _summary(
+    metrics: pd.DataFrame, claims: list[dict], abl: pd.DataFrame | None, ringing: dict
+) -> str:
     cols = [
         "max_abs_error_theta2_rad",
         "rms_error_theta2_rad",
@@ -305,16 +510,63 @@ def _summary(metrics: pd.DataFrame, claims: list[dict], abl: pd.DataFrame | None
     ]
     for case, row in metrics[cols].iterrows():
         lines.append(f"| {case} | " + " | ".join(f"{v:.3e}" for v in row) + " |")
-    lines += ["", "## The paper's claims against our numbers", ""]
+    ideal_e = metrics.loc["ideal", "max_abs_error_theta2_rad"]
+    nn_e = metrics.loc["nn-backstepping", "max_abs_error_theta2_rad"]
+    bs_e = metrics.loc["backstepping", "max_abs_error_theta2_rad"]
+    lines += [
+        "",
+        "## Which backstepping Figures 4(a)-9(a) show",
+        "",
+        f'The paper: "{PAPER_COMPARISON}"',
+        "",
+        "Our reading: (a) is the Section 3 law (eq. 14), designed for the exact model, run "
+        "under the same unknown load as (b). The literal reading (the exact model in the "
+        "loop) cannot be the paper's: then backstepping cancels the plant exactly and "
+        f"reaches max |e_theta2| {ideal_e:.1e} rad, below NN backstepping's {nn_e:.2e} rad, "
+        "and the paper's headline claim could not hold. Under our reading backstepping "
+        f"reaches {bs_e:.2e} rad. Both are in the table below and in every figure (the "
+        "exact-model run dashed).",
+        "",
+        "## The paper's claims (Section 4, quoted) against our numbers",
+        "",
+        "| the paper (Section 4) | figures | our test | verdict | evidence |",
+        "|---|---|---|---|---|",
+    ]
     for c in claims:
         verdict = "**holds**" if c["holds"] else "**does not hold**"
-        lines.append(f"- {c['claim']} — {verdict}. {c['evidence']}")
+        if "holds_literal" in c:
+            lit = "holds" if c["holds_literal"] else "does not hold"
+            verdict += f" (literal reading of 4(a)-9(a): {lit})"
+        cells = [f'"{c["quote"]}"', c["figures"], c["test"], verdict, c["evidence"]]
+        lines.append("| " + " | ".join(x.replace("|", "\\|") for x in cells) + " |")
+    r = ringing
     lines += [
+        "",
+        "## A finding of ours: Q2 rings under NN backstepping",
+        "",
+        "The paper does not say whether Q2 is smooth. Under NN backstepping Q2 carries a "
+        "lightly damped oscillation during the first seconds. Its frequency, two ways:",
+        "",
+        f"- spectrum: the periodogram of Q2 for t >= {r['t_from_s']:g} s (Hann window, "
+        f"{r['window_s']:.2f} s, resolution {r['resolution_hz']:.3f} Hz) peaks at "
+        f"{r['spectrum_peak_hz']:.2f} Hz inside {r['band_hz'][0]:g}-{r['band_hz'][1]:.1f} Hz "
+        "(from above the reference to half the lowest beam frequency);",
+        "- linearized loop: the least-damped pole of the linearized NN-backstepping loop "
+        "(plant, law and weights, `workbench.margin_report`) in that band, at the initial "
+        f"configuration (2 pi/3, 0), is {r['pole_real']:.3f} +- {r['pole_imag']:.2f}j: "
+        f"{r['pole_frequency_hz']:.2f} Hz with damping ratio {r['pole_damping_ratio']:.3f} "
+        f"({r['pole_frequency_span_hz'][0]:.2f}-{r['pole_frequency_span_hz'][1]:.2f} Hz, "
+        f"damping {r['pole_damping_span'][0]:.3f}-{r['pole_damping_span'][1]:.3f} at "
+        "theta2 = -1, 0, 1).",
+        "",
+        f"They {'agree' if r['agree'] else 'do not agree'} within the spectral resolution "
+        f"(difference {abs(r['spectrum_peak_hz'] - r['pole_frequency_hz']):.3f} Hz). "
+        "The figure is `q2_spectrum.png`.",
         "",
         "Note on exact-model backstepping: the law cancels the whole model, the modal "
         "stiffness included, so the closed loop is linear with poles -20 +- 1j on every "
         "coordinate and the tracking error stays at integrator accuracy "
-        f"({metrics.loc['ideal', 'max_abs_error_theta2_rad']:.1e} rad). With the unknown "
+        f"({ideal_e:.1e} rad). With the unknown "
         "load, backstepping's cancellation leaves the modes with the soft closed-loop "
         "stiffness 1 + c1 c2 = 401 s^-2 instead of the beams' own (~1e5-1e7 s^-2), so the "
         "load's unmodelled gravity and inertia deflect them: max |delta21| "
