@@ -28,13 +28,15 @@ from workbench.controllers.fuzzy_inference import (
     FuzzyRuleBase,
     parse_rule_table,
 )
-from workbench.controllers.fuzzy_pid import FuzzyPID, base_gains
+from workbench.controllers.fuzzy_pid import FuzzyPID, base_gains, surface_grid
 
 OUTPUTS = ("dkp", "dki", "dkd")
 
-# grid interpolation error of the fast form (241 x 241 bilinear) on the [-3, 3] output
-# universe; measured max 0.0103 over 4000 random points, first order in the grid step
-FAST_TOL = 0.02
+# grid interpolation error of the fast form (bilinear on surface_grid(3, 241): 289 points
+# per axis, the step halved near the label peaks) on the [-3, 3] output universe: measured
+# max 0.0138 (dKd) over all cell centres, first order in the grid step; the uniform
+# 241 x 241 grid reaches 0.0276 there
+FAST_TOL = 0.015
 # discretization of scikit-fuzzy's sampled output universe (601 points): measured 1.9e-5
 SKFUZZY_TOL = 5e-5
 
@@ -267,6 +269,57 @@ def test_fast_form_is_exact_at_the_grid_nodes(rules):
     for name in OUTPUTS:
         fast = np.asarray(fs[name].map(200)(grid[i][None, :], grid[j][None, :])).ravel()
         np.testing.assert_allclose(fast, values[name][i, j], atol=1e-12)
+
+
+def _centre_errors(rules, grid, surfaces):
+    """Largest |interpolant - exact inference| over all cell centres, per output."""
+    m = 0.5 * (grid[1:] + grid[:-1])
+    E, EC = np.meshgrid(m, m, indexing="ij")
+    out = {}
+    for name in OUTPUTS:
+        exact = np.concatenate(
+            [
+                rules.infer(E[a : a + 32], EC[a : a + 32], (name,))[name]
+                for a in range(0, m.size, 32)
+            ]
+        )
+        f = surfaces[name].map(E.size)
+        fast = np.asarray(f(E.ravel()[None, :], EC.ravel()[None, :])).reshape(E.shape)
+        out[name] = float(np.max(np.abs(fast - exact)))
+    return out
+
+
+def test_fast_form_error_is_bounded_at_every_cell_centre(rules):
+    """The stated bound against the exact inference, at the centre of every grid cell.
+
+    The nodes are exact, so the centres (farthest from the nodes) are where a bilinear
+    interpolant errs most; the uniform 241-point grid breaks the bound near the corners.
+    """
+    c = FuzzyPID()
+    grid = surface_grid(rules.universe, c.grid_points)
+    uniform = np.linspace(-3, 3, c.grid_points)
+    assert np.all(np.min(np.abs(grid[:, None] - uniform[None, :]), axis=0) < 1e-12)
+    assert grid[0] == -3 and grid[-1] == 3 and np.all(np.diff(grid) > 0)
+    step = np.diff(grid)
+    mid = 0.5 * (grid[1:] + grid[:-1])
+    near_peak = np.abs(mid - np.round(mid)) < 0.1
+    assert np.allclose(step[near_peak], 0.0125) and np.allclose(step[~near_peak], 0.025)
+    err = _centre_errors(rules, grid, c._surfaces)
+    assert max(err.values()) < FAST_TOL, err
+    assert err["dkd"] > 0.5 * FAST_TOL  # first order: the bound is not loose
+    coarse = _centre_errors(rules, uniform, rules.casadi_surfaces(c.grid_points))
+    assert coarse["dkd"] > 0.02, coarse
+
+
+def test_fast_form_is_exact_at_the_controller_grid_nodes(rules):
+    c = FuzzyPID()
+    grid = surface_grid(rules.universe, c.grid_points)
+    rng = np.random.default_rng(1)
+    i, j = rng.integers(0, grid.size, 300), rng.integers(0, grid.size, 300)
+    exact = rules.infer(grid[i], grid[j])
+    for name in OUTPUTS:
+        fast = np.asarray(c._surfaces[name].map(300)(grid[i][None, :], grid[j][None, :])).ravel()
+        np.testing.assert_allclose(fast, exact[name], atol=1e-12)
 
 
 def test_single_rule_outputs_are_centroids_of_the_labels(rules):

@@ -93,12 +93,13 @@ lengths track to 2.3 mrad with the unknown load. The error scale of the lengths 
 cylinders' force limits by default, with the back-calculation anti-windup below.
 
 **Fast and reference inference.** The closed-loop ODE evaluates the three surfaces as
-CasADi interpolants (bilinear on a 241 x 241 grid of the normalized universe, from
-the exact NumPy inference of :class:`.fuzzy_inference.FuzzyRuleBase`); they accept SX
-symbols, so the law joins the simulator's SX closed loop. Against scikit-fuzzy the
-grid interpolation error is below 0.02 on the [-3, 3] output universe (median 1e-4;
-the error is of first order in the grid step, from the kinks of ``min`` along
-diagonals of the cells; tests/test_fuzzy_pid.py). Sampled-data operation is the base
+CasADi interpolants (bilinear on :func:`surface_grid`, 289 points per axis: step
+0.025, halved within 0.1 of each label peak, from the exact NumPy inference of
+:class:`.fuzzy_inference.FuzzyRuleBase`); they accept SX symbols, so the law joins the
+simulator's SX closed loop. Against the exact inference the interpolation error is
+below 0.015 on the [-3, 3] output universe at every cell centre (median 7e-5; first
+order in the grid step, largest near the label peaks; tests/test_fuzzy_pid.py,
+docs/design/paper_reproduction.md). Sampled-data operation is the base
 class's :meth:`Controller.discrete_step` (zero-order hold on Q, forward Euler on z).
 """
 
@@ -106,6 +107,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -124,7 +126,13 @@ from .base import (
 )
 from .fuzzy_inference import FuzzyRuleBase
 
-__all__ = ["FuzzyPID", "base_gains", "cylinder_base_gains"]
+__all__ = [
+    "FuzzyPID",
+    "base_gains",
+    "cylinder_base_gains",
+    "surface_grid",
+    "surface_interpolants",
+]
 
 
 def _is_number(v) -> bool:
@@ -158,6 +166,53 @@ def _vector(owner: str, name: str, value, size: int, *, allow_zero: bool) -> tup
         k = int(np.flatnonzero(~ok)[0])
         raise ValueError(f"{owner}.{name} must be finite and {bound}, got {name}[{k}] = {arr[k]!r}")
     return tuple(float(v) for v in arr)
+
+
+def surface_grid(universe: float, grid_points: int) -> np.ndarray:
+    """Axis grid of the tabulated fuzzy surfaces (both inputs), non-uniform.
+
+    ``grid_points`` uniform points on ``[-universe, universe]``, with the step halved
+    within a tenth of the label spacing (``universe / 3``) around each of the seven label
+    peaks, where the surfaces bend most (docs/design/paper_reproduction.md, "Fuzzy
+    surfaces").
+    """
+    step = 2.0 * universe / (grid_points - 1)
+    uniform = np.linspace(-universe, universe, grid_points)
+    n = max(1, int(math.ceil(0.1 * (universe / 3.0) / (0.5 * step))))
+    near = np.concatenate(
+        [c + 0.5 * step * np.arange(-n, n + 1) for c in np.linspace(-universe, universe, 7)]
+    )
+    grid = np.unique(np.concatenate([uniform, near]).round(12))
+    return grid[(grid >= -universe) & (grid <= universe)]
+
+
+@lru_cache(maxsize=8)
+def _tabulated(dkp, dki, dkd, universe: float, grid_points: int):
+    """Exact Mamdani surfaces on :func:`surface_grid`, cached (controllers are built often)."""
+    rules = FuzzyRuleBase(dkp=dkp, dki=dki, dkd=dkd, universe=universe)
+    grid = surface_grid(universe, grid_points)
+    E, EC = np.meshgrid(grid, grid, indexing="ij")
+    values = {k: np.empty(E.shape) for k in ("dkp", "dki", "dkd")}
+    for a in range(0, grid.size, 32):  # in blocks of rows: the inference is memory-bound
+        block = rules.infer(E[a : a + 32], EC[a : a + 32])
+        for k, v in values.items():
+            v[a : a + 32] = block[k]
+    return grid, values
+
+
+def surface_interpolants(rules: FuzzyRuleBase, grid_points: int, method: str = "linear"):
+    """The three surfaces as CasADi interpolants ``f(e, ec)`` on :func:`surface_grid`.
+
+    ``method`` is ``"linear"`` (bilinear, exact at the nodes) or ``"bspline"``; the
+    inputs must be clipped to the universe by the caller.
+    """
+    grid, values = _tabulated(rules.dkp, rules.dki, rules.dkd, rules.universe, grid_points)
+    out = {}
+    for name, v in values.items():
+        f = ca.interpolant(f"fuzzy_{name}", method, [grid, grid], v.ravel(order="F"))
+        e, ec = ca.SX.sym("e"), ca.SX.sym("ec")
+        out[name] = ca.Function(name, [e, ec], [f(ca.vertcat(e, ec))], ["e", "ec"], [name])
+    return out
 
 
 def base_gains(
@@ -256,7 +311,8 @@ class FuzzyPID(Controller):
     rules : FuzzyRuleBase
         Rule base and universe (default: MODEL_NOTES.md's tables on [-3, 3]).
     grid_points : int
-        Points per axis of the tabulated surfaces (default 241, step 0.025).
+        Uniform points per axis of the tabulated surfaces (default 241, step 0.025),
+        refined near the label peaks (:func:`surface_grid`).
     interpolation : {"linear", "bspline"}
         CasADi interpolant of the surfaces.
     feedforward : {"gravity", "none"}
@@ -395,7 +451,7 @@ class FuzzyPID(Controller):
                 "input_limits",
                 _vector(own, "input_limits", limits, plant.n_inputs, allow_zero=False),
             )
-        set_(self, "_surfaces", self.rules.casadi_surfaces(int(g), self.interpolation))
+        set_(self, "_surfaces", surface_interpolants(self.rules, int(g), self.interpolation))
         set_(self, "_integrating", tuple(i for i in range(n) if self.ki0[i] > 0))
 
     # ------------------------------------------------------------------ state
