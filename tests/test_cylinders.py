@@ -18,7 +18,8 @@ from workbench import (
     modal_analysis,
     simulate,
 )
-from workbench.model import CylinderGeometry
+from workbench.model import CylinderGeometry, PlantVariant
+from workbench.params import ConfigurationError
 
 P = PlatformParams()
 GEOMETRIES = {
@@ -230,10 +231,12 @@ def test_geometry_is_validated():
         CylinderGeometry(base_x=0.0, base_y=0.0)
     with pytest.raises(ValueError, match="base2_position"):
         FlexibleBoom(actuation="cylinders", cylinders=CylinderGeometry(base2_position=8.0))
-    with pytest.raises(ValueError, match="cylinders"):
+    with pytest.raises(ConfigurationError, match="cylinders") as err:
         FlexibleBoom(cylinders=g)
-    with pytest.raises(TypeError, match="CylinderGeometry"):
+    assert err.value.field == "cylinders"
+    with pytest.raises(ConfigurationError, match="CylinderGeometry") as err:
         FlexibleBoom(actuation="cylinders", cylinders={"base_x": 1.0})
+    assert err.value.field == "cylinders" and err.value.value == {"base_x": 1.0}
 
 
 def test_plant_attributes():
@@ -242,6 +245,8 @@ def test_plant_attributes():
     assert boom.input_limits == pytest.approx([3e5, 2e5])
     assert FlexibleBoom().input_limits is None
     assert boom.variant != FlexibleBoom().variant
+    assert boom.variant == PlantVariant(actuation="cylinders", cylinders=GEOMETRIES["other"])
+    assert FlexibleBoom().variant == PlantVariant()
     assert "cylinders" in repr(boom)
     with pytest.raises(ValueError, match=r"u must have shape \(2,\)"):
         boom.rhs(np.zeros(12), np.zeros(6))

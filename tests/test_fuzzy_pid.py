@@ -29,6 +29,7 @@ from workbench.controllers.fuzzy_inference import (
     parse_rule_table,
 )
 from workbench.controllers.fuzzy_pid import FuzzyPID, base_gains
+from workbench.params import ConfigurationError
 
 OUTPUTS = ("dkp", "dki", "dkd")
 
@@ -384,17 +385,21 @@ def test_bad_rule_base_names_the_field(kwargs, field):
     ],
 )
 def test_bad_controller_configuration_names_the_field(kwargs, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ConfigurationError, match=field) as err:
         FuzzyPID(**kwargs)
+    assert err.value.field == field
 
 
-def test_wrong_types_raise_type_error():
-    with pytest.raises(TypeError, match="nominal"):
+def test_wrong_types_name_the_field():
+    with pytest.raises(ConfigurationError, match="nominal") as err:
         FuzzyPID(nominal={"load_mass": 200.0})
-    with pytest.raises(TypeError, match="rules"):
+    assert err.value.field == "nominal" and err.value.value == {"load_mass": 200.0}
+    with pytest.raises(ConfigurationError, match="rules") as err:
         FuzzyPID(rules=DEFAULT_RULES)
-    with pytest.raises(TypeError):
+    assert err.value.field == "rules"
+    with pytest.raises(ConfigurationError, match="gain") as err:
         make_controller("fuzzy-pid", get_scenario("paper").nominal, gain=3.0)
+    assert err.value.field == "gain" and err.value.value == 3.0
 
 
 def test_parse_rule_table_reads_the_notes_format():

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from workbench import FlexibleBoom, PlatformParams
+from workbench import ConfigurationError, FlexibleBoom, PlatformParams
 
 angles = st.floats(-np.pi, np.pi, allow_nan=False)
 small = st.floats(-0.05, 0.05, allow_nan=False)
@@ -72,8 +72,9 @@ def test_bad_inputs_are_reported(boom):
         boom.equilibrium(np.inf, 0.0)
     with pytest.raises(ValueError, match="model"):
         FlexibleBoom(model="rigid")
-    with pytest.raises(TypeError, match="PlatformParams"):
+    with pytest.raises(ConfigurationError, match="PlatformParams") as err:
         FlexibleBoom(params={"load_mass": 1})
+    assert err.value.field == "params"
 
 
 def test_one_function_serves_every_parameter_set(boom):

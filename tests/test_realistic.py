@@ -25,6 +25,7 @@ from workbench.controllers.base import (
 from workbench.controllers.nn_backstepping import NNBackstepping
 
 CYL = dict(model="lagrange", modes=2, damping_ratio=0.02, actuation="cylinders")
+CYL_VARIANT = wb.PlantVariant(**CYL)
 
 
 @pytest.fixture(scope="module")
@@ -123,13 +124,15 @@ def test_inputs_respect_the_force_limits(cylinder_run):
     limits = wb.get_scenario("realistic").input_limits
     assert np.all(np.abs(res.u) <= np.asarray(limits) * (1 + 1e-12))
     # the controllers know the limits themselves (not only the simulator's clip)
-    lim = getattr(c, "input_limits", None) or c.nominal_plant.input_limits
+    lim = getattr(c, "input_limits", None) or c.nominal_boom.input_limits
     np.testing.assert_allclose(lim, limits)
 
 
 def test_unclipped_law_saturates_inside_the_controller():
     plant = wb.FlexibleBoom(wb.PlatformParams(), **CYL)
-    c = wb.Backstepping(wb.PlatformParams(), output="angles", inversion="flexible", **CYL)
+    c = wb.Backstepping(
+        wb.PlatformParams(), output="angles", inversion="flexible", variant=CYL_VARIANT
+    )
     res = wb.simulate(plant, c, t_final=0.3, x0=wb.paper_initial_state())  # no input_limits
     assert np.max(np.abs(res.u)) == pytest.approx(5e5)
 
@@ -146,7 +149,7 @@ def test_unmodelled_third_mode_runs():
 @pytest.mark.parametrize("modes", [1, 3])
 def test_backstepping_on_the_lagrange_plant_has_the_designed_error(modes):
     plant = wb.FlexibleBoom(wb.PlatformParams(), model="lagrange", modes=modes)
-    c = wb.Backstepping(wb.PlatformParams(), model="lagrange", modes=modes)
+    c = wb.Backstepping(wb.PlatformParams(), variant=wb.PlantVariant("lagrange", modes))
     x0 = wb.paper_initial_state(modes)
     x0[1] = 0.01  # e1(0) = 0.01 rad on theta2, everything else on the reference
     res = wb.simulate(plant, c, t_final=1.0, x0=x0)
@@ -160,7 +163,7 @@ def test_backstepping_on_the_lagrange_plant_has_the_designed_error(modes):
 
 def test_nn_backstepping_on_the_lagrange_plant_is_bounded():
     plant = wb.FlexibleBoom(wb.PlatformParams(), model="lagrange", modes=2)
-    c = NNBackstepping(wb.PlatformParams(load_mass=0.0), model="lagrange", modes=2)
+    c = NNBackstepping(wb.PlatformParams(load_mass=0.0), variant=wb.PlantVariant("lagrange", 2))
     res = wb.simulate(plant, c, t_final=3.0, x0=wb.paper_initial_state())
     assert res.ok, res.message
     m = wb.tracking_metrics(res)
@@ -171,7 +174,7 @@ def test_nn_backstepping_on_the_lagrange_plant_is_bounded():
 @pytest.mark.parametrize("name", ["backstepping", "nn-backstepping", "fuzzy-pid"])
 def test_sampled_data_with_eight_states(name):
     plant = wb.FlexibleBoom(wb.PlatformParams(), model="lagrange", modes=1)
-    c = wb.make_controller(name, wb.PlatformParams(), model="lagrange", modes=1)
+    c = wb.make_controller(name, wb.PlatformParams(), variant=wb.PlantVariant("lagrange", 1))
     assert c.n_plant_states == 8
     ref = wb.PaperReference()
     fn = c._discrete_fn(ref, 1e-3)
@@ -216,32 +219,53 @@ def test_paper_scenarios_are_unchanged_and_realistic_ones_are_found():
     real = wb.get_scenario("realistic")
     assert "variant=PlantVariant" in repr(real)
     assert real.plant_model() is wb.get_scenario("realistic-exact").plant_model()
-    assert real.controller_options()["actuation"] == "cylinders"
+    assert real.controller_options() == {"variant": real.controller_variant}
+    assert real.controller_options()["variant"].actuation == "cylinders"
+    assert real.controller("backstepping").variant == real.controller_variant
     assert real.nominal.load_mass == 0.0 and real.plant.load_mass == 200.0
 
 
+def _field_error(field, match=None):
+    """``pytest.raises`` of a ConfigurationError naming ``field`` (checked on exit)."""
+    return pytest.raises(wb.ConfigurationError, match=match or rf"\.{field}\b")
+
+
 def test_bad_variants_name_the_field():
-    with pytest.raises(ValueError, match="Backstepping.modes"):
-        wb.Backstepping(modes=7)
-    with pytest.raises(ValueError, match="NNBackstepping.damping_ratio"):
-        NNBackstepping(damping_ratio=0.02)  # the paper model is undamped
-    with pytest.raises(ValueError, match="NNBackstepping.network"):
-        NNBackstepping(model="lagrange", modes=3, network=wb.RBFNetwork())
-    with pytest.raises(ValueError, match="output"):
+    with _field_error("modes") as err:
+        wb.Backstepping(variant=wb.PlantVariant("lagrange", modes=7))
+    assert err.value.field == "modes" and err.value.value == 7
+    with _field_error("damping_ratio", "PlantVariant.damping_ratio") as err:
+        NNBackstepping(variant=wb.PlantVariant(damping_ratio=0.02))  # paper model: undamped
+    assert err.value.field == "damping_ratio"
+    with _field_error("network", "NNBackstepping.network") as err:
+        NNBackstepping(variant=wb.PlantVariant("lagrange", 3), network=wb.RBFNetwork())
+    assert err.value.field == "network"
+    with _field_error("variant", "Backstepping.variant") as err:
+        wb.Backstepping(variant={"model": "lagrange"})
+    assert err.value.field == "variant"
+    with _field_error("model", "no field 'model'") as err:
+        wb.make_controller("backstepping", model="lagrange")  # the variant is one field
+    assert err.value.field == "model"
+    with _field_error("output") as err:
         wb.make_controller("fuzzy-pid", output="tips")
-    with pytest.raises(ValueError, match="inversion"):
+    assert err.value.field == "output" and err.value.value == "tips"
+    with _field_error("inversion") as err:
         wb.Backstepping(inversion="exact")
-    with pytest.raises(ValueError, match="actuation"):
+    assert err.value.field == "inversion"
+    with pytest.raises(wb.ConfigurationError, match="actuation") as err:
         wb.Scenario(
             "x", "", variant=wb.PlantVariant(model="lagrange", actuation="cylinders"),
             nominal_variant=wb.PlantVariant(model="lagrange"),
         )  # fmt: skip
-    with pytest.raises(ValueError, match="x0 must be 16"):
+    assert err.value.field == "nominal_variant"
+    with pytest.raises(wb.ConfigurationError, match="x0 must be 16") as err:
         wb.Scenario(
             "x", "", variant=wb.PlantVariant(model="lagrange", modes=3), x0=tuple(range(12))
         )
-    with pytest.raises(ValueError, match="PlantVariant"):
+    assert err.value.field == "x0"
+    with pytest.raises(wb.ConfigurationError, match="PlantVariant.modes") as err:
         wb.PlantVariant(model="paper", modes=3)
+    assert err.value.field == "modes" and err.value.value == 3
 
 
 # ---------------------------------------------------------------------- CLI and study

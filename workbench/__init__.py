@@ -28,15 +28,21 @@ from .controllers import (
 )
 from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
 from .metrics import tracking_metrics
-from .model import COORDINATE_NAMES, INPUT_NAMES, STATE_NAMES, Equilibrium, FlexibleBoom
-from .params import PARAM_NAMES, PlatformParams
+from .model import (
+    COORDINATE_NAMES,
+    INPUT_NAMES,
+    STATE_NAMES,
+    Equilibrium,
+    FlexibleBoom,
+    PlantVariant,
+)
+from .params import PARAM_NAMES, ConfigurationError, PlatformParams
 from .reference import ConstantReference, PaperReference, PointToPointReference, Reference
 from .result import SimResult, Status, to_jsonable
 from .scenarios import (
     REALISTIC_SCENARIOS,
     SCENARIOS,
     BandLimitedNoise,
-    PlantVariant,
     PlatformGust,
     Scenario,
     get_scenario,
@@ -79,6 +85,7 @@ __all__ = [
     "SCENARIOS",
     "REALISTIC_SCENARIOS",
     "PlantVariant",
+    "ConfigurationError",
     "scenario_names",
     "Scenario",
     "get_scenario",

@@ -1,4 +1,9 @@
-"""The ``workbench`` command-line interface."""
+"""The ``workbench`` command-line interface.
+
+Bad input (a :class:`~workbench.params.ConfigurationError`, a study file that is not a
+workbench file, a file system error) is reported in one line, ``workbench: error: ...``,
+with exit code 2; anything else is a bug and keeps its traceback.
+"""
 
 from __future__ import annotations
 
@@ -57,8 +62,10 @@ def _cmd_demo(args) -> int:
     return 0 if res.ok else 1
 
 
-def run_case(controller_name: str, scenario_name: str, variant=None, **sim_options) -> dict:
-    """Run one controller on one scenario; the JSON-ready summary of the CLI.
+def _simulate_case_json(
+    controller_name: str, scenario_name: str, variant=None, **sim_options
+) -> dict:
+    """Run one controller on one scenario: the JSON-ready summary ``simulate`` prints.
 
     ``variant`` (a :class:`~workbench.PlantVariant`) replaces the scenario's plant
     variant and the controller's nominal variant.
@@ -113,7 +120,8 @@ def _plant_variant(args, scenario_name: str):
 
 
 def _cmd_simulate(args) -> int:
-    out = run_case(args.controller, args.scenario, variant=_plant_variant(args, args.scenario))
+    variant = _plant_variant(args, args.scenario)
+    out = _simulate_case_json(args.controller, args.scenario, variant=variant)
     if args.json:
         _print_json(out)
     else:
@@ -197,7 +205,7 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_margins(args) -> int:
-    """Stability margins of a controller at one configuration (issue 6)."""
+    """Stability margins of a controller at one configuration."""
     from . import get_scenario, margin_report
 
     scenario = get_scenario(args.scenario)
@@ -317,11 +325,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); return the exit code.
+
+    Exit codes: 0 success, 1 a failed simulation or notebook, 2 bad input (argparse's
+    usage errors, a :class:`~workbench.params.ConfigurationError`, a
+    :class:`~workbench.study.StudyFileError` or an ``OSError``: one line on stderr).
+    """
+    from .params import ConfigurationError
+    from .study import StudyFileError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError) as err:
-        print(f"workbench: error: {err}", file=sys.stderr)
+    except (ConfigurationError, StudyFileError, OSError) as err:
+        print(f"workbench: error: {_one_line(err)}", file=sys.stderr)
         return 2

@@ -15,7 +15,43 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["PlatformParams", "PARAM_NAMES"]
+__all__ = ["PlatformParams", "PARAM_NAMES", "ConfigurationError"]
+
+
+class ConfigurationError(ValueError):
+    """A configuration field has an invalid value.
+
+    Raised by every validated configuration of the workbench (parameters, plant
+    variants, controllers, solver options, scenarios), so that a caller (the CLI) can
+    report bad input in one line while a bug keeps its traceback.
+
+    Parameters
+    ----------
+    message : str
+        The full message, naming the owner and the field, e.g.
+        ``"PlatformParams.beam1_mass must be finite and > 0, got -1.0"``.
+    field : str
+        Name of the faulty field (``"beam1_mass"``).
+    value : object, optional
+        The value given.
+
+    Examples
+    --------
+    >>> try:
+    ...     PlatformParams(load_mass=-1.0)
+    ... except ConfigurationError as err:
+    ...     print(err.field, err.value)
+    load_mass -1.0
+    """
+
+    def __init__(self, message: str, field: str, value: object = None) -> None:
+        super().__init__(message)
+        self.field = field
+        self.value = value
+
+    def __reduce__(self):
+        # keep field and value across processes (a study's worker pool)
+        return (type(self), (str(self), self.field, self.value))
 
 
 @dataclass(frozen=True)
@@ -58,7 +94,7 @@ class PlatformParams:
     >>> PlatformParams(beam1_mass=-1.0)
     Traceback (most recent call last):
     ...
-    ValueError: PlatformParams.beam1_mass must be finite and > 0, got -1.0
+    workbench.params.ConfigurationError: PlatformParams.beam1_mass must be finite and > 0, got -1.0
     """
 
     beam1_length: float = 7.5
@@ -76,15 +112,21 @@ class PlatformParams:
             if isinstance(value, bool) or not isinstance(
                 value, (int, float, np.floating, np.integer)
             ):
-                raise ValueError(f"PlatformParams.{f.name} must be a real number, got {value!r}")
+                raise ConfigurationError(
+                    f"PlatformParams.{f.name} must be a real number, got {value!r}", f.name, value
+                )
             value = float(value)
             if f.name == "load_mass":
                 if not (math.isfinite(value) and value >= 0.0):
-                    raise ValueError(
-                        f"PlatformParams.{f.name} must be finite and >= 0, got {value!r}"
+                    raise ConfigurationError(
+                        f"PlatformParams.{f.name} must be finite and >= 0, got {value!r}",
+                        f.name,
+                        value,
                     )
             elif not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"PlatformParams.{f.name} must be finite and > 0, got {value!r}")
+                raise ConfigurationError(
+                    f"PlatformParams.{f.name} must be finite and > 0, got {value!r}", f.name, value
+                )
             object.__setattr__(self, f.name, value)
 
     # ------------------------------------------------------------------ vector form
@@ -98,14 +140,17 @@ class PlatformParams:
 
         Raises
         ------
-        ValueError
-            If the vector does not have one entry per field, or a value is invalid.
+        ConfigurationError
+            If the vector does not have one entry per field (``field="vector"``), or a
+            value is invalid.
         """
         arr = np.asarray(vector, dtype=float).ravel()
         if arr.shape != (len(PARAM_NAMES),):
-            raise ValueError(
+            raise ConfigurationError(
                 f"parameter vector must have {len(PARAM_NAMES)} entries "
-                f"({', '.join(PARAM_NAMES)}), got shape {np.shape(vector)}"
+                f"({', '.join(PARAM_NAMES)}), got shape {np.shape(vector)}",
+                "vector",
+                vector,
             )
         return cls(**{n: float(v) for n, v in zip(PARAM_NAMES, arr, strict=True)})
 

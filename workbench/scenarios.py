@@ -5,7 +5,7 @@ controller's nominal model (parameters and variant), the reference, the initial 
 and the horizon. :func:`get_scenario` returns the named scenarios of the library;
 :meth:`Scenario.controller` builds a named controller with the scenario's nominal model.
 
-**Plant variants.** A :class:`PlantVariant` names the structure of a
+**Plant variants.** A :class:`~workbench.model.PlantVariant` names the structure of a
 :class:`~workbench.model.FlexibleBoom` (model, modes, damping, actuation, cylinders);
 the parameters stay a separate, symbolic input. ``Scenario.variant`` is the true
 plant's (default: the paper's model, fully actuated), ``Scenario.nominal_variant`` the
@@ -34,7 +34,8 @@ import casadi as ca
 import numpy as np
 
 from .model.cylinders import CylinderGeometry
-from .params import PlatformParams
+from .model.variant import PlantVariant
+from .params import ConfigurationError, PlatformParams
 from .reference import PaperReference, PointToPointReference, Reference
 
 __all__ = [
@@ -60,104 +61,6 @@ def paper_initial_state(modes: int = 2) -> np.ndarray:
     x0 = np.zeros(2 * nc)
     x0[0], x0[nc + 1] = 2 * math.pi / 3, 1.0
     return x0
-
-
-_PLANTS: dict = {}
-
-
-@dataclass(frozen=True)
-class PlantVariant:
-    """The structure of a boom model, parameters aside (see :class:`~workbench.FlexibleBoom`).
-
-    Parameters
-    ----------
-    model : {"paper", "lagrange"}
-        Equations (1)-(5) of the paper, or the energy-consistent model.
-    modes : int
-        Sine modes per beam (1-4; the paper model has 2).
-    damping_ratio : float
-        Modal damping ratio (``"lagrange"`` only).
-    actuation : {"full", "cylinders"}
-        Every generalized force an input (the paper), or the two cylinder forces.
-    cylinders : CylinderGeometry, optional
-        Cylinder geometry and force limits (``actuation="cylinders"``; default
-        ``CylinderGeometry()``).
-
-    Examples
-    --------
-    >>> v = PlantVariant(model="lagrange", damping_ratio=0.02, actuation="cylinders")
-    >>> v.plant().input_names, v.n_states
-    (('F1', 'F2'), 12)
-    """
-
-    model: str = "paper"
-    modes: int = 2
-    damping_ratio: float = 0.0
-    actuation: str = "full"
-    cylinders: CylinderGeometry | None = None
-
-    def __post_init__(self) -> None:
-        if self.actuation == "cylinders" and self.cylinders is None:
-            object.__setattr__(self, "cylinders", CylinderGeometry())
-        try:
-            self.plant()  # validates (FlexibleBoom's checks) and caches the plant
-        except (ValueError, TypeError) as err:
-            raise type(err)(f"PlantVariant: {err}") from None
-        object.__setattr__(self, "modes", int(self.modes))
-        object.__setattr__(self, "damping_ratio", float(self.damping_ratio))
-
-    @property
-    def n_coordinates(self) -> int:
-        return 2 + 2 * int(self.modes)
-
-    @property
-    def n_states(self) -> int:
-        return 2 * self.n_coordinates
-
-    @property
-    def n_inputs(self) -> int:
-        return self.n_coordinates if self.actuation == "full" else 2
-
-    @property
-    def is_paper(self) -> bool:
-        """True for the paper's plant (the default variant)."""
-        return (self.model, self.modes, self.damping_ratio, self.actuation) == (
-            "paper",
-            2,
-            0.0,
-            "full",
-        )
-
-    def options(self) -> dict:
-        """The variant as the configuration fields of a controller (:mod:`.controllers`)."""
-        return {
-            "model": self.model,
-            "modes": int(self.modes),
-            "damping_ratio": float(self.damping_ratio),
-            "actuation": self.actuation,
-            "cylinders": self.cylinders,
-        }
-
-    def plant(self):
-        """The :class:`~workbench.FlexibleBoom` of this variant, one per process.
-
-        Its functions take the parameters as input, so one object serves every
-        parameter set; the paper's variant is :func:`_default_plant`'s object.
-        """
-        if self.is_paper and self.cylinders is None:
-            return _default_plant()
-        key = (self.model, self.modes, self.damping_ratio, self.actuation, self.cylinders)
-        if key not in _PLANTS:
-            from .model.boom import FlexibleBoom
-
-            _PLANTS[key] = FlexibleBoom(
-                model=self.model,
-                modes=self.modes,
-                damping_ratio=self.damping_ratio,
-                actuation=self.actuation,
-                cylinders=self.cylinders,
-            )
-        return _PLANTS[key]
 
 
 @dataclass(frozen=True)
@@ -221,29 +124,39 @@ class Scenario:
         for name in ("variant", "nominal_variant"):
             v = getattr(self, name)
             if not (isinstance(v, PlantVariant) or (v is None and name == "nominal_variant")):
-                raise TypeError(f"Scenario.{name} must be a PlantVariant, got {v!r}")
+                raise ConfigurationError(
+                    f"Scenario.{name} must be a PlantVariant, got {v!r}", name, v
+                )
         plant_v, nom_v = self.variant, self.controller_variant
         if nom_v.actuation != plant_v.actuation:
-            raise ValueError(
+            raise ConfigurationError(
                 f"Scenario.nominal_variant: the controllers' actuation ({nom_v.actuation!r}) "
-                f"must be the plant's ({plant_v.actuation!r})"
+                f"must be the plant's ({plant_v.actuation!r})",
+                "nominal_variant",
+                nom_v,
             )
         if nom_v.n_inputs != plant_v.n_inputs:
-            raise ValueError(
+            raise ConfigurationError(
                 f"Scenario.nominal_variant: with full actuation the controllers' modes "
-                f"({nom_v.modes}) must be the plant's ({plant_v.modes}): one input per coordinate"
+                f"({nom_v.modes}) must be the plant's ({plant_v.modes}): one input per coordinate",
+                "nominal_variant",
+                nom_v,
             )
         n = plant_v.n_states
         if self.x0 is None:
             object.__setattr__(self, "x0", tuple(paper_initial_state(plant_v.modes)))
         x0 = np.asarray(self.x0, dtype=float)
         if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise ValueError(f"Scenario.x0 must be {n} finite numbers, got {self.x0!r}")
+            raise ConfigurationError(
+                f"Scenario.x0 must be {n} finite numbers, got {self.x0!r}", "x0", self.x0
+            )
         object.__setattr__(self, "x0", tuple(float(v) for v in x0))
         for name in ("t_final", "dt"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"Scenario.{name} must be finite and > 0, got {v!r}")
+                raise ConfigurationError(
+                    f"Scenario.{name} must be finite and > 0, got {v!r}", name, v
+                )
 
     def __repr__(self) -> str:
         parts = []
@@ -266,10 +179,10 @@ class Scenario:
         return self.variant.plant()
 
     def controller_options(self) -> dict:
-        """The nominal variant as controller configuration (empty for the paper's plant,
-        so that the paper's controllers are built exactly as before)."""
+        """The nominal variant as controller configuration, ``{"variant": ...}`` (empty for
+        the paper's plant, the controllers' default)."""
         v = self.controller_variant
-        return {} if v == PlantVariant() else v.options()
+        return {} if v == PlantVariant() else {"variant": v}
 
     def controller(self, name: str, **options):
         """The controller called ``name`` with this scenario's nominal model and variant.
@@ -329,19 +242,6 @@ class Scenario:
     def with_plant(self, **changes: float) -> Scenario:
         """A copy whose true plant has some parameters changed (a Monte Carlo sample)."""
         return dataclasses.replace(self, plant=self.plant.replace(**changes))
-
-
-_PLANT = None
-
-
-def _default_plant():
-    """One paper-model plant per process: its functions take the parameters as input."""
-    global _PLANT
-    if _PLANT is None:
-        from .model.boom import FlexibleBoom
-
-        _PLANT = FlexibleBoom()
-    return _PLANT
 
 
 @dataclass(frozen=True)

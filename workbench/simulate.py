@@ -23,6 +23,7 @@ from .codegen import compiled_ode
 from .controllers.base import Controller, ReferenceSignals
 from .dopri import DOPRI_STATUS, compile_dopri
 from .model.boom import FlexibleBoom, _check_vector
+from .model.saturation import saturate
 from .params import PlatformParams
 from .reference import PaperReference, Reference
 from .result import SimResult, Status
@@ -142,13 +143,6 @@ def _input_expression(u, t_sym, n_inputs: int):
             raise ValueError(f"u(t) must return {n_inputs} values, got shape {expr.shape}")
         return expr
     return ca.DM(_check_vector("u", u, n_inputs))
-
-
-def _saturate(u, limits):
-    if limits is None:
-        return u
-    lim = ca.DM(np.asarray(limits, dtype=float))
-    return ca.fmin(ca.fmax(u, -lim), lim)
 
 
 def _check_limits(limits, n: int):
@@ -375,7 +369,7 @@ def _build_continuous(plant, controller, rel, u, reference, solver, limits, extr
         ref = ReferenceSignals(*reference.signals(tt))
         x_meas = extras.measured(tt, xs)
         u_ctrl, dz = controller.law(tt, x_meas, zs, ref)
-        u_expr = _saturate(ca.reshape(u_ctrl, -1, 1), limits)
+        u_expr = saturate(ca.reshape(u_ctrl, -1, 1), limits)
         monitors = controller.monitors(tt, x_meas, zs, ref)
         ref_expr = ref.xd
     dx = _plant_ode(plant, xs, u_expr, p_plant, extras.disturbance_forces(tt, xs, p_plant, plant))
@@ -718,7 +712,7 @@ def _simulate_sampled(
         uk, zn, info = controller.discrete_step(tk, x_meas, z, reference, period)
         uk = np.asarray(uk, dtype=float).ravel()
         if limits is not None:
-            uk = np.clip(uk, -limits, limits)
+            uk = saturate(uk, limits)
         infos.append(info)
         if not info.success:
             stats["failed_steps"] += 1

@@ -72,19 +72,19 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 
-from ..model.cylinders import CylinderGeometry
-from ..params import PlatformParams
+from ..model.linalg import solve2
+from ..model.saturation import saturate
+from ..model.variant import PlantVariant
+from ..params import ConfigurationError, PlatformParams
 from .base import (
     CYLINDER_OUTPUTS,
     INVERSIONS,
     CollocatedModel,
     Controller,
     ReferenceSignals,
-    clip_inputs,
+    build_nominal_boom,
     coordinate_reference,
-    nominal_plant,
     project_state,
-    solve2,
 )
 
 __all__ = [
@@ -97,9 +97,14 @@ __all__ = [
 
 
 def _check_gain(owner: str, name: str, value: float) -> float:
-    v = float(value)
-    if not (v > 0 and v < float("inf")):
-        raise ValueError(f"{owner}.{name} must be finite and > 0, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if isinstance(value, bool) or not (v > 0 and v < float("inf")):
+        raise ConfigurationError(
+            f"{owner}.{name} must be finite and > 0, got {value!r}", name, value
+        )
     return v
 
 
@@ -128,9 +133,17 @@ def backstepping_acceleration(x, ref, c1, c2):
 def collocated_model(owner: str, ctrl, plant):
     """The controller's :class:`.base.CollocatedModel` (None with full actuation)."""
     if ctrl.output not in CYLINDER_OUTPUTS:
-        raise ValueError(f"{owner}.output must be one of {CYLINDER_OUTPUTS}, got {ctrl.output!r}")
+        raise ConfigurationError(
+            f"{owner}.output must be one of {CYLINDER_OUTPUTS}, got {ctrl.output!r}",
+            "output",
+            ctrl.output,
+        )
     if ctrl.inversion not in INVERSIONS:
-        raise ValueError(f"{owner}.inversion must be one of {INVERSIONS}, got {ctrl.inversion!r}")
+        raise ConfigurationError(
+            f"{owner}.inversion must be one of {INVERSIONS}, got {ctrl.inversion!r}",
+            "inversion",
+            ctrl.inversion,
+        )
     if plant.actuation != "cylinders":
         return None
     return CollocatedModel(plant, ctrl.output, ctrl.inversion)
@@ -158,17 +171,11 @@ class Backstepping(Controller):
         Table 1 with the 200 kg load (the exact model of the default plant).
     c1, c2 : float
         Positive design gains (paper: 20, 20).
-    model : {"paper", "lagrange"}
-        Model of the nominal plant (default ``"paper"``).
-    modes : int
-        Modes per beam of the nominal plant (1-4; default 2, the paper's).
-    damping_ratio : float
-        Modal damping ratio of the nominal plant (``"lagrange"`` only; default 0).
-    actuation : {"full", "cylinders"}
-        ``"full"``: eq. (14) on every coordinate; ``"cylinders"``: the collocated law of
-        the module docstring, two cylinder forces.
-    cylinders : CylinderGeometry, optional
-        Nominal cylinder geometry and force limits (``actuation="cylinders"``).
+    variant : PlantVariant
+        The nominal plant variant (default the paper's). With ``actuation="full"``:
+        eq. (14) on every coordinate of its model; with ``"cylinders"``: the collocated
+        law of the module docstring, two cylinder forces clipped to its cylinders'
+        force limits.
     output : {"lengths", "angles"}
         With cylinders: the output whose acceleration the law assigns (module docstring).
     inversion : {"rigid", "flexible"}
@@ -178,29 +185,15 @@ class Backstepping(Controller):
     nominal: PlatformParams = field(default_factory=PlatformParams)
     c1: float = 20.0
     c2: float = 20.0
-    model: str = "paper"
-    modes: int = 2
-    damping_ratio: float = 0.0
-    actuation: str = "full"
-    cylinders: CylinderGeometry | None = None
+    variant: PlantVariant = field(default_factory=PlantVariant)
     output: str = "lengths"
     inversion: str = "rigid"
     name = "backstepping"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.nominal, PlatformParams):
-            raise TypeError(f"Backstepping.nominal must be PlatformParams, got {self.nominal!r}")
+        plant = build_nominal_boom("Backstepping", self.nominal, self.variant)
         object.__setattr__(self, "c1", _check_gain("Backstepping", "c1", self.c1))
         object.__setattr__(self, "c2", _check_gain("Backstepping", "c2", self.c2))
-        plant = nominal_plant(
-            "Backstepping",
-            self.nominal,
-            self.model,
-            self.modes,
-            self.damping_ratio,
-            self.actuation,
-            self.cylinders,
-        )
         object.__setattr__(self, "_plant", plant)
         object.__setattr__(self, "_collocated", collocated_model("Backstepping", self, plant))
 
@@ -211,14 +204,14 @@ class Backstepping(Controller):
     def law(self, t, x, z, ref):
         x, ref = self._inputs(x, ref)
         p = ca.DM(self.nominal.to_vector())
-        if self.actuation == "cylinders":
+        if self.variant.actuation == "cylinders":
             model = self._collocated
             y, dy, A, g = model(x, p)
             v, _, _ = backstepping_acceleration(
                 ca.vertcat(y, dy), model.reference(ref, p), self.c1, self.c2
             )
             F = solve2(A, v - g)
-            return clip_inputs(F, self._plant.input_limits), ca.SX.zeros(0)
+            return saturate(F, self._plant.input_limits), ca.SX.zeros(0)
         v, _, _ = backstepping_acceleration(x, ref, self.c1, self.c2)
         Hbar = self._plant.mass_matrix(x, p)
         # Q = Hbar (v - g) = Hbar v + bias: no inverse of the mass matrix needed
@@ -228,6 +221,6 @@ class Backstepping(Controller):
         x, _ = self._inputs(x, ref)
         p = ca.DM(self.nominal.to_vector())
         out = {"g_nominal": self._plant.g(x, p)}
-        if self.actuation == "cylinders":
+        if self.variant.actuation == "cylinders":
             out["g_output_nominal"] = self._collocated(x, p)[3]
         return out

@@ -14,11 +14,11 @@ object. Two kinds exist:
   hold and the plant is integrated in between.
 
 **Plant variants.** Every controller of the workbench carries its nominal plant variant
-as configuration fields (:data:`VARIANT_FIELDS`: ``model``, ``modes``, ``damping_ratio``,
-``actuation``, ``cylinders``, with the paper's defaults ``"paper"``, 2, 0, ``"full"``,
-None) and builds its nominal :class:`~workbench.model.FlexibleBoom` from them
-(:func:`nominal_plant`). Its law then works on ``n = 2 + 2 modes`` coordinates and
-returns ``n`` generalized forces (full actuation) or the two cylinder forces.
+as one configuration field, ``variant`` (a :class:`~workbench.model.PlantVariant`,
+default the paper's plant), and builds its nominal :class:`~workbench.model.FlexibleBoom`
+from it and its nominal parameters (:func:`build_nominal_boom`; the controller's
+:attr:`Controller.nominal_boom`). Its law then works on ``n = 2 + 2 modes`` coordinates
+and returns ``n`` generalized forces (full actuation) or the two cylinder forces.
 
 Three conventions make one controller usable with any variant:
 
@@ -40,7 +40,7 @@ Three conventions make one controller usable with any variant:
   (:class:`CollocatedModel`): by default the cylinder lengths (collocated with the
   forces) with the rigid boom's inertia; :mod:`.backstepping` explains the choice (the
   beams' chord angles have unstable zero dynamics). The laws clip ``F`` to the nominal
-  cylinders' force limits.
+  cylinders' force limits (:func:`workbench.model.saturation.saturate`).
 """
 
 from __future__ import annotations
@@ -50,12 +50,16 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..model.boom import FlexibleBoom
+from ..model.linalg import block_solve, modal_solve, solve2
+from ..model.variant import PlantVariant
+from ..params import ConfigurationError, PlatformParams
+
 __all__ = [
     "Controller",
     "ReferenceSignals",
     "StepInfo",
-    "VARIANT_FIELDS",
-    "nominal_plant",
+    "build_nominal_boom",
     "coordinate_reference",
     "project_state",
     "rigid_reduction",
@@ -65,17 +69,10 @@ __all__ = [
     "CollocatedModel",
     "CYLINDER_OUTPUTS",
     "INVERSIONS",
-    "clip_inputs",
-    "solve2",
 ]
 
-VARIANT_FIELDS: tuple[str, ...] = ("model", "modes", "damping_ratio", "actuation", "cylinders")
-"""Configuration fields of every controller that select its nominal plant variant."""
 
-
-def nominal_plant(
-    owner: str, nominal, model="paper", modes=2, damping_ratio=0.0, actuation="full", cylinders=None
-):
+def build_nominal_boom(owner: str, nominal, variant):
     """The controller's nominal :class:`~workbench.model.FlexibleBoom` (validated).
 
     Parameters
@@ -84,32 +81,24 @@ def nominal_plant(
         The controller's class name, for error messages.
     nominal : PlatformParams
         The controller's parameters.
-    model, modes, damping_ratio, actuation, cylinders
-        The variant (see :class:`~workbench.model.FlexibleBoom`).
+    variant : PlantVariant
+        The controller's nominal plant variant.
 
     Raises
     ------
-    ValueError, TypeError
-        Naming the controller and the field, e.g. ``"Backstepping.modes: ..."``.
+    ConfigurationError
+        ``nominal`` or ``variant`` of the wrong type (``"Backstepping.variant must be a
+        PlantVariant, ..."``), or a cylinder pin beyond the nominal beams.
     """
-    from ..model.boom import FlexibleBoom  # the model imports nothing from here
-
-    try:
-        return FlexibleBoom(
-            nominal,
-            model=model,
-            modes=modes,
-            damping_ratio=damping_ratio,
-            actuation=actuation,
-            cylinders=cylinders,
+    if not isinstance(nominal, PlatformParams):
+        raise ConfigurationError(
+            f"{owner}.nominal must be PlatformParams, got {nominal!r}", "nominal", nominal
         )
-    except (ValueError, TypeError) as err:
-        text = str(err)
-        order = ("damping_ratio", "modes", "actuation", "cylinders", "model", "Cylinder")
-        name = next((f for f in order if f in text), None)
-        name = "cylinders" if name == "Cylinder" else name
-        prefix = f"{owner}.{name}" if name else owner
-        raise type(err)(f"{prefix}: {text}") from None
+    if not isinstance(variant, PlantVariant):
+        raise ConfigurationError(
+            f"{owner}.variant must be a PlantVariant, got {variant!r}", "variant", variant
+        )
+    return FlexibleBoom.from_variant(variant, nominal)
 
 
 def _modes_of(n_states: int) -> int:
@@ -174,16 +163,6 @@ def coordinate_reference(ref: ReferenceSignals, modes: int) -> ReferenceSignals:
     return ReferenceSignals(*[_pick(v, rows, 0) for v in (ref.xd, ref.dxd, ref.ddxd)])
 
 
-def _solve_diagonal(H, rhs):
-    """``H^-1 rhs`` for the modal mass block (diagonal for sine modes; else a solve)."""
-    n = H.shape[0]
-    off = [H[i, j] for i in range(n) for j in range(n) if i != j]
-    if all(ca.SX(e).is_zero() for e in off):
-        hinv = ca.vertcat(*[1 / H[i, i] for i in range(n)])
-        return rhs * ca.repmat(hinv, 1, rhs.shape[1])
-    return ca.solve(H, rhs)
-
-
 def rigid_reduction(plant, x, p):
     """The rigid-coordinate dynamics with the modes eliminated (collocated form).
 
@@ -214,18 +193,11 @@ def rigid_reduction(plant, x, p):
     M, V, H = Hbar[:2, :2], Hbar[:2, 2:], Hbar[2:, 2:]
     nu = B.shape[1]
     # one product V H^-1 [V^T, b_q, B_q]
-    VHi = ca.mtimes(V, _solve_diagonal(H, ca.horzcat(V.T, bias[2:], B[2:, :])))
+    VHi = ca.mtimes(V, modal_solve(H, ca.horzcat(V.T, bias[2:], B[2:, :])))
     S = M - VHi[:, :2]
     c = bias[:2] - VHi[:, 2]
     Bs = B[:2, :] - VHi[:, 3 : 3 + nu]
     return S, c, Bs
-
-
-def solve2(A, b):
-    """``A^-1 b`` for a 2x2 ``A`` (explicit inverse: a short expression graph)."""
-    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    inv = ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
-    return ca.mtimes(inv, b)
 
 
 def collocated_forces(plant, x, p, a_theta):
@@ -242,16 +214,6 @@ def collocated_forces(plant, x, p, a_theta):
     if Bs.shape[1] != 2:
         raise ValueError(f"collocated_forces needs a 2-input plant, got {Bs.shape[1]} inputs")
     return solve2(Bs, ca.mtimes(S, a_theta) + c)
-
-
-def _mass_solve(Hbar, R):
-    """``Hbar^-1 R`` for a matrix ``R`` by block elimination (2x2 Schur complement)."""
-    M, V, H = Hbar[:2, :2], Hbar[:2, 2:], Hbar[2:, 2:]
-    HiVt_Rq = _solve_diagonal(H, ca.horzcat(V.T, R[2:, :]))
-    S = M - ca.mtimes(V, HiVt_Rq[:, :2])
-    a_t = solve2(S, R[:2, :] - ca.mtimes(V, HiVt_Rq[:, 2:]))
-    a_q = HiVt_Rq[:, 2:] - ca.mtimes(HiVt_Rq[:, :2], a_t)
-    return ca.vertcat(a_t, a_q)
 
 
 def length_output(plant) -> ca.Function:
@@ -281,7 +243,7 @@ def length_output(plant) -> ca.Function:
     JT = plant.input_matrix(xs, ps)
     J = JT.T
     y = plant.cylinder_lengths(xs, ps)
-    sol = _mass_solve(plant.mass_matrix(xs, ps), ca.horzcat(JT, plant.bias(xs, ps)))
+    sol = block_solve(plant.mass_matrix(xs, ps), ca.horzcat(JT, plant.bias(xs, ps)))
     dy = ca.mtimes(J, dq)
     jdot_dq = ca.jtimes(dy, q, dq)
     lam_inv = ca.mtimes(J, sol[:, :2])
@@ -411,14 +373,6 @@ class CollocatedModel:
         return solve2(A, v - g)
 
 
-def clip_inputs(u, limits):
-    """``u`` clipped to ``|u_i| <= limits_i`` (None: unchanged)."""
-    if limits is None:
-        return u
-    lim = ca.DM(np.asarray(limits, dtype=float))
-    return ca.fmin(ca.fmax(u, -lim), lim)
-
-
 @dataclass(frozen=True)
 class ReferenceSignals:
     """Reference ``x_d`` and its derivatives at one instant (CasADi or numeric)."""
@@ -519,15 +473,16 @@ class Controller:
         return np.asarray(u).ravel(), np.asarray(zn).ravel(), StepInfo()
 
     @property
-    def nominal_plant(self):
-        """The controller's nominal :class:`~workbench.model.FlexibleBoom` (or None)."""
+    def nominal_boom(self):
+        """The controller's nominal :class:`~workbench.model.FlexibleBoom` (or None), built
+        from its ``nominal`` parameters and ``variant`` (:func:`build_nominal_boom`)."""
         return self.__dict__.get("_plant")
 
     @property
     def n_plant_states(self) -> int:
         """Size of the plant state the controller measures by default (its nominal
         plant's; 12 for a controller without one)."""
-        plant = self.nominal_plant
+        plant = self.nominal_boom
         return 12 if plant is None else plant.n_states
 
     def _discrete_fn(self, reference, period: float, n_x: int | None = None):

@@ -33,6 +33,8 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from ..params import ConfigurationError
+
 __all__ = [
     "LABELS",
     "DEFAULT_RULES",
@@ -116,27 +118,35 @@ def triangular_memberships(v, universe: float = 3.0) -> np.ndarray:
 
 
 def _check_table(name: str, table) -> tuple[tuple[int, ...], ...]:
-    """Label indices of a 7x7 table, or a ValueError naming the field."""
+    """Label indices of a 7x7 table, or a ConfigurationError naming the field."""
     where = f"FuzzyRuleBase.{name}"
     try:
         rows = [tuple(row) for row in table]
     except TypeError:
-        raise ValueError(f"{where} must be a 7x7 table of labels, got {table!r}") from None
+        raise ConfigurationError(
+            f"{where} must be a 7x7 table of labels, got {table!r}", name, table
+        ) from None
     if len(rows) != 7:
-        raise ValueError(
-            f"{where} must have 7 rows (e = NB ... PB) of 7 labels, got {len(rows)} rows"
+        raise ConfigurationError(
+            f"{where} must have 7 rows (e = NB ... PB) of 7 labels, got {len(rows)} rows",
+            name,
+            table,
         )
     out = []
     for i, row in enumerate(rows):
         if len(row) != 7:
-            raise ValueError(
-                f"{where} row {LABELS[i]} must have 7 labels (ec = NB ... PB), got {len(row)}"
+            raise ConfigurationError(
+                f"{where} row {LABELS[i]} must have 7 labels (ec = NB ... PB), got {len(row)}",
+                name,
+                table,
             )
         idx = []
         for j, lab in enumerate(row):
             if not isinstance(lab, str) or lab.upper() not in LABELS:
-                raise ValueError(
-                    f"{where}[{LABELS[i]}][{LABELS[j]}] must be one of {LABELS}, got {lab!r}"
+                raise ConfigurationError(
+                    f"{where}[{LABELS[i]}][{LABELS[j]}] must be one of {LABELS}, got {lab!r}",
+                    name,
+                    table,
                 )
             idx.append(LABELS.index(lab.upper()))
         out.append(tuple(idx))
@@ -189,13 +199,21 @@ class FuzzyRuleBase:
         object.__setattr__(self, "_index", {k: np.array(v, dtype=int) for k, v in idx.items()})
         u = self.universe
         if isinstance(u, bool) or not isinstance(u, (int, float, np.floating, np.integer)):
-            raise ValueError(f"FuzzyRuleBase.universe must be a number > 0, got {u!r}")
+            raise ConfigurationError(
+                f"FuzzyRuleBase.universe must be a number > 0, got {u!r}", "universe", u
+            )
         if not (np.isfinite(u) and u > 0):
-            raise ValueError(f"FuzzyRuleBase.universe must be finite and > 0, got {u!r}")
+            raise ConfigurationError(
+                f"FuzzyRuleBase.universe must be finite and > 0, got {u!r}", "universe", u
+            )
         object.__setattr__(self, "universe", float(u))
         r = self.output_resolution
         if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or r < 7:
-            raise ValueError(f"FuzzyRuleBase.output_resolution must be an integer >= 7, got {r!r}")
+            raise ConfigurationError(
+                f"FuzzyRuleBase.output_resolution must be an integer >= 7, got {r!r}",
+                "output_resolution",
+                r,
+            )
 
     # ------------------------------------------------------------------ tables
     def table(self, name: str) -> np.ndarray:

@@ -111,16 +111,17 @@ import casadi as ca
 import numpy as np
 
 from ..model.boom import FlexibleBoom
-from ..model.cylinders import CylinderGeometry
-from ..params import PlatformParams
+from ..model.linalg import solve2
+from ..model.saturation import saturate
+from ..model.variant import PlantVariant
+from ..params import ConfigurationError, PlatformParams
 from .base import (
     CYLINDER_OUTPUTS,
     CollocatedModel,
     Controller,
+    build_nominal_boom,
     coordinate_reference,
-    nominal_plant,
     project_state,
-    solve2,
 )
 from .fuzzy_inference import FuzzyRuleBase
 
@@ -133,12 +134,14 @@ def _is_number(v) -> bool:
 
 def _positive(owner: str, name: str, value, *, allow_zero: bool = False) -> float:
     if not _is_number(value):
-        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+        raise ConfigurationError(f"{owner}.{name} must be a number, got {value!r}", name, value)
     v = float(value)
     ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
     if not ok:
         bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{owner}.{name} must be finite and {bound}, got {value!r}")
+        raise ConfigurationError(
+            f"{owner}.{name} must be finite and {bound}, got {value!r}", name, value
+        )
     return v
 
 
@@ -147,16 +150,24 @@ def _vector(owner: str, name: str, value, size: int, *, allow_zero: bool) -> tup
     try:
         arr = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
     except (TypeError, ValueError):
-        raise ValueError(f"{owner}.{name} must be {size} numbers, got {value!r}") from None
+        raise ConfigurationError(
+            f"{owner}.{name} must be {size} numbers, got {value!r}", name, value
+        ) from None
     if arr.size == 1:
         arr = np.full(size, arr[0])
     bound = ">= 0" if allow_zero else "> 0"
     if arr.shape != (size,):
-        raise ValueError(f"{owner}.{name} must have {size} entries, got {arr.size}")
+        raise ConfigurationError(
+            f"{owner}.{name} must have {size} entries, got {arr.size}", name, value
+        )
     ok = np.isfinite(arr) & ((arr >= 0) if allow_zero else (arr > 0))
     if not ok.all():
         k = int(np.flatnonzero(~ok)[0])
-        raise ValueError(f"{owner}.{name} must be finite and {bound}, got {name}[{k}] = {arr[k]!r}")
+        raise ConfigurationError(
+            f"{owner}.{name} must be finite and {bound}, got {name}[{k}] = {arr[k]!r}",
+            name,
+            value,
+        )
     return tuple(float(v) for v in arr)
 
 
@@ -164,18 +175,15 @@ def base_gains(
     nominal: PlatformParams,
     bandwidth: float = 20.0,
     modal_damping: float = 0.2,
-    model: str = "paper",
-    *,
-    modes: int = 2,
-    damping_ratio: float = 0.0,
+    variant: PlantVariant | None = None,
 ) -> dict[str, np.ndarray]:
     """Base gains ``K0`` of the ``2 + 2 modes`` channels from the nominal model.
 
     Joint channels: triple closed-loop pole at ``-bandwidth`` on ``J s^2`` with ``J`` the
     diagonal entry of the nominal mass matrix; modal channels: velocity feedback giving
     damping ratio ``modal_damping`` at the mode's frequency ``sqrt(C_ii / H_ii)``. See the
-    module docstring. The nominal plant is fully actuated (``model``, ``modes``,
-    ``damping_ratio`` its variant).
+    module docstring. The nominal plant is ``variant`` (default the paper's), fully
+    actuated.
 
     Returns
     -------
@@ -183,7 +191,14 @@ def base_gains(
         ``kp0``, ``ki0``, ``kd0`` (one per coordinate), and the ``inertia`` (J or H) and
         ``frequency`` (the bandwidth, or the modal frequency in rad/s) used.
     """
-    plant = FlexibleBoom(nominal, model=model, modes=modes, damping_ratio=damping_ratio)
+    variant = PlantVariant() if variant is None else variant
+    if variant.actuation != "full":
+        raise ConfigurationError(
+            f"base_gains needs a fully actuated variant, got actuation={variant.actuation!r}",
+            "actuation",
+            variant.actuation,
+        )
+    plant = FlexibleBoom.from_variant(variant, nominal)
     n = plant.n_coordinates
     eq = plant.equilibrium(2 * np.pi / 3, 0.0, nominal)
     inertia = np.diag(plant.mass(eq.x, nominal)).copy()
@@ -264,8 +279,8 @@ class FuzzyPID(Controller):
     input_limits : float or array_like (n_inputs,), optional
         Saturation of the controller's output, with back-calculation anti-windup. With
         cylinders the default is the nominal cylinders' force limits.
-    model, modes, damping_ratio, actuation, cylinders
-        The nominal plant variant (defaults: the paper's plant, :mod:`.base`). With full
+    variant : PlantVariant
+        The nominal plant variant (default the paper's plant, :mod:`.base`). With full
         actuation there is one channel per coordinate (``2 + 2 modes``).
     output : {"lengths", "angles"}
         With cylinders: the two channels' measured output (module docstring).
@@ -292,20 +307,17 @@ class FuzzyPID(Controller):
     interpolation: str = "linear"
     feedforward: str = "gravity"
     input_limits: object = None
-    model: str = "paper"
-    modes: int = 2
-    damping_ratio: float = 0.0
-    actuation: str = "full"
-    cylinders: CylinderGeometry | None = None
+    variant: PlantVariant = field(default_factory=PlantVariant)
     output: str = "lengths"
     name = "fuzzy-pid"
 
     def __post_init__(self) -> None:
         own = "FuzzyPID"
-        if not isinstance(self.nominal, PlatformParams):
-            raise TypeError(f"{own}.nominal must be PlatformParams, got {self.nominal!r}")
+        plant = build_nominal_boom(own, self.nominal, self.variant)
         if not isinstance(self.rules, FuzzyRuleBase):
-            raise TypeError(f"{own}.rules must be a FuzzyRuleBase, got {self.rules!r}")
+            raise ConfigurationError(
+                f"{own}.rules must be a FuzzyRuleBase, got {self.rules!r}", "rules", self.rules
+            )
         set_ = object.__setattr__
         set_(self, "bandwidth", _positive(own, "bandwidth", self.bandwidth))
         set_(
@@ -315,46 +327,42 @@ class FuzzyPID(Controller):
         )
         r = _vector(own, "output_range", self.output_range, 3, allow_zero=True)
         if max(r) > 1.0:
-            raise ValueError(
+            raise ConfigurationError(
                 f"{own}.output_range must lie in [0, 1] (fractions of K0, so that K0 + dK "
-                f"stays positive), got {self.output_range!r}"
+                f"stays positive), got {self.output_range!r}",
+                "output_range",
+                self.output_range,
             )
         set_(self, "output_range", r)
         g = self.grid_points
         if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 7:
-            raise ValueError(f"{own}.grid_points must be an integer >= 7, got {g!r}")
+            raise ConfigurationError(
+                f"{own}.grid_points must be an integer >= 7, got {g!r}", "grid_points", g
+            )
         if self.interpolation not in ("linear", "bspline"):
-            raise ValueError(
-                f"{own}.interpolation must be 'linear' or 'bspline', got {self.interpolation!r}"
+            raise ConfigurationError(
+                f"{own}.interpolation must be 'linear' or 'bspline', got {self.interpolation!r}",
+                "interpolation",
+                self.interpolation,
             )
         if self.feedforward not in ("gravity", "none"):
-            raise ValueError(
-                f"{own}.feedforward must be 'gravity' or 'none', got {self.feedforward!r}"
+            raise ConfigurationError(
+                f"{own}.feedforward must be 'gravity' or 'none', got {self.feedforward!r}",
+                "feedforward",
+                self.feedforward,
             )
-        plant = nominal_plant(
-            own,
-            self.nominal,
-            self.model,
-            self.modes,
-            self.damping_ratio,
-            self.actuation,
-            self.cylinders,
-        )
         set_(self, "_plant", plant)
         if self.output not in CYLINDER_OUTPUTS:
-            raise ValueError(f"{own}.output must be one of {CYLINDER_OUTPUTS}, got {self.output!r}")
+            raise ConfigurationError(
+                f"{own}.output must be one of {CYLINDER_OUTPUTS}, got {self.output!r}",
+                "output",
+                self.output,
+            )
         if plant.actuation == "full":
             n = plant.n_coordinates
             set_(self, "_channels", plant.coordinate_names)
             set_(self, "_collocated", None)
-            derived = base_gains(
-                self.nominal,
-                self.bandwidth,
-                self.modal_damping,
-                self.model,
-                modes=plant.modes,
-                damping_ratio=plant.damping_ratio,
-            )
+            derived = base_gains(self.nominal, self.bandwidth, self.modal_damping, self.variant)
         else:
             n = 2
             model = CollocatedModel(plant, self.output, "rigid")
@@ -500,8 +508,7 @@ class FuzzyPID(Controller):
             dz = (Ki * e)[idx] / ki0  # dI/dt = Ki e with I = Ki0 z
         if self.input_limits is None:
             return u_raw, dz
-        lim = ca.DM(self.input_limits)
-        u = ca.fmin(ca.fmax(u_raw, -lim), lim)
+        u = saturate(u_raw, self.input_limits)
         if idx:
             # back-calculation dI/dt += (w_raw - w_sat) / T_t, T_t = sqrt(Kd0 / Ki0)
             tt = ca.DM([math.sqrt(self.kd0[i] / self.ki0[i]) for i in idx])

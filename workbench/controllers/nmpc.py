@@ -105,7 +105,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..model.cylinders import CylinderGeometry
+from ..model.variant import PlantVariant
 from ..params import PlatformParams
 from . import nmpc_build
 from .base import (
@@ -113,8 +113,8 @@ from .base import (
     Controller,
     ReferenceSignals,
     StepInfo,
+    build_nominal_boom,
     coordinate_reference,
-    nominal_plant,
     project_state,
 )
 
@@ -253,8 +253,8 @@ class NMPC(Controller):
     cache_dir : str or None
         Directory of the compiled libraries (default
         :func:`workbench.controllers.nmpc_build.default_cache_dir`).
-    model, modes, damping_ratio, actuation, cylinders
-        The nominal plant variant, which is also the prediction model (defaults: the
+    variant : PlantVariant
+        The nominal plant variant, which is also the prediction model (default the
         paper's plant, :mod:`.base`). With cylinders the predictions have the two
         cylinder forces as inputs, and the feedforward ``u_ref`` is the rigid boom's
         inverse dynamics through the cylinders, ``B_theta^-1 (M theta_d'' + b_theta)``
@@ -293,11 +293,7 @@ class NMPC(Controller):
     qp_solver: str = "auto"
     compile: bool = True
     cache_dir: str | None = None
-    model: str = "paper"
-    modes: int = 2
-    damping_ratio: float = 0.0
-    actuation: str = "full"
-    cylinders: CylinderGeometry | None = None
+    variant: PlantVariant = field(default_factory=PlantVariant)
     name = "nmpc"
 
     # ------------------------------------------------------------------ configuration
@@ -316,15 +312,7 @@ class NMPC(Controller):
             )
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(f"{own}.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
-        plant = nominal_plant(
-            own,
-            self.nominal,
-            self.model,
-            self.modes,
-            self.damping_ratio,
-            self.actuation,
-            self.cylinders,
-        )
+        plant = build_nominal_boom(own, self.nominal, self.variant)
         nx, nu = plant.n_states, plant.n_inputs
         if self.input_limits is None and plant.input_limits is not None:
             set_(self, "input_limits", tuple(plant.input_limits))

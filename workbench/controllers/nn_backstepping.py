@@ -59,17 +59,12 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..model.cylinders import CylinderGeometry
-from ..params import PlatformParams
+from ..model.linalg import solve2
+from ..model.saturation import saturate
+from ..model.variant import PlantVariant
+from ..params import ConfigurationError, PlatformParams
 from .backstepping import _check_gain, backstepping_acceleration, collocated_model
-from .base import (
-    Controller,
-    clip_inputs,
-    coordinate_reference,
-    nominal_plant,
-    project_state,
-    solve2,
-)
+from .base import Controller, build_nominal_boom, coordinate_reference, project_state
 
 __all__ = ["NNBackstepping", "RBFNetwork", "spread_centers"]
 
@@ -97,20 +92,26 @@ class RBFNetwork:
         c = np.atleast_2d(np.asarray(self.centers, dtype=float))
         w = np.atleast_1d(np.asarray(self.widths, dtype=float)).ravel()
         if c.ndim != 2 or c.shape[1] not in _STATE_SIZES or c.shape[0] < 1:
-            raise ValueError(
+            raise ConfigurationError(
                 "RBFNetwork.centers must have shape (m, n_inputs) with n_inputs a boom state "
-                f"size {_STATE_SIZES} (12 for the paper's plant), got {c.shape}"
+                f"size {_STATE_SIZES} (12 for the paper's plant), got {c.shape}",
+                "centers",
+                self.centers,
             )
         if w.size == 1:
             w = np.full(c.shape[0], w[0])
         if w.shape != (c.shape[0],):
-            raise ValueError(
-                f"RBFNetwork.widths must have {c.shape[0]} entries (one per unit), got {w.shape}"
+            raise ConfigurationError(
+                f"RBFNetwork.widths must have {c.shape[0]} entries (one per unit), got {w.shape}",
+                "widths",
+                self.widths,
             )
         if not np.all(np.isfinite(c)):
-            raise ValueError("RBFNetwork.centers must be finite")
+            raise ConfigurationError("RBFNetwork.centers must be finite", "centers", self.centers)
         if not np.all(np.isfinite(w) & (w > 0)):
-            raise ValueError(f"RBFNetwork.widths must be finite and > 0, got {w}")
+            raise ConfigurationError(
+                f"RBFNetwork.widths must be finite and > 0, got {w}", "widths", self.widths
+            )
         c.setflags(write=False)
         w.setflags(write=False)
         object.__setattr__(self, "centers", c)
@@ -177,9 +178,9 @@ class NNBackstepping(Controller):
         Leakage (sigma-modification) gain (paper: 0.005).
     eps : float
         Smoothing of ``||eta||`` at 0 (see the module docstring).
-    model, modes, damping_ratio, actuation, cylinders
+    variant : PlantVariant
         The nominal plant variant (as :class:`~workbench.controllers.Backstepping`;
-        defaults: the paper's plant).
+        default the paper's plant).
     output : {"lengths", "angles"}
         With cylinders: the output of the law (:mod:`.backstepping`).
     inversion : {"rigid", "flexible"}
@@ -198,50 +199,54 @@ class NNBackstepping(Controller):
     sigma: object = 250.0
     gamma: float = 0.005
     eps: float = 1e-6
-    model: str = "paper"
-    modes: int = 2
-    damping_ratio: float = 0.0
-    actuation: str = "full"
-    cylinders: CylinderGeometry | None = None
+    variant: PlantVariant = field(default_factory=PlantVariant)
     output: str = "lengths"
     inversion: str = "rigid"
     name = "nn-backstepping"
 
     def __post_init__(self) -> None:
         own = "NNBackstepping"
-        if not isinstance(self.nominal, PlatformParams):
-            raise TypeError(f"{own}.nominal must be PlatformParams, got {self.nominal!r}")
-        plant = nominal_plant(
-            own,
-            self.nominal,
-            self.model,
-            self.modes,
-            self.damping_ratio,
-            self.actuation,
-            self.cylinders,
-        )
+        plant = build_nominal_boom(own, self.nominal, self.variant)
         if self.network is None:
             object.__setattr__(self, "network", RBFNetwork.paper(plant.n_states))
         if not isinstance(self.network, RBFNetwork):
-            raise TypeError(f"{own}.network must be an RBFNetwork, got {self.network!r}")
+            raise ConfigurationError(
+                f"{own}.network must be an RBFNetwork, got {self.network!r}",
+                "network",
+                self.network,
+            )
         if self.network.n_inputs != plant.n_states:
-            raise ValueError(
+            raise ConfigurationError(
                 f"{own}.network has {self.network.n_inputs} inputs but the nominal plant has "
-                f"{plant.n_states} states (use RBFNetwork.paper({plant.n_states}))"
+                f"{plant.n_states} states (use RBFNetwork.paper({plant.n_states}))",
+                "network",
+                self.network,
             )
         object.__setattr__(self, "c1", _check_gain(own, "c1", self.c1))
         object.__setattr__(self, "c2", _check_gain(own, "c2", self.c2))
         object.__setattr__(self, "eps", _check_gain(own, "eps", self.eps))
-        g = float(self.gamma)
+        try:
+            g = float(self.gamma)
+        except (TypeError, ValueError):
+            g = float("nan")
         if not (np.isfinite(g) and g >= 0):
-            raise ValueError(f"{own}.gamma must be finite and >= 0, got {self.gamma!r}")
+            raise ConfigurationError(
+                f"{own}.gamma must be finite and >= 0, got {self.gamma!r}", "gamma", self.gamma
+            )
         object.__setattr__(self, "gamma", g)
         n_out = plant.n_coordinates if plant.actuation == "full" else 2
-        s = np.atleast_1d(np.asarray(self.sigma, dtype=float)).ravel()
+        try:
+            s = np.atleast_1d(np.asarray(self.sigma, dtype=float)).ravel()
+        except (TypeError, ValueError):
+            s = np.full(1, np.nan)
         if s.size == 1:
             s = np.full(n_out, s[0])
         if s.shape != (n_out,) or not np.all(np.isfinite(s) & (s > 0)):
-            raise ValueError(f"{own}.sigma must be > 0 (one or {n_out} values), got {self.sigma!r}")
+            raise ConfigurationError(
+                f"{own}.sigma must be > 0 (one or {n_out} values), got {self.sigma!r}",
+                "sigma",
+                self.sigma,
+            )
         object.__setattr__(self, "sigma", tuple(float(v) for v in s))
         object.__setattr__(self, "_plant", plant)
         object.__setattr__(self, "_collocated", collocated_model(own, self, plant))
@@ -266,7 +271,7 @@ class NNBackstepping(Controller):
         ref = coordinate_reference(ref, plant.modes)
         p = ca.DM(self.nominal.to_vector())
         A = None
-        if self.actuation == "full":
+        if self.variant.actuation == "full":
             v, e1, e2 = backstepping_acceleration(x, ref, self.c1, self.c2)
         else:
             model = self._collocated
@@ -280,11 +285,11 @@ class NNBackstepping(Controller):
 
     def law(self, t, x, z, ref):
         x, p, A, v, e1, e2, zeta, W, ghat = self._parts(x, z, ref)
-        if self.actuation == "full":
+        if self.variant.actuation == "full":
             Hbar = self._plant.mass_matrix(x, p)
             u = ca.mtimes(Hbar, v - ghat)  # eq. (18)
         else:
-            u = clip_inputs(solve2(A, v - ghat), self._plant.input_limits)
+            u = saturate(solve2(A, v - ghat), self._plant.input_limits)
         eta_sq = ca.sumsqr(e1) + ca.sumsqr(e2)
         eta_norm = ca.sqrt(eta_sq + self.eps**2) - self.eps
         dW = ca.mtimes(

@@ -5,10 +5,11 @@ Each controller lives in its own module and is imported when first asked for.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import importlib.util
 
-from ..params import PlatformParams
+from ..params import ConfigurationError, PlatformParams
 from .base import Controller
 
 __all__ = ["CONTROLLERS", "controller_class", "make_controller"]
@@ -36,7 +37,9 @@ CONTROLLERS: tuple[str, ...] = _available()
 def controller_class(name: str) -> type:
     """The class of the controller called ``name``."""
     if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller {name!r}; choose from {sorted(CONTROLLERS)}")
+        raise ConfigurationError(
+            f"unknown controller {name!r}; choose from {sorted(CONTROLLERS)}", "controller", name
+        )
     module, cls = _REGISTRY[name]
     return getattr(importlib.import_module(f"{__package__}.{module}"), cls)
 
@@ -44,9 +47,23 @@ def controller_class(name: str) -> type:
 def make_controller(name: str, nominal: PlatformParams | None = None, **options) -> Controller:
     """Build the controller called ``name`` with nominal model ``nominal``.
 
-    Extra keyword arguments are the controller's own configuration fields.
+    Extra keyword arguments are the controller's own configuration fields (its nominal
+    plant variant is ``variant``, a :class:`~workbench.model.PlantVariant`).
+
+    Raises
+    ------
+    ConfigurationError
+        For an unknown controller, an unknown field, or an invalid value.
     """
     cls = controller_class(name)
+    known = {f.name for f in dataclasses.fields(cls) if f.init}
+    for key in options:
+        if key not in known:
+            raise ConfigurationError(
+                f"{cls.__name__} has no field {key!r}; its fields are {sorted(known)}",
+                key,
+                options[key],
+            )
     if nominal is not None:
         options["nominal"] = nominal
     return cls(**options)

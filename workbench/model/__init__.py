@@ -11,11 +11,13 @@ from .boom import (
     coordinate_names,
 )
 from .cylinders import CylinderGeometry
+from .variant import PlantVariant
 
 __all__ = [
     "FlexibleBoom",
     "Equilibrium",
     "CylinderGeometry",
+    "PlantVariant",
     "STATE_NAMES",
     "INPUT_NAMES",
     "COORDINATE_NAMES",

@@ -23,10 +23,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..params import PARAM_NAMES, PlatformParams
+from ..params import PARAM_NAMES, ConfigurationError, PlatformParams
 from .cylinders import CylinderGeometry, cylinder_forces, cylinder_lengths
-from .lagrange import MAX_MODES, energy_terms, lagrange_terms
+from .lagrange import energy_terms, lagrange_terms
+from .linalg import block_solve
 from .paper import paper_terms
+from .variant import ACTUATIONS, MODELS, PlantVariant
 
 __all__ = [
     "FlexibleBoom",
@@ -57,12 +59,6 @@ INPUT_NAMES: tuple[str, ...] = ("Q1", "Q2", "Q3", "Q4", "Q5", "Q6")
 
 CYLINDER_INPUT_NAMES: tuple[str, ...] = ("F1", "F2")
 """Cylinder forces in N (positive extends the cylinder)."""
-
-MODELS = ("paper", "lagrange")
-"""``"paper"``: eqs. (1)-(5) with two errata fixed; ``"lagrange"``: the energy model."""
-
-ACTUATIONS = ("full", "cylinders")
-"""``"full"``: every generalized force is an input (the paper); ``"cylinders"``: two forces."""
 
 
 def coordinate_names(modes: int = 2) -> tuple[str, ...]:
@@ -103,30 +99,6 @@ def _check_vector(name: str, value, size: int) -> np.ndarray:
         bad = int(np.flatnonzero(~np.isfinite(arr))[0])
         raise ValueError(f"{name} must be finite, got {name}[{bad}] = {arr[bad]!r}")
     return arr
-
-
-def block_solve(Hbar, rhs):
-    """Solve ``Hbar a = rhs`` for the mass matrix ``[[M, V], [V^T, H]]`` (M is 2x2).
-
-    When the modal block ``H`` is diagonal (sine modes: always here) the solve is done by
-    block elimination, ``(M - V H^-1 V^T) a_theta = r_theta - V H^-1 r_q`` with the 2x2
-    Schur complement inverted explicitly, then ``a_q = H^-1 (r_q - V^T a_theta)``: about a
-    third of the operations of a general symbolic solve. Otherwise ``casadi.solve``.
-    """
-    H = Hbar[2:, 2:]
-    off = [H[i, j] for i in range(H.shape[0]) for j in range(H.shape[1]) if i != j]
-    if not all(ca.SX(e).is_zero() for e in off):
-        return ca.solve(Hbar, rhs)
-    M, V = Hbar[:2, :2], Hbar[:2, 2:]
-    hinv = ca.vertcat(*[1 / H[i, i] for i in range(H.shape[0])])
-    r_t, r_q = rhs[:2], rhs[2:]
-    VHi = V * ca.repmat(hinv.T, 2, 1)
-    S = M - ca.mtimes(VHi, V.T)
-    b = r_t - ca.mtimes(VHi, r_q)
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-    a_t = ca.vertcat(S[1, 1] * b[0] - S[0, 1] * b[1], S[0, 0] * b[1] - S[1, 0] * b[0]) / det
-    a_q = hinv * (r_q - ca.mtimes(V.T, a_t))
-    return ca.vertcat(a_t, a_q)
 
 
 class FlexibleBoom:
@@ -182,6 +154,17 @@ class FlexibleBoom:
     coordinate_names, state_names, input_names : tuple of str
     input_limits : numpy.ndarray or None
         The cylinders' force limits, or None with full actuation.
+    variant : PlantVariant
+        What makes this plant's functions differ, parameters aside
+        (:class:`~workbench.model.variant.PlantVariant`): two plants with the same
+        variant have the same CasADi functions (the parameters are their input ``p``), so
+        it is the key to cache anything built from them.
+
+    Raises
+    ------
+    ConfigurationError
+        For an invalid variant field (:class:`~workbench.model.variant.PlantVariant`),
+        ``params`` not a PlatformParams, or a cylinder pin beyond its beam.
 
     Examples
     --------
@@ -220,40 +203,17 @@ class FlexibleBoom:
         if params is None:
             params = PlatformParams()
         if not isinstance(params, PlatformParams):
-            raise TypeError(f"params must be a PlatformParams, got {type(params).__name__}")
-        if model not in MODELS:
-            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
-        if isinstance(modes, bool) or not isinstance(modes, (int, np.integer)):
-            raise ValueError(f"modes must be an integer in 1..{MAX_MODES}, got {modes!r}")
-        modes = int(modes)
-        if not 1 <= modes <= MAX_MODES:
-            raise ValueError(f"modes must be an integer in 1..{MAX_MODES}, got {modes!r}")
-        try:
-            zeta = float(damping_ratio)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"damping_ratio must be finite and >= 0, got {damping_ratio!r}"
-            ) from None
-        if isinstance(damping_ratio, bool) or not (np.isfinite(zeta) and zeta >= 0):
-            raise ValueError(f"damping_ratio must be finite and >= 0, got {damping_ratio!r}")
-        if model == "paper" and modes != 2:
-            raise ValueError(f"the paper model has modes=2 (two per beam), got modes={modes}")
-        if model == "paper" and zeta != 0:
-            raise ValueError(
-                f"the paper model is undamped: damping_ratio must be 0, got {damping_ratio!r} "
-                "(use model='lagrange')"
+            raise ConfigurationError(
+                f"FlexibleBoom.params must be a PlatformParams, got {type(params).__name__}",
+                "params",
+                params,
             )
-        if actuation not in ACTUATIONS:
-            raise ValueError(f"actuation must be one of {ACTUATIONS}, got {actuation!r}")
-        if actuation == "cylinders":
-            cylinders = CylinderGeometry() if cylinders is None else cylinders
-            if not isinstance(cylinders, CylinderGeometry):
-                raise TypeError(
-                    f"cylinders must be a CylinderGeometry, got {type(cylinders).__name__}"
-                )
-            cylinders.check_beams(params.beam1_length, params.beam2_length)
-        elif cylinders is not None:
-            raise ValueError("cylinders is only used with actuation='cylinders'")
+        variant = PlantVariant(model, modes, damping_ratio, actuation, cylinders)
+        if variant.cylinders is not None:
+            variant.cylinders.check_beams(params.beam1_length, params.beam2_length)
+        model, modes, zeta = variant.model, variant.modes, variant.damping_ratio
+        actuation, cylinders = variant.actuation, variant.cylinders
+        self.variant = variant
         self.params = params
         self.model = model
         self.modes = modes
@@ -271,15 +231,23 @@ class FlexibleBoom:
             self.input_names = CYLINDER_INPUT_NAMES
         self._build()
 
-    @property
-    def variant(self) -> tuple:
-        """What makes this plant's functions differ, parameters aside.
-
-        ``(model, modes, damping_ratio, actuation, cylinders)``: two plants with the same
-        variant have the same CasADi functions (the parameters are their input ``p``), so
-        this is the key to cache anything built from them.
-        """
-        return (self.model, self.modes, self.damping_ratio, self.actuation, self.cylinders)
+    @classmethod
+    def from_variant(
+        cls, variant: PlantVariant, params: PlatformParams | None = None
+    ) -> FlexibleBoom:
+        """The boom of ``variant`` (a :class:`~workbench.model.variant.PlantVariant`)."""
+        if not isinstance(variant, PlantVariant):
+            raise ConfigurationError(
+                f"FlexibleBoom.variant must be a PlantVariant, got {variant!r}", "variant", variant
+            )
+        return cls(
+            params,
+            variant.model,
+            modes=variant.modes,
+            damping_ratio=variant.damping_ratio,
+            actuation=variant.actuation,
+            cylinders=variant.cylinders,
+        )
 
     @property
     def input_limits(self) -> np.ndarray | None:

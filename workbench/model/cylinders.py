@@ -52,6 +52,7 @@ from dataclasses import dataclass, fields
 import casadi as ca
 import numpy as np
 
+from ..params import ConfigurationError
 from .lagrange import mode_shape
 
 __all__ = ["CylinderGeometry", "cylinder_lengths", "cylinder_forces"]
@@ -90,10 +91,11 @@ class CylinderGeometry:
     --------
     >>> CylinderGeometry().force_limits
     (500000.0, 500000.0)
-    >>> CylinderGeometry(rod1_position=-1.0)
-    Traceback (most recent call last):
-    ...
-    ValueError: CylinderGeometry.rod1_position must be finite and >= 0, got -1.0
+    >>> try:
+    ...     CylinderGeometry(rod1_position=-1.0)
+    ... except ValueError as err:  # a ConfigurationError
+    ...     print(err.field, "|", err)
+    rod1_position | CylinderGeometry.rod1_position must be finite and >= 0, got -1.0
     """
 
     base_x: float = -1.0
@@ -114,41 +116,59 @@ class CylinderGeometry:
             if isinstance(value, bool) or not isinstance(
                 value, (int, float, np.floating, np.integer)
             ):
-                raise ValueError(f"CylinderGeometry.{f.name} must be a real number, got {value!r}")
+                raise ConfigurationError(
+                    f"CylinderGeometry.{f.name} must be a real number, got {value!r}",
+                    f.name,
+                    value,
+                )
             value = float(value)
             if not math.isfinite(value):
-                raise ValueError(f"CylinderGeometry.{f.name} must be finite, got {value!r}")
+                raise ConfigurationError(
+                    f"CylinderGeometry.{f.name} must be finite, got {value!r}", f.name, value
+                )
             if f.name.endswith("_position") and value < 0:
-                raise ValueError(
-                    f"CylinderGeometry.{f.name} must be finite and >= 0, got {value!r}"
+                raise ConfigurationError(
+                    f"CylinderGeometry.{f.name} must be finite and >= 0, got {value!r}",
+                    f.name,
+                    value,
                 )
             object.__setattr__(self, f.name, value)
         if math.hypot(self.base_x, self.base_y) == 0.0:
-            raise ValueError("CylinderGeometry: the base point must not be the beam-1 pivot")
+            raise ConfigurationError(
+                "CylinderGeometry.base_x, base_y: the base point must not be the beam-1 pivot",
+                "base_x",
+                self.base_x,
+            )
         limits = self.force_limits
         try:
             limits = tuple(float(v) for v in limits)
         except (TypeError, ValueError):
-            raise ValueError(
-                f"CylinderGeometry.force_limits must be two positive numbers, got {limits!r}"
+            raise ConfigurationError(
+                f"CylinderGeometry.force_limits must be two positive numbers, got {limits!r}",
+                "force_limits",
+                limits,
             ) from None
         if len(limits) != 2 or not all(math.isfinite(v) and v > 0 for v in limits):
-            raise ValueError(
-                f"CylinderGeometry.force_limits must be two positive numbers, got {limits!r}"
+            raise ConfigurationError(
+                f"CylinderGeometry.force_limits must be two positive numbers, got {limits!r}",
+                "force_limits",
+                limits,
             )
         object.__setattr__(self, "force_limits", limits)
 
     def check_beams(self, beam1_length: float, beam2_length: float) -> None:
-        """Raise ValueError if a pin lies beyond the end of its beam."""
+        """Raise ConfigurationError if a pin lies beyond the end of its beam."""
         for name, value, length in (
             ("rod1_position", self.rod1_position, beam1_length),
             ("base2_position", self.base2_position, beam1_length),
             ("rod2_position", self.rod2_position, beam2_length),
         ):
             if value > length:
-                raise ValueError(
+                raise ConfigurationError(
                     f"CylinderGeometry.{name} = {value:g} m lies beyond the beam "
-                    f"(length {length:g} m)"
+                    f"(length {length:g} m)",
+                    name,
+                    value,
                 )
 
 

@@ -71,7 +71,7 @@ With ``q = [theta1, theta2, delta_11..delta_1n, delta_21..delta_2n]`` the equati
   (k pi)^2 sqrt(EI_i / (m_i d_i^3))``, the clamped beams' natural frequencies.
 
 The modal block of ``Hbar`` is ``diag(m_i/2)`` (orthogonal sines), so the plant's block
-elimination (:func:`workbench.model.boom.block_solve`) applies for any ``n``.
+elimination (:func:`workbench.model.linalg.block_solve`) applies for any ``n``.
 
 The terms the paper's model drops
 ---------------------------------

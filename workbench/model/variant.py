@@ -1,0 +1,136 @@
+"""The plant variant: the structure of a boom model, parameters aside.
+
+A :class:`PlantVariant` names which :class:`~workbench.model.FlexibleBoom` to build
+(model, modes, damping, actuation, cylinders); the physical parameters stay a separate,
+symbolic input. It is frozen and validated on construction, and it is the one
+configuration object of a plant's structure: scenarios carry one for the true plant and
+one for the controllers' nominal model, every controller carries one (``variant``).
+
+>>> v = PlantVariant(model="lagrange", damping_ratio=0.02, actuation="cylinders")
+>>> v.plant().input_names, v.n_states
+(('F1', 'F2'), 12)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..params import ConfigurationError
+from .cylinders import CylinderGeometry
+from .lagrange import MAX_MODES
+
+__all__ = ["PlantVariant", "MODELS", "ACTUATIONS"]
+
+MODELS = ("paper", "lagrange")
+"""``"paper"``: eqs. (1)-(5) with two errata fixed; ``"lagrange"``: the energy model."""
+
+ACTUATIONS = ("full", "cylinders")
+"""``"full"``: every generalized force is an input (the paper); ``"cylinders"``: two forces."""
+
+_PLANTS: dict = {}
+
+
+def _fail(field: str, value, text: str):
+    raise ConfigurationError(f"PlantVariant.{field} {text}, got {value!r}", field, value)
+
+
+@dataclass(frozen=True)
+class PlantVariant:
+    """The structure of a boom model, parameters aside (see :class:`~workbench.FlexibleBoom`).
+
+    The defaults are the paper's plant: equations (1)-(5), two modes per beam, undamped,
+    every generalized force an input.
+
+    Parameters
+    ----------
+    model : {"paper", "lagrange"}
+        Equations (1)-(5) of the paper, or the energy-consistent model.
+    modes : int
+        Sine modes per beam (1-4; the paper model has 2).
+    damping_ratio : float
+        Modal damping ratio (``"lagrange"`` only; finite and >= 0).
+    actuation : {"full", "cylinders"}
+        Every generalized force an input (the paper), or the two cylinder forces.
+    cylinders : CylinderGeometry, optional
+        Cylinder geometry and force limits (``actuation="cylinders"`` only; default
+        ``CylinderGeometry()``). Its pins are checked against the beam lengths when a
+        plant is built (they depend on the parameters).
+
+    Raises
+    ------
+    ConfigurationError
+        Naming the field, e.g. ``PlantVariant.modes`` (``.field == "modes"``).
+    """
+
+    model: str = "paper"
+    modes: int = 2
+    damping_ratio: float = 0.0
+    actuation: str = "full"
+    cylinders: CylinderGeometry | None = None
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        if not isinstance(self.model, str) or self.model not in MODELS:
+            _fail("model", self.model, f"must be one of {MODELS}")
+        modes = self.modes
+        if isinstance(modes, bool) or not isinstance(modes, (int, np.integer)):
+            _fail("modes", modes, f"must be an integer in 1..{MAX_MODES}")
+        if not 1 <= int(modes) <= MAX_MODES:
+            _fail("modes", modes, f"must be an integer in 1..{MAX_MODES}")
+        set_(self, "modes", int(modes))
+        zeta = self.damping_ratio
+        if isinstance(zeta, bool) or not isinstance(zeta, (int, float, np.integer, np.floating)):
+            _fail("damping_ratio", zeta, "must be finite and >= 0")
+        if not (math.isfinite(float(zeta)) and float(zeta) >= 0):
+            _fail("damping_ratio", zeta, "must be finite and >= 0")
+        set_(self, "damping_ratio", float(zeta))
+        if self.model == "paper" and self.modes != 2:
+            _fail("modes", self.modes, "must be 2 with the paper model (two per beam)")
+        if self.model == "paper" and self.damping_ratio != 0:
+            _fail(
+                "damping_ratio",
+                zeta,
+                "must be 0 with the paper model, which is undamped (use model='lagrange')",
+            )
+        if not isinstance(self.actuation, str) or self.actuation not in ACTUATIONS:
+            _fail("actuation", self.actuation, f"must be one of {ACTUATIONS}")
+        if self.actuation == "cylinders":
+            if self.cylinders is None:
+                set_(self, "cylinders", CylinderGeometry())
+            elif not isinstance(self.cylinders, CylinderGeometry):
+                _fail("cylinders", self.cylinders, "must be a CylinderGeometry")
+        elif self.cylinders is not None:
+            _fail("cylinders", self.cylinders, "is only used with actuation='cylinders'")
+
+    @property
+    def n_coordinates(self) -> int:
+        """``2 + 2 modes``: the two angles and the modal coordinates."""
+        return 2 + 2 * self.modes
+
+    @property
+    def n_states(self) -> int:
+        return 2 * self.n_coordinates
+
+    @property
+    def n_inputs(self) -> int:
+        return self.n_coordinates if self.actuation == "full" else 2
+
+    @property
+    def is_paper(self) -> bool:
+        """True for the paper's plant (the default variant)."""
+        return self == PlantVariant()
+
+    def plant(self):
+        """The :class:`~workbench.FlexibleBoom` of this variant, one per process.
+
+        Its functions take the parameters as input, so one object serves every
+        parameter set (it is built with the default :class:`~workbench.PlatformParams`).
+        """
+        if self not in _PLANTS:
+            from .boom import FlexibleBoom  # the boom imports this module
+
+            _PLANTS[self] = FlexibleBoom.from_variant(self)
+        return _PLANTS[self]
