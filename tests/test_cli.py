@@ -70,3 +70,73 @@ def test_cache_command_reports_and_clears(tmp_path, monkeypatch, capsys):
     assert "1 compiled libraries" in capsys.readouterr().out
     assert main(["cache", "--clear"]) == 0
     assert not (tmp_path / "cache").exists()
+
+
+# ---------------------------------------------------------------------- bad input
+def _assert_one_line_error(code, err, *needles):
+    """Exit code 2, one ``workbench: error:`` line naming ``needles``, no traceback."""
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("workbench: error: ")
+    for n in needles:
+        assert n in lines[0]
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needles"),
+    [
+        (["modal", "--load-mass", "-5"], ("PlatformParams.load_mass", "-5")),
+        (["modal", "--modes", "3"], ("PlantVariant.modes", "3")),
+        (["modal", "--model", "lagrange", "--damping-ratio", "nan"], ("damping_ratio",)),
+        (
+            ["simulate", "--controller", "backstepping", "--damping-ratio", "0.02"],
+            ("PlantVariant.damping_ratio", "paper model"),
+        ),
+    ],
+)
+def test_configuration_error_is_one_line_with_exit_code_2(argv, needles, capsys):
+    code = main(argv)
+    captured = capsys.readouterr()
+    _assert_one_line_error(code, captured.err, *needles)
+    assert captured.out == ""
+
+
+def test_configuration_error_in_a_subprocess(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "workbench", "modal", "--model", "paper", "--modes", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    _assert_one_line_error(proc.returncode, proc.stderr, "PlantVariant.modes", "got 1")
+
+
+def test_os_error_is_one_line_with_exit_code_2(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    code = main(["sweep", "--samples", "0", "--workers", "1", "--out", str(blocker / "out")])
+    _assert_one_line_error(code, capsys.readouterr().err, str(blocker))
+
+
+def test_study_file_error_is_one_line_and_bugs_keep_their_traceback(monkeypatch, capsys):
+    from studies import robustness_mc
+
+    def corrupt(*args, **kwargs):
+        raise wb.StudyFileError("out/cases/x.json: not a workbench case record")
+
+    monkeypatch.setattr(robustness_mc, "run", corrupt)
+    code = main(["sweep", "--samples", "1", "--out", "out"])
+    _assert_one_line_error(code, capsys.readouterr().err, "x.json", "not a workbench")
+
+    def bug(*args, **kwargs):
+        raise ValueError("an internal inconsistency")  # not a ConfigurationError
+
+    monkeypatch.setattr(robustness_mc, "run", bug)
+    with pytest.raises(ValueError, match="internal inconsistency"):
+        main(["sweep", "--samples", "1", "--out", "out"])

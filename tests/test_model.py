@@ -4,6 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from workbench import ConfigurationError, FlexibleBoom, PlatformParams
+from workbench.model import CylinderGeometry
 
 angles = st.floats(-np.pi, np.pi, allow_nan=False)
 small = st.floats(-0.05, 0.05, allow_nan=False)
@@ -86,3 +87,99 @@ def test_one_function_serves_every_parameter_set(boom):
     b = FlexibleBoom(heavy).rhs(x, u)
     assert np.allclose(a, b)
     assert not np.allclose(a, boom.rhs(x, u))
+
+
+# ---------------------------------------------------------------------- plant variant
+def test_plant_variant_is_frozen_validated_and_names_the_field():
+    import dataclasses
+    import pickle
+
+    from workbench import PlantVariant
+
+    v = PlantVariant()
+    assert (v.model, v.modes, v.damping_ratio, v.actuation, v.cylinders) == (
+        "paper",
+        2,
+        0.0,
+        "full",
+        None,
+    )
+    assert v.is_paper and (v.n_coordinates, v.n_states, v.n_inputs) == (6, 12, 6)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        v.modes = 3
+    cyl = PlantVariant("lagrange", 3, 0.01, "cylinders")
+    assert cyl.cylinders is not None and (cyl.n_states, cyl.n_inputs) == (16, 2)
+    assert {cyl: 1}[PlantVariant("lagrange", 3, 0.01, "cylinders")] == 1  # hashable key
+    bad = [
+        (dict(model="rigid"), "model", "rigid"),
+        (dict(model="lagrange", modes=5), "modes", 5),
+        (dict(model="lagrange", modes=True), "modes", True),
+        (dict(modes=1), "modes", 1),
+        (dict(model="lagrange", damping_ratio=-0.1), "damping_ratio", -0.1),
+        (dict(damping_ratio=0.02), "damping_ratio", 0.02),
+        (dict(actuation="hydraulic"), "actuation", "hydraulic"),
+        (dict(cylinders=CylinderGeometry()), "cylinders", CylinderGeometry()),
+        (dict(actuation="cylinders", cylinders=(1, 2)), "cylinders", (1, 2)),
+    ]
+    for kwargs, field, value in bad:
+        with pytest.raises(ConfigurationError, match=rf"PlantVariant\.{field}") as err:
+            PlantVariant(**kwargs)
+        assert (err.value.field, err.value.value) == (field, value)
+        again = pickle.loads(pickle.dumps(err.value))  # across a worker pool
+        assert (type(again), again.field, str(again)) == (ConfigurationError, field, str(err.value))
+
+
+def test_variant_builds_its_boom_once():
+    from workbench import PlantVariant
+
+    v = PlantVariant("lagrange", 1, 0.02)
+    assert v.plant() is v.plant() is PlantVariant("lagrange", 1, 0.02).plant()
+    assert v.plant().variant == v
+    boom = FlexibleBoom.from_variant(v, PlatformParams(load_mass=0.0))
+    assert boom.params.load_mass == 0.0 and boom.variant == v
+    x, u = np.full(boom.n_states, 0.1), np.full(boom.n_inputs, 10.0)
+    np.testing.assert_array_equal(boom.rhs(x, u), v.plant().rhs(x, u, boom.params))
+    with pytest.raises(ConfigurationError, match="variant"):
+        FlexibleBoom.from_variant({"model": "lagrange"})
+
+
+# ---------------------------------------------------------------------- linear algebra
+def test_block_solve_and_solve2_against_numpy():
+    import casadi as ca
+
+    from workbench.model.linalg import block_solve, modal_solve, solve2
+
+    rng = np.random.default_rng(5)
+    for n_modes in (1, 2, 4):
+        n = 2 + 2 * n_modes
+        Hs = ca.SX.sym("H", n, n)
+        mask = np.ones((n, n))
+        mask[2:, 2:] = np.eye(n - 2)  # the modal block is diagonal (sine modes)
+        Hm = Hs * ca.DM(mask)
+        R = ca.SX.sym("R", n, 3)
+        f = ca.Function("f", [Hs, R], [block_solve(Hm, R), modal_solve(Hm[2:, 2:], R[2:, :])])
+        A = rng.normal(size=(n, n))
+        H = (A @ A.T + n * np.eye(n)) * mask
+        H = (H + H.T) / 2
+        r = rng.normal(size=(n, 3))
+        a, q = f(H, r)
+        np.testing.assert_allclose(np.asarray(a), np.linalg.solve(H, r), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(q), r[2:] / np.diag(H)[2:, None], rtol=1e-14)
+    A2 = rng.normal(size=(2, 2)) + 3 * np.eye(2)
+    b2 = rng.normal(size=(2, 4))
+    np.testing.assert_allclose(
+        np.asarray(solve2(ca.DM(A2), ca.DM(b2))), np.linalg.solve(A2, b2), rtol=1e-12
+    )
+
+
+def test_saturate_casadi_and_numpy_agree_with_clip():
+    import casadi as ca
+
+    from workbench.model.saturation import saturate
+
+    u = np.array([-3.0, -0.5, 0.0, 0.7, 9.0])
+    lim = np.array([1.0, 1.0, 2.0, 0.5, 10.0])
+    expected = np.clip(u, -lim, lim)
+    np.testing.assert_array_equal(saturate(u, lim), expected)
+    np.testing.assert_array_equal(np.asarray(saturate(ca.DM(u), lim)).ravel(), expected)
+    assert saturate(u, None) is u
