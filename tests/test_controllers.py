@@ -49,3 +49,21 @@ def test_bad_configuration_names_the_field(controller_name):
 
     with pytest.raises((ValueError, TypeError), match="nominal"):
         make_controller(controller_name, nominal="200 kg")
+
+
+def test_the_nominal_variant_is_one_field(controller_name):
+    import dataclasses
+
+    from workbench import ConfigurationError, PlantVariant
+    from workbench.controllers.registry import controller_class
+
+    cls = controller_class(controller_name)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    assert "variant" in fields
+    assert not fields & {"model", "modes", "damping_ratio", "actuation", "cylinders"}
+    c = make_controller(controller_name, get_scenario("paper-exact").nominal)
+    assert c.variant == PlantVariant() and c.nominal_boom.variant == PlantVariant()
+    assert c.nominal_boom.params == get_scenario("paper-exact").nominal
+    with pytest.raises(ConfigurationError, match=f"{cls.__name__}.variant") as err:
+        make_controller(controller_name, variant="lagrange")
+    assert err.value.field == "variant" and err.value.value == "lagrange"
