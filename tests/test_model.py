@@ -133,12 +133,18 @@ def test_variant_builds_its_boom_once():
     from workbench import PlantVariant
 
     v = PlantVariant("lagrange", 1, 0.02)
-    assert v.plant() is v.plant() is PlantVariant("lagrange", 1, 0.02).plant()
-    assert v.plant().variant == v
+    assert (
+        FlexibleBoom.from_variant(v)
+        is FlexibleBoom.from_variant(v)
+        is FlexibleBoom.from_variant(PlantVariant("lagrange", 1, 0.02))
+    )
+    assert FlexibleBoom.from_variant(v).variant == v
     boom = FlexibleBoom.from_variant(v, PlatformParams(load_mass=0.0))
     assert boom.params.load_mass == 0.0 and boom.variant == v
     x, u = np.full(boom.n_states, 0.1), np.full(boom.n_inputs, 10.0)
-    np.testing.assert_array_equal(boom.rhs(x, u), v.plant().rhs(x, u, boom.params))
+    np.testing.assert_array_equal(
+        boom.rhs(x, u), FlexibleBoom.from_variant(v).rhs(x, u, boom.params)
+    )
     with pytest.raises(ConfigurationError, match="variant"):
         FlexibleBoom.from_variant({"model": "lagrange"})
 

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .model.boom import FlexibleBoom
 from .model.cylinders import CylinderGeometry
 from .model.variant import PlantVariant
 from .params import ConfigurationError, PlatformParams
@@ -176,7 +177,7 @@ class Scenario:
 
     def plant_model(self):
         """The true plant's :class:`~workbench.FlexibleBoom` (one per variant and process)."""
-        return self.variant.plant()
+        return FlexibleBoom.from_variant(self.variant)
 
     def controller_options(self) -> dict:
         """The nominal variant as controller configuration, ``{"variant": ...}`` (empty for

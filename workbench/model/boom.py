@@ -30,6 +30,8 @@ from .linalg import block_solve
 from .paper import paper_terms
 from .variant import ACTUATIONS, MODELS, PlantVariant
 
+_SHARED: dict = {}
+
 __all__ = [
     "FlexibleBoom",
     "Equilibrium",
@@ -235,11 +237,19 @@ class FlexibleBoom:
     def from_variant(
         cls, variant: PlantVariant, params: PlatformParams | None = None
     ) -> FlexibleBoom:
-        """The boom of ``variant`` (a :class:`~workbench.model.variant.PlantVariant`)."""
+        """The boom of ``variant`` (a :class:`~workbench.model.variant.PlantVariant`).
+
+        Without ``params`` the boom is built once per process and variant and shared: its
+        functions take the parameters as input, so one object serves every parameter set.
+        """
         if not isinstance(variant, PlantVariant):
             raise ConfigurationError(
                 f"FlexibleBoom.variant must be a PlantVariant, got {variant!r}", "variant", variant
             )
+        if params is None:
+            if variant not in _SHARED:
+                _SHARED[variant] = cls.from_variant(variant, PlatformParams())
+            return _SHARED[variant]
         return cls(
             params,
             variant.model,

@@ -7,7 +7,8 @@ configuration object of a plant's structure: scenarios carry one for the true pl
 one for the controllers' nominal model, every controller carries one (``variant``).
 
 >>> v = PlantVariant(model="lagrange", damping_ratio=0.02, actuation="cylinders")
->>> v.plant().input_names, v.n_states
+>>> from workbench.model import FlexibleBoom
+>>> FlexibleBoom.from_variant(v).input_names, v.n_states
 (('F1', 'F2'), 12)
 """
 
@@ -29,8 +30,6 @@ MODELS = ("paper", "lagrange")
 
 ACTUATIONS = ("full", "cylinders")
 """``"full"``: every generalized force is an input (the paper); ``"cylinders"``: two forces."""
-
-_PLANTS: dict = {}
 
 
 def _fail(field: str, value, text: str):
@@ -122,15 +121,3 @@ class PlantVariant:
     def is_paper(self) -> bool:
         """True for the paper's plant (the default variant)."""
         return self == PlantVariant()
-
-    def plant(self):
-        """The :class:`~workbench.FlexibleBoom` of this variant, one per process.
-
-        Its functions take the parameters as input, so one object serves every
-        parameter set (it is built with the default :class:`~workbench.PlatformParams`).
-        """
-        if self not in _PLANTS:
-            from .boom import FlexibleBoom  # the boom imports this module
-
-            _PLANTS[self] = FlexibleBoom.from_variant(self)
-        return _PLANTS[self]
