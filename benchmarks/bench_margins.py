@@ -47,7 +47,7 @@ def _diff(a, b) -> float:
 
 def run(n: int = 20, naive_points: int = 4) -> dict:
     sc = wb.get_scenario("paper")
-    plant = wb.FlexibleBoom(sc.plant)
+    plant = wb.FlexibleBoom(sc.params)
     th1 = np.linspace(math.pi / 6, 5 * math.pi / 6, n)
     th2 = np.linspace(-math.pi / 2, math.pi / 2, n)
     G = n * n

@@ -50,7 +50,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from workbench import FlexibleBoom, get_scenario, tracking_metrics  # noqa: E402
+from workbench import FlexibleBoom, get_scenario, run_scenario, tracking_metrics  # noqa: E402
 from workbench.controllers.base import Controller, StepInfo  # noqa: E402
 from workbench.controllers.nmpc import NMPC  # noqa: E402
 
@@ -295,7 +295,7 @@ def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) 
     setup = time.perf_counter() - t0
     rec = Recorder(inner)
     wall0 = time.perf_counter()
-    res = sc.simulate(rec, t_final=t_final)
+    res = run_scenario(sc, rec, t_final=t_final)
     wall = time.perf_counter() - wall0
     times = np.array([i.solve_time_s for i in rec.infos])
     m = tracking_metrics(res) if len(res.t) else {}

@@ -50,30 +50,35 @@ def run(repeats: int = 5, baseline_repeats: int = 1) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["WORKBENCH_CACHE"] = tmp
         t0 = time.perf_counter()
-        first = sc.simulate(ctrl, solver=solver)
+        first = wb.run_scenario(sc, ctrl, solver=solver)
         cold_total = time.perf_counter() - t0
         cold_build = first.build_time_s
     if old is None:
         os.environ.pop("WORKBENCH_CACHE", None)
     else:
         os.environ["WORKBENCH_CACHE"] = old
-    sc.simulate(ctrl, solver=solver)  # fill the persistent cache
+    wb.run_scenario(sc, ctrl, solver=solver)  # fill the persistent cache
 
     warm, builds = [], []
     for _ in range(repeats):
-        r = sc.simulate(ctrl, solver=solver)
+        r = wb.run_scenario(sc, ctrl, solver=solver)
         warm.append(r.wall_time_s)
         builds.append(r.build_time_s)
     cvodes = []
     for _ in range(max(1, repeats // 2)):
-        rc = sc.simulate(ctrl, solver=wb.SolverOptions(rtol=RTOL, atol=ATOL, integrator="cvodes"))
+        rc = wb.run_scenario(
+            sc, ctrl, solver=wb.SolverOptions(rtol=RTOL, atol=ATOL, integrator="cvodes")
+        )
         cvodes.append(rc.wall_time_s)
     uncompiled = [
-        sc.simulate(ctrl, solver=wb.SolverOptions(rtol=RTOL, atol=ATOL, compiled=False)).wall_time_s
+        wb.run_scenario(
+            sc, ctrl, solver=wb.SolverOptions(rtol=RTOL, atol=ATOL, compiled=False)
+        ).wall_time_s
         for _ in range(max(1, repeats // 2))
     ]
 
-    ref = sc.simulate(
+    ref = wb.run_scenario(
+        sc,
         ctrl,
         solver=wb.SolverOptions(
             integrator="cvodes",
@@ -85,7 +90,7 @@ def run(repeats: int = 5, baseline_repeats: int = 1) -> dict:
         ),
     )
 
-    p_plant = sc.plant.to_vector()
+    p_plant = sc.params.to_vector()
     p_nom = sc.nominal.to_vector()
     w0 = np.concatenate([np.array(sc.x0), np.zeros(60)])
     base_times, nfev = [], 0

@@ -71,7 +71,7 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
 
     # ------------------------------------------------------------ 1. modal maps
     sc = wb.get_scenario("paper")
-    boom = wb.FlexibleBoom(sc.plant)
+    boom = wb.FlexibleBoom(sc.params)
     th1, th2 = _grid(quick)
     loads = [0.0, 200.0, 300.0] if quick else [0.0, 100.0, 200.0, 300.0]
     t0 = time.perf_counter()
@@ -130,7 +130,7 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
     rows = []
     for name in wb.CONTROLLERS:
         controller = wb.make_controller(name, nominal=sc.nominal)
-        params = [sc.plant.replace(load_mass=float(m)) for m in plant_loads]
+        params = [sc.params.replace(load_mass=float(m)) for m in plant_loads]
         n = plant_loads.size
         b = wb.margin_batch(controller, boom, np.full(n, PAPER_THETA1), np.zeros(n), params)
         batches[name] = b
@@ -148,7 +148,7 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
         s = wb.get_scenario(scen)
         for name in wb.CONTROLLERS:
             rep = wb.margin_report(
-                wb.make_controller(name, nominal=s.nominal), wb.FlexibleBoom(s.plant),
+                wb.make_controller(name, nominal=s.nominal), wb.FlexibleBoom(s.params),
                 PAPER_THETA1, 0.0,
             )  # fmt: skip
             reports[f"{scen}/{name}"] = rep

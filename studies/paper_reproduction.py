@@ -191,9 +191,9 @@ def q2_ringing(result: wb.SimResult, scenario: wb.Scenario, controller, t_from: 
     The pole is taken at the paper's initial configuration ``(2 pi/3, 0)`` and, for its
     spread, at the ends of the motion ``theta2 = -1, 1``.
     """
-    band = ringing_band(scenario.plant)
+    band = ringing_band(scenario.params)
     spec = q2_spectrum(result, band, t_from)
-    plant = wb.FlexibleBoom(scenario.plant)
+    plant = wb.FlexibleBoom(scenario.params)
     theta1 = scenario.reference.theta1
     poles = {th2: ringing_pole(controller, plant, theta1, th2, band) for th2 in (-1.0, 0.0, 1.0)}
     f_pole = poles[0.0]["frequency_hz"]
@@ -329,7 +329,7 @@ def _ablation(sc: wb.Scenario) -> pd.DataFrame:
     }
     rows = []
     for label, opts in nets.items():
-        res = sc.simulate(wb.NNBackstepping(sc.nominal, **opts))
+        res = wb.run_scenario(sc, wb.NNBackstepping(sc.nominal, **opts))
         m = wb.tracking_metrics(res) if len(res.t) else {}
         rows.append({"network": label, "status": res.status.value, **m})
     return pd.DataFrame(rows).set_index("network")
@@ -348,14 +348,14 @@ def run(out: str | Path, *, ablation: bool = True, verbose: bool = True) -> dict
     sc = wb.get_scenario("paper")
     exact = wb.get_scenario("paper-exact")
     runs = {
-        "backstepping": sc.simulate(wb.Backstepping(sc.nominal)),
-        "nn-backstepping": sc.simulate(wb.NNBackstepping(sc.nominal)),
-        "ideal": exact.simulate(wb.Backstepping(exact.nominal)),
+        "backstepping": wb.run_scenario(sc, wb.Backstepping(sc.nominal)),
+        "nn-backstepping": wb.run_scenario(sc, wb.NNBackstepping(sc.nominal)),
+        "ideal": wb.run_scenario(exact, wb.Backstepping(exact.nominal)),
     }
     for name, r in runs.items():
         if verbose:
             print(f"  {name:<16} {r.status.value:<8} integration {r.wall_time_s:.2f} s", flush=True)
-    plant = wb.FlexibleBoom(sc.plant)
+    plant = wb.FlexibleBoom(sc.params)
     metrics = pd.DataFrame({k: wb.tracking_metrics(r) for k, r in runs.items()}).T
     metrics.index.name = "case"
     q2 = {"bs": q2_smoothness(runs["backstepping"]), "nn": q2_smoothness(runs["nn-backstepping"])}

@@ -125,7 +125,7 @@ def case_metrics(ds, scenario: wb.Scenario, t_settle: float = T_SETTLE) -> dict:
     plant = scenario.plant_model()
     xr = np.zeros((len(t), plant.n_states))
     xr[:, :2] = ref[:, :2]
-    platform_ref = plant.platform_position(xr, scenario.plant)
+    platform_ref = plant.platform_position(xr, scenario.params)
     ep = np.linalg.norm(ds["platform"].values - platform_ref, axis=1)
     d21 = x.sel(state="delta21").values
     modal_rates = [n for n in names if n.startswith("ddelta")]
@@ -228,7 +228,7 @@ def _figures(traces, scenarios, out: Path, success=frozenset()) -> list[str]:
         ref = ds["reference"].values
         xr = np.zeros((len(ref), plant.n_states))
         xr[:, :2] = ref[:, :2]
-        pr = plant.platform_position(xr, sc.plant)
+        pr = plant.platform_position(xr, sc.params)
         return ds["t"].values, np.linalg.norm(ds["platform"].values - pr, axis=1)
 
     def delta21(ds, sc):
@@ -340,7 +340,7 @@ def _answer(tab: pd.DataFrame, t_settle: float = T_SETTLE) -> list[str]:
             )
         )
         sc = wb.get_scenario(s)
-        eq = sc.plant_model().equilibrium(2 * np.pi / 3, 0.0, sc.plant)
+        eq = sc.plant_model().equilibrium(2 * np.pi / 3, 0.0, sc.params)
         static = abs(eq.x[list(sc.plant_model().state_names).index("delta21")])
         ex = get("realistic-exact", bs, "late_rms_modal_rates_m_s")
         v_mpc = get(s, "nmpc (200 Hz, N=40)", "late_rms_modal_rates_m_s")

@@ -12,6 +12,7 @@ from workbench import (
     SolverOptions,
     get_scenario,
     paper_initial_state,
+    run_scenario,
     spread_centers,
     tracking_metrics,
 )
@@ -31,7 +32,8 @@ def test_exact_backstepping_follows_the_designed_error_dynamics(c1, c2):
     x0 = paper_initial_state()
     x0[:6] += [0.05, -0.03, 1e-4, -2e-5, 3e-4, 1e-5]
     x0[6:] += [0.1, -0.2, 0.0, 1e-3, -2e-3, 0.0]
-    res = sc.simulate(
+    res = run_scenario(
+        sc,
         Backstepping(sc.nominal, c1=c1, c2=c2),
         x0=x0,
         t_final=1.0,
@@ -95,8 +97,8 @@ def test_paper_network_is_one_adaptive_bias():
 
 def test_nn_backstepping_beats_backstepping_under_unknown_load():
     sc = get_scenario("paper")
-    bs = tracking_metrics(sc.simulate(Backstepping(sc.nominal)))
-    res = sc.simulate(NNBackstepping(sc.nominal))
+    bs = tracking_metrics(run_scenario(sc, Backstepping(sc.nominal)))
+    res = run_scenario(sc, NNBackstepping(sc.nominal))
     assert res.ok
     nn = tracking_metrics(res)
     assert nn["max_abs_error_theta2_rad"] < 0.2 * bs["max_abs_error_theta2_rad"]
@@ -108,10 +110,10 @@ def test_nn_backstepping_beats_backstepping_under_unknown_load():
 def test_sampled_data_converges_to_continuous():
     sc = get_scenario("paper-exact")
     c = Backstepping(sc.nominal)
-    cont = sc.simulate(c, t_final=1.0)
+    cont = run_scenario(sc, c, t_final=1.0)
     errs = []
     for period in (2e-3, 1e-3, 5e-4):
-        r = sc.simulate(c, t_final=1.0, sample_period=period)
+        r = run_scenario(sc, c, t_final=1.0, sample_period=period)
         assert r.ok
         errs.append(np.max(np.abs(r.x[:, :2] - cont.x[:, :2])))
     assert errs[0] > errs[1] > errs[2]

@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from workbench import CONTROLLERS, Controller, get_scenario, make_controller, tracking_metrics
+from workbench import (
+    CONTROLLERS,
+    Controller,
+    get_scenario,
+    make_controller,
+    run_scenario,
+    tracking_metrics,
+)
 
 
 @pytest.fixture(scope="module", params=CONTROLLERS)
@@ -27,7 +34,7 @@ def test_controller_interface(controller_name):
 def test_tracks_the_paper_reference_exact_model(controller_name):
     sc = get_scenario("paper-exact")
     c = make_controller(controller_name, sc.nominal)
-    res = sc.simulate(c, t_final=3.0)
+    res = run_scenario(sc, c, t_final=3.0)
     assert res.ok, res.message
     assert res.x.shape == (len(res.t), 12) and res.u.shape == (len(res.t), 6)
     m = tracking_metrics(res)
@@ -40,7 +47,7 @@ def test_sampled_data_runs_and_stays_close(controller_name):
     sc = get_scenario("paper-exact")
     c = make_controller(controller_name, sc.nominal)
     period = c.sample_period or 1e-3
-    res = sc.simulate(c, t_final=1.0, sample_period=period)
+    res = run_scenario(sc, c, t_final=1.0, sample_period=period)
     assert res.ok, res.message
     assert tracking_metrics(res)["max_abs_error_theta2_rad"] < 0.05
 

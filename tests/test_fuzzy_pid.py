@@ -20,6 +20,7 @@ from workbench import (
     ReferenceSignals,
     get_scenario,
     make_controller,
+    run_scenario,
     tracking_metrics,
 )
 from workbench.controllers.fuzzy_inference import (
@@ -53,7 +54,7 @@ def paper_runs():
     out = {}
     for name in ("paper", "paper-exact"):
         sc = get_scenario(name)
-        res = sc.simulate(make_controller("fuzzy-pid", sc.nominal))
+        res = run_scenario(sc, make_controller("fuzzy-pid", sc.nominal))
         out[name] = res
     return out
 
@@ -111,7 +112,7 @@ def test_gains_are_tuned_within_their_ranges(paper_runs):
 def test_fixed_gain_limit_is_a_plain_pid():
     sc = get_scenario("paper-exact")
     c = make_controller("fuzzy-pid", sc.nominal, output_range=0.0)
-    res = sc.simulate(c, t_final=1.0)
+    res = run_scenario(sc, c, t_final=1.0)
     assert res.ok, res.message
     for name, k0 in (("Kp", c.kp0), ("Ki", c.ki0), ("Kd", c.kd0)):
         np.testing.assert_allclose(res.signals[name], np.tile(k0, (len(res.t), 1)), rtol=1e-12)
@@ -120,8 +121,8 @@ def test_fixed_gain_limit_is_a_plain_pid():
 def test_sampled_data_matches_continuous():
     sc = get_scenario("paper-exact")
     c = make_controller("fuzzy-pid", sc.nominal)
-    cont = sc.simulate(c, t_final=1.0)
-    samp = sc.simulate(c, t_final=1.0, sample_period=1e-3)
+    cont = run_scenario(sc, c, t_final=1.0)
+    samp = run_scenario(sc, c, t_final=1.0, sample_period=1e-3)
     assert cont.ok and samp.ok, (cont.message, samp.message)
     e_c = tracking_metrics(cont)["max_abs_error_theta2_rad"]
     e_s = tracking_metrics(samp)["max_abs_error_theta2_rad"]
@@ -137,7 +138,7 @@ def test_anti_windup_keeps_the_boom_on_the_reference():
     errs = {}
     for aw in (True, False):
         c = make_controller("fuzzy-pid", sc.nominal, input_limits=lim if aw else None)
-        res = sc.simulate(c, input_limits=lim)
+        res = run_scenario(sc, c, input_limits=lim)
         assert res.ok, res.message
         assert np.all(np.abs(res.u[:, 1]) <= lim[1] * (1 + 1e-12))
         errs[aw] = tracking_metrics(res)["max_abs_error_theta2_rad"]
@@ -149,7 +150,7 @@ def test_anti_windup_keeps_the_boom_on_the_reference():
 def test_no_feedforward_runs_on_the_integrators():
     sc = get_scenario("paper")
     c = make_controller("fuzzy-pid", sc.nominal, feedforward="none")
-    res = sc.simulate(c, t_final=3.0)
+    res = run_scenario(sc, c, t_final=3.0)
     assert res.ok, res.message
     assert tracking_metrics(res)["max_abs_error_theta2_rad"] < 5e-3  # measured 1.7e-3
 

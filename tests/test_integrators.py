@@ -28,7 +28,7 @@ def nn_runs():
     sc = wb.get_scenario("paper")
     c = wb.NNBackstepping(sc.nominal)
     runs = {
-        name: sc.simulate(c, t_final=2.0, solver=wb.SolverOptions(integrator=name, **tol))
+        name: wb.run_scenario(sc, c, t_final=2.0, solver=wb.SolverOptions(integrator=name, **tol))
         for name, tol in (
             ("dopri5", dict(rtol=1e-9, atol=1e-12)),
             ("cvodes", dict(rtol=1e-9, atol=1e-12)),
@@ -62,7 +62,7 @@ def test_dopri5_matches_scipy_on_the_numpy_closed_loop(nn_runs):
         t_eval=t,
         rtol=1e-10,
         atol=1e-12,
-        args=(sc.plant.to_vector(), sc.nominal.to_vector()),
+        args=(sc.params.to_vector(), sc.nominal.to_vector()),
     )
     assert np.max(np.abs(sol.y[:12].T - runs["dopri5"].x)) < 1e-5
     assert np.max(np.abs(sol.y[12:].T - runs["dopri5"].z)) < 1e-3 * np.abs(sol.y[12:]).max()
@@ -70,8 +70,8 @@ def test_dopri5_matches_scipy_on_the_numpy_closed_loop(nn_runs):
 
 def test_dopri5_reports_too_many_steps_with_partial_data():
     sc = wb.get_scenario("paper")
-    r = sc.simulate(
-        wb.NNBackstepping(sc.nominal), t_final=1.0, solver=wb.SolverOptions(max_num_steps=5)
+    r = wb.run_scenario(
+        sc, wb.NNBackstepping(sc.nominal), t_final=1.0, solver=wb.SolverOptions(max_num_steps=5)
     )
     assert r.status is wb.Status.FAILED and "too many steps" in r.message
     assert 0 < len(r.t) < 101 and r.t_reached < 1.0

@@ -25,7 +25,7 @@ def _controller(name, scenario="paper-exact", **options):
 
 
 def _plant(scenario="paper-exact"):
-    return wb.FlexibleBoom(wb.get_scenario(scenario).plant)
+    return wb.FlexibleBoom(wb.get_scenario(scenario).params)
 
 
 @pytest.fixture(scope="module")

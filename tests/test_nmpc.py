@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from workbench import FlexibleBoom, PaperReference, get_scenario, make_controller, tracking_metrics
+from workbench import (
+    FlexibleBoom,
+    PaperReference,
+    get_scenario,
+    make_controller,
+    run_scenario,
+    tracking_metrics,
+)
 from workbench.controllers import nmpc_build
 from workbench.controllers.nmpc import NMPC
 
@@ -34,7 +41,7 @@ def _finished(res):
 # ---------------------------------------------------------------------- tracking
 def test_tracks_paper_exact_with_small_error(nmpc_exact):
     # bound: 1e-4 rad and 1 mm (measured: ~5e-7 rad and ~4e-6 m over 3 s)
-    res = EXACT.simulate(nmpc_exact, t_final=3.0)
+    res = run_scenario(EXACT, nmpc_exact, t_final=3.0)
     assert res.ok, res.message
     m = tracking_metrics(res)
     assert m["max_abs_error_theta1_rad"] < 1e-4
@@ -49,7 +56,7 @@ def test_tracks_paper_exact_with_small_error(nmpc_exact):
 def test_tracks_paper_with_unknown_load():
     # nominal 0 kg, plant 200 kg: no integral action, so a small offset remains
     # (measured over 3 s: 0.8 mrad, 9.7 mm; modes below 3e-5 m)
-    res = PAPER.simulate(NMPC(PAPER.nominal), t_final=3.0)
+    res = run_scenario(PAPER, NMPC(PAPER.nominal), t_final=3.0)
     assert res.ok, res.message
     m = tracking_metrics(res)
     assert m["max_abs_error_theta2_rad"] < 3e-3
@@ -71,7 +78,7 @@ def test_input_bounds_are_respected():
     # |Q5| 1.5e3 N)
     limits = np.array([4.5e4, 3.5e4, 1e3, 1e3, 1e3, 1e3])
     c = NMPC(EXACT.nominal, input_limits=tuple(limits))
-    res = EXACT.simulate(c, t_final=2.0)
+    res = run_scenario(EXACT, c, t_final=2.0)
     _finished(res)
     assert res.ok, res.message
     assert np.all(np.abs(res.u) <= limits * (1 + 1e-9))
@@ -84,7 +91,7 @@ def test_input_bounds_are_respected():
 def test_bounds_too_small_to_hold_the_boom_finish_cleanly():
     # 1 kN m cannot hold the boom against gravity (~7e4 N m): it falls, the run ends
     c = NMPC(EXACT.nominal, input_limits=1e3)
-    res = _finished(EXACT.simulate(c, t_final=1.0))
+    res = _finished(run_scenario(EXACT, c, t_final=1.0))
     assert np.all(np.abs(res.u) <= 1e3 * (1 + 1e-9))
     assert tracking_metrics(res)["max_abs_error_theta1_rad"] > 1e-2
 
@@ -93,7 +100,7 @@ def test_bounds_too_small_to_hold_the_boom_finish_cleanly():
 def test_nonconverged_full_solves_fall_back_and_are_counted():
     # one SQP iteration can never meet a 1e-12 tolerance: every step falls back
     c = NMPC(EXACT.nominal, mode="sqp", max_iterations=1, tolerance=1e-12)
-    res = _finished(EXACT.simulate(c, t_final=0.5))
+    res = _finished(run_scenario(EXACT, c, t_final=0.5))
     assert res.stats["failed_steps"] == res.stats["samples"] == 50
     # the fallback applies the shifted previous plan: the holding input of the cold plan
     x0 = np.array(EXACT.x0)
@@ -108,7 +115,7 @@ def test_nonconverged_full_solves_fall_back_and_are_counted():
 @pytest.mark.slow
 def test_ipopt_iteration_limit_falls_back_and_is_counted():
     c = NMPC(EXACT.nominal, mode="ipopt", max_iterations=1, tolerance=1e-12)
-    res = _finished(EXACT.simulate(c, t_final=0.3))
+    res = _finished(run_scenario(EXACT, c, t_final=0.3))
     assert res.stats["failed_steps"] == res.stats["samples"] == 30
 
 
@@ -249,7 +256,7 @@ def test_state_is_the_shifted_plan(nmpc_exact):
     u, z1, info = c.discrete_step(0.0, x0, z0, EXACT.reference, 0.01)
     assert info.success and z1[0] == 1.0
     # the plan's first node is the prediction of the next measured state
-    res = EXACT.simulate(c, t_final=0.01)
+    res = run_scenario(EXACT, c, t_final=0.01)
     _, X1, _ = c._unpack(z1)
     np.testing.assert_allclose(X1[:6, 0], res.x[-1, :6], atol=1e-7)
 
@@ -283,11 +290,11 @@ def test_implicit_midpoint_pumps_the_modes_when_they_are_weighted_hard():
     # on them diverges; the exponential scheme has the true phase and stays on track
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        mid = EXACT.simulate(
-            NMPC(EXACT.nominal, scheme="midpoint", state_scales=HARD_ON_MODES), t_final=2.0
+        mid = run_scenario(
+            EXACT, NMPC(EXACT.nominal, scheme="midpoint", state_scales=HARD_ON_MODES), t_final=2.0
         )
     assert mid.status.value != "ok" or np.max(np.abs(mid.x[:, 2:6])) > 1e-3
-    exp = EXACT.simulate(NMPC(EXACT.nominal, state_scales=HARD_ON_MODES), t_final=2.0)
+    exp = run_scenario(EXACT, NMPC(EXACT.nominal, state_scales=HARD_ON_MODES), t_final=2.0)
     assert exp.ok
     assert tracking_metrics(exp)["max_abs_error_theta2_rad"] < 1e-4
     assert np.max(np.abs(exp.x[:, 2:6])) < 1e-5

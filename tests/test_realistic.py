@@ -104,8 +104,8 @@ def test_zero_dynamics_angles_unstable_lengths_stable(cylinder_plant):
 @pytest.fixture(scope="module", params=wb.CONTROLLERS)
 def cylinder_run(request):
     sc = wb.get_scenario("realistic")
-    c = sc.controller(request.param)
-    return c, sc.simulate(c, t_final=0.5)
+    c = wb.scenario_controller(sc, request.param)
+    return c, wb.run_scenario(sc, c, t_final=0.5)
 
 
 def test_every_controller_runs_on_the_cylinder_boom(cylinder_run):
@@ -140,7 +140,7 @@ def test_unclipped_law_saturates_inside_the_controller():
 def test_unmodelled_third_mode_runs():
     sc = wb.get_scenario("realistic-mismatch")
     assert sc.variant.modes == 3 and sc.controller_variant.modes == 2
-    res = sc.simulate(sc.controller("backstepping"), t_final=0.5)
+    res = wb.run_scenario(sc, wb.scenario_controller(sc, "backstepping"), t_final=0.5)
     assert res.ok and res.x.shape[1] == 16
     assert np.max(np.abs(res.state("theta2") - res.reference[:, 1])) < 0.02
 
@@ -188,7 +188,9 @@ def test_sampled_data_on_the_cylinder_boom():
     # the collocated laws need a fast sample rate: their rate gain acts on the small
     # local modal mass at the pins (stable at 0.2 ms, not at 1 ms; module docstring)
     sc = wb.get_scenario("realistic-exact")
-    res = sc.simulate(sc.controller("backstepping"), t_final=0.3, sample_period=2e-4)
+    res = wb.run_scenario(
+        sc, wb.scenario_controller(sc, "backstepping"), t_final=0.3, sample_period=2e-4
+    )
     assert res.ok and res.u.shape[1] == 2
     assert np.max(np.abs(res.state("theta2") - res.reference[:, 1])) < 1e-3
 
@@ -221,8 +223,8 @@ def test_paper_scenarios_are_unchanged_and_realistic_ones_are_found():
     assert real.plant_model() is wb.get_scenario("realistic-exact").plant_model()
     assert real.controller_options() == {"variant": real.controller_variant}
     assert real.controller_options()["variant"].actuation == "cylinders"
-    assert real.controller("backstepping").variant == real.controller_variant
-    assert real.nominal.load_mass == 0.0 and real.plant.load_mass == 200.0
+    assert wb.scenario_controller(real, "backstepping").variant == real.controller_variant
+    assert real.nominal.load_mass == 0.0 and real.params.load_mass == 200.0
 
 
 def _field_error(field, match=None):

@@ -115,7 +115,7 @@ def test_result_exports_to_xarray_and_plots(boom):
     import workbench as wb
 
     sc = wb.get_scenario("paper")
-    res = sc.simulate(wb.Backstepping(sc.nominal), t_final=0.5)
+    res = wb.run_scenario(sc, wb.Backstepping(sc.nominal), t_final=0.5)
     ds = res.to_xarray()
     assert np.array_equal(ds["x"].values, res.x)
     assert list(ds["input"].values) == list(res.input_names)
@@ -137,7 +137,7 @@ def test_build_cache_never_mixes_up_disturbances(boom):
         def gust(t, x, p, peak=peak):
             return ca.vertcat(0, peak, 0, 0, 0, 0)
 
-        finals[peak] = sc.simulate(c, t_final=0.2, disturbance=gust).state("theta2")[-1]
+        finals[peak] = wb.run_scenario(sc, c, t_final=0.2, disturbance=gust).state("theta2")[-1]
         del gust
     values = list(finals.values())
     assert len(set(values)) == 4

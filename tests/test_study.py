@@ -80,8 +80,8 @@ def test_saved_results_load_back_identically(tmp_path):
     csv = pd.read_csv(tmp_path / "table.csv")
     assert len(csv) == len(res.table)
     case = st.cases()[0]
-    sc = wb.get_scenario(case.scenario).with_plant(**dict(case.overrides))
-    direct = sc.simulate(wb.make_controller(case.controller, sc.nominal), t_final=2.0)
+    sc = wb.get_scenario(case.scenario).with_params(**dict(case.overrides))
+    direct = wb.run_scenario(sc, wb.make_controller(case.controller, sc.nominal), t_final=2.0)
     ds = wb.load_case(tmp_path / "cases" / f"{case.key()}.nc")
     assert np.array_equal(ds["x"].values, direct.x)
     assert np.array_equal(ds["u"].values, direct.u)

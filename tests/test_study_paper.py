@@ -100,9 +100,9 @@ def test_ringing_pole_is_an_eigenvalue_of_the_closed_loop_jacobian():
     from workbench.analysis import closed_loop_jacobian
 
     sc = wb.get_scenario("paper")
-    plant = wb.FlexibleBoom(sc.plant)
+    plant = wb.FlexibleBoom(sc.params)
     c = wb.NNBackstepping(sc.nominal)
-    band = study.ringing_band(sc.plant)
+    band = study.ringing_band(sc.params)
     p = study.ringing_pole(c, plant, 2 * math.pi / 3, 0.0, band)
     ev = np.linalg.eigvals(
         closed_loop_jacobian(c, wb.operating_point(c, plant, 2 * math.pi / 3, 0.0))

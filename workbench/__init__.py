@@ -62,9 +62,13 @@ from .study import (
     load_case,
     load_results,
     run_case,
+    run_scenario,
+    scenario_controller,
 )
 
 __all__ = [
+    "run_scenario",
+    "scenario_controller",
     "to_jsonable",
     "BandLimitedNoise",
     "Case",

@@ -72,15 +72,15 @@ def _simulate_case_json(
     """
     import time
 
-    from . import get_scenario, tracking_metrics
+    from . import get_scenario, run_scenario, scenario_controller, tracking_metrics
 
     scenario = get_scenario(scenario_name)
     if variant is not None:
         scenario = scenario.with_variant(variant)
     t0 = time.perf_counter()
-    controller = scenario.controller(controller_name)
+    controller = scenario_controller(scenario, controller_name)
     construct = time.perf_counter() - t0
-    res = scenario.simulate(controller, **sim_options)
+    res = run_scenario(scenario, controller, **sim_options)
     out = {
         "controller": controller_name,
         "scenario": scenario_name,
@@ -206,17 +206,17 @@ def _cmd_report(args) -> int:
 
 def _cmd_margins(args) -> int:
     """Stability margins of a controller at one configuration."""
-    from . import get_scenario, margin_report
+    from . import get_scenario, margin_report, scenario_controller
 
     scenario = get_scenario(args.scenario)
     # the scenario's controller (its nominal model and variant) on the scenario's plant
-    controller = scenario.controller(args.controller)
+    controller = scenario_controller(scenario, args.controller)
     rep = margin_report(
         controller,
         scenario.plant_model(),
         args.theta1,
         args.theta2,
-        params=scenario.plant,
+        params=scenario.params,
         sampled=args.sampled,
     )
     if args.json:

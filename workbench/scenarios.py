@@ -3,7 +3,8 @@
 A :class:`Scenario` bundles the true plant (its parameters and its model variant), the
 controller's nominal model (parameters and variant), the reference, the initial state
 and the horizon. :func:`get_scenario` returns the named scenarios of the library;
-:meth:`Scenario.controller` builds a named controller with the scenario's nominal model.
+a scenario is data: :func:`workbench.run_scenario` runs a controller on it and
+:func:`workbench.scenario_controller` builds a named controller on its nominal model.
 
 **Plant variants.** A :class:`~workbench.model.PlantVariant` names the structure of a
 :class:`~workbench.model.FlexibleBoom` (model, modes, damping, actuation, cylinders);
@@ -73,8 +74,8 @@ class Scenario:
     name : str
     description : str
         What the plant does and what the controller knows.
-    plant : PlatformParams
-        The true plant.
+    params : PlatformParams
+        The true plant's parameters.
     nominal : PlatformParams
         The controller's model of the plant.
     reference : Reference
@@ -108,7 +109,7 @@ class Scenario:
 
     name: str
     description: str
-    plant: PlatformParams = field(default_factory=PlatformParams)
+    params: PlatformParams = field(default_factory=PlatformParams)
     nominal: PlatformParams = field(default_factory=PlatformParams)
     reference: Reference = field(default_factory=PaperReference)
     x0: tuple | None = None
@@ -185,16 +186,6 @@ class Scenario:
         v = self.controller_variant
         return {} if v == PlantVariant() else {"variant": v}
 
-    def controller(self, name: str, **options):
-        """The controller called ``name`` with this scenario's nominal model and variant.
-
-        ``options`` are the controller's own configuration fields (they override the
-        variant's).
-        """
-        from .controllers.registry import make_controller
-
-        return make_controller(name, self.nominal, **{**self.controller_options(), **options})
-
     def with_variant(
         self, variant: PlantVariant, nominal_variant: PlantVariant | None = None
     ) -> Scenario:
@@ -217,32 +208,9 @@ class Scenario:
             input_limits=limits,
         )
 
-    def simulate(self, controller=None, **kwargs):
-        """Run ``controller`` on this scenario (see :func:`workbench.simulate`).
-
-        The plant is the scenario variant's :class:`~workbench.FlexibleBoom` (one per
-        variant and process) unless ``plant=`` is given.
-        """
-        from .simulate import simulate
-
-        plant = kwargs.pop("plant", None) or self.plant_model()
-        opts = dict(
-            t_final=self.t_final,
-            dt=self.dt,
-            x0=np.array(self.x0),
-            reference=self.reference,
-            params=self.plant,
-            input_limits=self.input_limits,
-            disturbance=self.disturbance,
-            measurement_noise=self.measurement_noise,
-            param_change=self.param_change,
-        )
-        opts.update(kwargs)
-        return simulate(plant, controller, **opts)
-
-    def with_plant(self, **changes: float) -> Scenario:
+    def with_params(self, **changes: float) -> Scenario:
         """A copy whose true plant has some parameters changed (a Monte Carlo sample)."""
-        return dataclasses.replace(self, plant=self.plant.replace(**changes))
+        return dataclasses.replace(self, params=self.params.replace(**changes))
 
 
 @dataclass(frozen=True)
@@ -341,7 +309,7 @@ SCENARIOS: dict[str, Scenario] = {
             "state, 10 s. The plant carries a 200 kg load that the controller's model does "
             "not know (nominal 0 kg)."
         ),
-        plant=PlatformParams(load_mass=200.0),
+        params=PlatformParams(load_mass=200.0),
         nominal=PlatformParams(load_mass=0.0),
     ),
     "paper-exact": Scenario(
@@ -349,7 +317,7 @@ SCENARIOS: dict[str, Scenario] = {
         description=(
             "As 'paper', but the controller's model equals the plant (200 kg load known)."
         ),
-        plant=PlatformParams(load_mass=200.0),
+        params=PlatformParams(load_mass=200.0),
         nominal=PlatformParams(load_mass=200.0),
     ),
     "mismatch-corner": Scenario(
@@ -359,7 +327,7 @@ SCENARIOS: dict[str, Scenario] = {
             "softer (EI x 0.7) and 10 % heavier than the controller's model (Table 1, 0 kg "
             "load). Paper reference and initial state."
         ),
-        plant=_TABLE1.replace(
+        params=_TABLE1.replace(
             load_mass=300.0,
             beam1_EI=0.7 * 6e8,
             beam2_EI=0.7 * 5e8,
@@ -374,7 +342,7 @@ SCENARIOS: dict[str, Scenario] = {
             "As 'paper', plus a horizontal 1 kN (1 - cos) gust on the platform from 4 s to "
             "6 s. The controller does not know the gust (nor the 200 kg load)."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         disturbance=PlatformGust(),
     ),
@@ -385,7 +353,7 @@ SCENARIOS: dict[str, Scenario] = {
             "(1-50 Hz; RMS 1 mrad on the angles, 10 mrad/s on their rates, 1 um on the "
             "deflections, 1 mm/s on their rates). The plant is unaffected."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         measurement_noise=BandLimitedNoise(),
     ),
@@ -396,7 +364,7 @@ SCENARIOS: dict[str, Scenario] = {
             "needs about 45 and 50 kN m) and |Q3..Q6| <= 5 kN. The "
             "controller's output is clipped; it knows the limits only if it says so."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         input_limits=SATURATION_LIMITS,
     ),
@@ -406,7 +374,7 @@ SCENARIOS: dict[str, Scenario] = {
             "As 'paper', but at t = 5 s half the 200 kg payload leaves the platform (the "
             "plant's load drops to 100 kg). The controller's model has 0 kg throughout."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         param_change=(5.0, _TABLE1.replace(load_mass=100.0)),
     ),
@@ -417,7 +385,7 @@ SCENARIOS: dict[str, Scenario] = {
             "(pi/2, 0.6) rad in 4 s with a minimum-jerk profile starting at 1 s; initial "
             "state at rest at the start. 200 kg load unknown to the controller."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         reference=PointToPointReference(),
         x0=tuple(np.r_[2 * math.pi / 3, 0.0, np.zeros(10)]),
@@ -444,7 +412,7 @@ REALISTIC_SCENARIOS: dict[str, Scenario] = {
         description=_REALISTIC_DESCRIPTION
         + "The 200 kg load is unknown to the controllers (nominal 0 kg); their model has the "
         "plant's structure.",
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         variant=REALISTIC,
         input_limits=CYLINDER_LIMITS,
@@ -452,7 +420,7 @@ REALISTIC_SCENARIOS: dict[str, Scenario] = {
     "realistic-exact": Scenario(
         name="realistic-exact",
         description=_REALISTIC_DESCRIPTION + "The controllers' model equals the plant.",
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_TABLE1,
         variant=REALISTIC,
         input_limits=CYLINDER_LIMITS,
@@ -463,7 +431,7 @@ REALISTIC_SCENARIOS: dict[str, Scenario] = {
         + "The plant has a third mode per beam that the controllers do not model, half "
         "their modal damping (1 %), a 300 kg load, 30 % softer and 10 % heavier beams; the "
         "controllers' model is the 2-mode, 2 % damped boom of Table 1 with no load.",
-        plant=_TABLE1.replace(
+        params=_TABLE1.replace(
             load_mass=300.0,
             beam1_EI=0.7 * 6e8,
             beam2_EI=0.7 * 5e8,

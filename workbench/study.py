@@ -45,8 +45,11 @@ from .io import (
 from .metrics import tracking_metrics
 from .params import PlatformParams
 from .scenarios import Scenario, get_scenario
+from .simulate import simulate
 
 __all__ = [
+    "run_scenario",
+    "scenario_controller",
     "Case",
     "Uncertainty",
     "Study",
@@ -143,6 +146,56 @@ class Case:
         return d
 
 
+# ---------------------------------------------------------------------- running a scenario
+def scenario_controller(scenario: Scenario, name: str, **options):
+    """The controller ``name`` built on ``scenario``'s nominal model and variant.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    name : str
+        A registered controller (:data:`workbench.CONTROLLERS`).
+    **options
+        The controller's own configuration fields (they override the variant's).
+
+    Examples
+    --------
+    >>> import workbench as wb
+    >>> c = wb.scenario_controller(wb.get_scenario("paper"), "backstepping")
+    >>> c.nominal.load_mass
+    0.0
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    return make_controller(name, scenario.nominal, **{**scenario.controller_options(), **options})
+
+
+def run_scenario(scenario: Scenario, controller=None, **kwargs):
+    """Run ``controller`` on ``scenario``; a :class:`~workbench.SimResult`.
+
+    The scenario supplies the plant (its variant's :class:`~workbench.FlexibleBoom`, or
+    ``plant=`` if given), its parameters, the initial state, horizon, reference, input
+    limits, disturbance, sensor noise and parameter change; ``kwargs`` override any of
+    them (see :func:`workbench.simulate`).
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    plant = kwargs.pop("plant", None) or scenario.plant_model()
+    opts = dict(
+        t_final=scenario.t_final,
+        dt=scenario.dt,
+        x0=np.array(scenario.x0),
+        reference=scenario.reference,
+        params=scenario.params,
+        input_limits=scenario.input_limits,
+        disturbance=scenario.disturbance,
+        measurement_noise=scenario.measurement_noise,
+        param_change=scenario.param_change,
+    )
+    opts.update(kwargs)
+    return simulate(plant, controller, **opts)
+
+
 _CONTROLLER_CACHE: dict = {}
 
 
@@ -181,7 +234,7 @@ def run_case(
     t0 = time.perf_counter()
     scenario = get_scenario(case.scenario)
     if case.overrides:
-        scenario = scenario.with_plant(**dict(case.overrides))
+        scenario = scenario.with_params(**dict(case.overrides))
     record = {
         "format": FORMAT,
         "key": case.key(),
@@ -191,7 +244,7 @@ def run_case(
     try:
         controller = _controller_for(case, scenario)
         kwargs = {} if case.t_final is None else {"t_final": case.t_final}
-        res = scenario.simulate(controller, **kwargs)
+        res = run_scenario(scenario, controller, **kwargs)
         metrics = tracking_metrics(res) if len(res.t) > 1 else {}
         record.update(
             status=res.status.value,
@@ -384,7 +437,7 @@ class Study:
         """Every case of the study, in a fixed order."""
         out = []
         for s in self.scenarios:
-            base = get_scenario(s).plant
+            base = get_scenario(s).params
             draws = (
                 [(-1, ())]
                 if self.samples == 0

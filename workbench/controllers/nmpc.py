@@ -274,7 +274,7 @@ class NMPC(Controller):
     >>> from workbench import get_scenario
     >>> sc = get_scenario("paper-exact")
     >>> nmpc = NMPC(sc.nominal)                             # doctest: +SKIP
-    >>> res = sc.simulate(nmpc, t_final=1.0)                # doctest: +SKIP
+    >>> res = wb.run_scenario(sc, nmpc, t_final=1.0)                # doctest: +SKIP
     >>> res.stats["failed_steps"], res.stats["solve_time_median_s"] < 3e-3  # doctest: +SKIP
     (0, True)
     """
