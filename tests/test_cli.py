@@ -125,7 +125,7 @@ def test_os_error_is_one_line_with_exit_code_2(tmp_path, capsys):
 
 
 def test_study_file_error_is_one_line_and_bugs_keep_their_traceback(monkeypatch, capsys):
-    from studies import robustness_mc
+    from workbench.studies import robustness_mc
 
     def corrupt(*args, **kwargs):
         raise wb.StudyFileError("out/cases/x.json: not a workbench case record")

@@ -11,7 +11,6 @@ from workbench.report import build_report, notebooks_dir
 NOTEBOOKS = sorted(notebooks_dir().glob("*.ipynb"))
 ALLOWED_ROOTS = {
     "workbench",
-    "studies",
     "numpy",
     "pandas",
     "matplotlib",

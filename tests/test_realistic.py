@@ -283,13 +283,13 @@ def test_cli_simulate_on_the_cylinder_boom(capsys):
 def test_cli_simulate_realistic_scenario_and_study_registered(capsys):
     from workbench.cli import STUDIES
 
-    assert STUDIES["realistic"] == "studies.realistic_boom"
+    assert STUDIES["realistic"] == "workbench.studies.realistic_boom"
     assert main(["simulate", "--controller", "fuzzy-pid", "--scenario", "realistic", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["status"] == "ok"
 
 
 def test_realistic_study_quick(tmp_path):
-    from studies import realistic_boom
+    from workbench.studies import realistic_boom
 
     out = realistic_boom.run(
         tmp_path,

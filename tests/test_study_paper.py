@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 import workbench as wb
-from studies import paper_reproduction as study
 from workbench.cli import main
+from workbench.studies import paper_reproduction as study
 
 # Section 4 of the paper, copied from the paper's text (independently of the study)
 PAPER_SENTENCES = {

@@ -136,10 +136,10 @@ def _cmd_simulate(args) -> int:
 
 
 STUDIES = {
-    "paper": "studies.paper_reproduction",
-    "comparison": "studies.controller_comparison",
-    "margins": "studies.margins_map",
-    "realistic": "studies.realistic_boom",
+    "paper": "workbench.studies.paper_reproduction",
+    "comparison": "workbench.studies.controller_comparison",
+    "margins": "workbench.studies.margins_map",
+    "realistic": "workbench.studies.realistic_boom",
 }
 
 
@@ -153,7 +153,7 @@ def _cmd_study(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from studies import robustness_mc
+    from .studies import robustness_mc
 
     controllers = args.controllers.split(",") if args.controllers else None
     summary = robustness_mc.run(

@@ -1,1 +1,0 @@
-"""Studies: scripts that run the workbench through its public API."""
