@@ -6,7 +6,7 @@ model 0 kg), theta1 in [pi/6, 5 pi/6], theta2 in [-pi/2, pi/2]:
 * **workbench**: :func:`workbench.margin_map`: the CasADi functions of each controller
   built once (law Jacobians, closed-loop steady state), evaluated over the grid with
   ``Function.map``, operating points by Newton in lockstep, and the vectorized margin
-  engine (:mod:`workbench.analysis._frequency`): no python-control object per point.
+  engine (:mod:`workbench.analysis.frequency`): no python-control object per point.
   The stages are timed separately; for the sampled NMPC the operating points and the
   finite-difference gains are ``discrete_step`` solves (the controller's own cost,
   reported apart from the linear analysis).

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 
 from workbench import FlexibleBoom, PlatformParams, SolverOptions, modal_analysis, simulate
-from workbench.linear import linearize
+from workbench.analysis.linear import linearize
 from workbench.model.lagrange import (
     dropped_terms,
     lagrange_terms,

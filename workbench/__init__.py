@@ -6,12 +6,17 @@ exact linearization, modal analysis and the controllers' nominal models.
 
 from .analysis import (
     MarginReport,
+    ModalAnalysis,
     ModalMap,
+    Mode,
+    beam_frequencies,
+    linearize,
     linearize_controller,
     loop_transfer,
     margin_batch,
     margin_map,
     margin_report,
+    modal_analysis,
     modal_map,
     operating_point,
 )
@@ -26,7 +31,6 @@ from .controllers import (
     make_controller,
     spread_centers,
 )
-from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
 from .metrics import tracking_metrics
 from .model import COORDINATE_NAMES, INPUT_NAMES, STATE_NAMES, Equilibrium, FlexibleBoom
 from .params import PARAM_NAMES, PlatformParams

@@ -38,7 +38,8 @@ def _cmd_modal(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from . import FlexibleBoom, linear, simulate
+    from . import FlexibleBoom, simulate
+    from .analysis import linear
 
     boom = FlexibleBoom()
     print(f"Model: {boom!r}\n")

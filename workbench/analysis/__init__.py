@@ -1,14 +1,18 @@
-"""Linearized analysis: closed-loop operating points, stability margins, modal maps.
+"""Linearized analysis: linearization, closed-loop operating points, margins, modes.
 
+* :mod:`.linear`: exact linearization of the plant and its modal analysis at one point;
 * :mod:`.closed_loop`: the closed-loop equilibrium of a controller at a configuration
   and the linearization of the controller with its own states;
-* :mod:`.margins`: loop-at-a-time, disk and sensitivity margins at the plant input, for
-  one configuration (:func:`margin_report`, python-control) or a grid
-  (:func:`margin_batch`, :func:`margin_map`, a vectorized engine);
+* :mod:`.loop`: the loop broken at the plant input (:class:`LoopModel`);
+* :mod:`.margins`: loop-at-a-time, disk and sensitivity margins at one configuration
+  (:func:`margin_report`, python-control);
+* :mod:`.batch`: the same over grids (:func:`margin_batch`, :func:`margin_map`) with the
+  vectorized frequency-domain engine of :mod:`.frequency`;
 * :mod:`.modal`: modal frequencies, damping and mode shapes over the workspace;
 * :mod:`.plots_linear`: their figures.
 """
 
+from .batch import MarginBatch, MarginMap, margin_batch, margin_map
 from .closed_loop import (
     ControllerLinearization,
     LoopLinearizer,
@@ -17,21 +21,9 @@ from .closed_loop import (
     linearize_controller,
     operating_point,
 )
-from .margins import (
-    SAMPLED_MODES,
-    ChannelMargins,
-    DiskMargin,
-    LoopModel,
-    MarginBatch,
-    MarginMap,
-    MarginReport,
-    loop_model,
-    loop_transfer,
-    margin_batch,
-    margin_map,
-    margin_report,
-    pole_consistency,
-)
+from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
+from .loop import SAMPLED_MODES, LoopModel, loop_model, loop_transfer, pole_consistency
+from .margins import ChannelMargins, DiskMargin, MarginReport, margin_report
 from .modal import ModalMap, modal_map
 
 __all__ = [
@@ -44,15 +36,20 @@ __all__ = [
     "MarginBatch",
     "MarginMap",
     "MarginReport",
+    "ModalAnalysis",
     "ModalMap",
+    "Mode",
     "OperatingPoint",
+    "beam_frequencies",
     "closed_loop_jacobian",
+    "linearize",
     "linearize_controller",
     "loop_model",
     "loop_transfer",
     "margin_batch",
     "margin_map",
     "margin_report",
+    "modal_analysis",
     "modal_map",
     "operating_point",
     "pole_consistency",

@@ -54,7 +54,7 @@ Controller linearization
     affine in the measured state, so both agree to rounding; at the steady state the
     Gauss-Newton Hessian is exact (zero residuals), so this gain is also that of the
     fully converged NMPC. The zero-order hold is not in this static gain; see
-    :func:`workbench.analysis.margins.loop_transfer` (``sampled_delay``) and the
+    :func:`workbench.analysis.loop.loop_transfer` (``sampled_delay``) and the
     exact sampled-data check (``sampled_spectral_radius``) in the margin report.
 """
 

@@ -1,110 +1,41 @@
-"""Stability margins of every controller, with the loop broken at the plant input.
+"""Stability margins of one configuration at the plant input (python-control engine).
 
-At the closed-loop equilibrium of a configuration (:mod:`.closed_loop`: constant
-reference, controller state at its equilibrium value) the plant is linearized by
-:func:`workbench.linearize` and the controller by :func:`.closed_loop.linearize_controller`
-(its own states included), and the loop transfer broken at the plant input is
-
-    L(s) = -K(s) P(s),       S = (I + L)^-1,
-
-with ``P`` the plant from the inputs ``Q1..Q6`` to the measured state and ``K`` the
-controller from the state to ``Q`` (``du = K dx``, so the minus sign gives the usual
-negative-feedback convention). Reported, per :class:`MarginReport`:
-
-* for each input channel, the **loop-at-a-time** gain, phase and delay margins of the
-  SISO loop with that channel broken and the other five closed
-  (``control.stability_margins``; the delay margin is the least ``PM / omega_c`` over
-  the gain crossovers, with the phase margin taken in ``[0, 2 pi)``);
-* the **MIMO disk margin** (``control.disk_margins``, balanced, skew 0, SLICOT
-  ``ab13md``): simultaneous independent gain and phase variations at all inputs;
-* the **peak sensitivity** ``||S||_inf`` at the input (``control.linfnorm``);
-* the **closed-loop poles**, and the check that they equal the eigenvalues of the
-  Jacobian of the nonlinear closed loop (plant and controller together, CasADi).
-
-Infinite margins (no crossover) are ``inf`` here, and ``null`` with a flag
-(``"gain_margin_infinite": true``) in :meth:`MarginReport.to_dict`.
-
-Hidden modes. The controller is reduced to a minimal realization (SLICOT ``tb01pd``)
-before the loop is formed: its uncontrollable or unobservable states (the 54 neutral
-weight directions of the NN controller, see :mod:`.closed_loop`) cannot affect any
-loop transfer. Their eigenvalues are reported as ``hidden_poles``; ``poles`` lists the
-full closed loop (they are among them); ``closed_loop_stable`` refers to the minimal
-loop.
-
-Sampled controllers (NMPC). The law ``u_k = kappa(x_k)`` is linearized to a static
-gain ``K`` (checked finite differences). ``sampled`` chooses the loop:
-
-* ``"discrete"`` (default): the exact sampled-data loop, ``L(z) = -K (zI - Phi)^-1
-  Gamma`` with the plant discretized by zero-order hold at the controller's period
-  (``Phi = exp(A T)``). This is the right model here: the elastic modes (60-300 Hz) lie
-  above the Nyquist frequency of a 100 Hz controller, where any continuous
-  approximation of the hold is meaningless. Margins are over ``0 < omega < pi / T``,
-  poles are in the z-plane (``domain = "discrete"``), stability is ``|z| < 1``.
-* ``"static"``: the continuous loop with the static gain, no hold;
-* ``"delay"``: the static gain behind the hold's average delay ``T / 2`` (Pade,
-  order 3) at every input, the usual continuous approximation.
-
-For the NMPC of issue 5 the static-gain continuous loop is *unstable* (its gain is
-tuned for the sampled plant, whose modes alias), so only ``"discrete"`` is meaningful.
-
-Two engines compute the numbers: :func:`margin_report` (one configuration) uses the
-python-control functions above; :func:`margin_batch` and :func:`margin_map` (grids) use
-the vectorized engine of :mod:`._frequency` on compiled, mapped CasADi Jacobians (for
-a sampled controller: checked central differences at the first point, forward ones at
-the others). The tests check that both agree and that both agree with a plain
-frequency sweep.
+:func:`margin_report` linearizes the closed loop at a configuration (:mod:`.loop`) and
+reports loop-at-a-time gain, phase and delay margins per input (``control.
+stability_margins``), the balanced MIMO disk margin (``control.disk_margins``, SLICOT
+``ab13md``), the peak input sensitivity ``||S||_inf`` and the closed-loop poles. Every
+frequency-grid extremum is refined locally (bounded scalar search, root polishing), so
+the numbers do not depend on the grid. Grids of configurations: :mod:`.batch`.
+Design and measured numbers: docs/design/margins.md.
 """
 
 from __future__ import annotations
 
 import math
-import time
 import warnings
 from dataclasses import dataclass, field
 
-import casadi as ca
 import control
 import numpy as np
-import scipy.linalg
+import scipy.optimize
 
 from ..controllers.base import Controller
-from ..linear import linearize
 from ..model.boom import FlexibleBoom
 from ..params import PlatformParams
-from ._frequency import GM_ZERO_LOOP, LoopBatch, disk_margin_from_alpha, evaluate_margins
-from .closed_loop import (
-    ControllerLinearization,
-    LoopLinearizer,
-    OperatingPoint,
-    _sampled_operating_point,
-    closed_loop_jacobian,
-    linearize_controller,
-    operating_point,
-    set_point,
-    solve_steady_states,
-)
+from .closed_loop import LoopLinearizer, OperatingPoint, linearize_controller, operating_point
+from .frequency import GM_ZERO_LOOP, LoopBatch, disk_margin_from_alpha, evaluate_margins
+from .loop import LoopModel, loop_model, pole_consistency
 
 __all__ = [
     "ChannelMargins",
     "DiskMargin",
     "MarginReport",
-    "LoopModel",
-    "MarginBatch",
-    "MarginMap",
-    "SAMPLED_MODES",
     "MARGINAL_DECAY_RATE",
-    "loop_model",
-    "loop_transfer",
     "margin_report",
-    "margin_batch",
-    "margin_map",
-    "pole_consistency",
 ]
 
-SAMPLED_MODES = ("discrete", "static", "delay")
 MARGINAL_DECAY_RATE = 1e-4
 """Decay rates (1/s) below this in magnitude mark a loop as marginal."""
-"""How a sampled controller's loop is modelled (see the module docstring)."""
 
 _INF = float("inf")
 
@@ -350,272 +281,6 @@ class MarginReport:
         return "\n".join(lines)
 
 
-# ---------------------------------------------------------------------- the loop
-def _minimal(Ak, Bk, Ck, tol: float = 0.0):
-    """Minimal realization of ``(Ak, Bk, Ck)`` (SLICOT tb01pd, with scaling)."""
-    nz = Ak.shape[0]
-    if nz == 0:
-        return Ak, Bk, Ck
-    from slycot import tb01pd
-
-    m, p = Bk.shape[1], Ck.shape[0]
-    w = max(m, p)
-    B = np.zeros((nz, w))
-    B[:, :m] = Bk
-    C = np.zeros((w, nz))
-    C[:p, :] = Ck
-    Ar, Br, Cr, nr = tb01pd(nz, m, p, Ak.copy(), B, C, job="M", equil="S", tol=tol)
-    return Ar[:nr, :nr], Br[:nr, :m], Cr[:p, :nr]
-
-
-def _match_remove(full: np.ndarray, part: np.ndarray) -> np.ndarray:
-    """The multiset ``full`` minus (the nearest matches of) ``part``."""
-    rest = list(full)
-    for p in part:
-        if not rest:
-            break
-        j = int(np.argmin(np.abs(np.asarray(rest) - p)))
-        rest.pop(j)
-    return np.asarray(rest, dtype=complex)
-
-
-def _zoh(A, B, T):
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = scipy.linalg.expm(M * T)
-    return E[:n, :n], E[:n, n:]
-
-
-@dataclass(frozen=True)
-class LoopModel:
-    """The linearized loop broken at the plant input, as matrices.
-
-    ``L = C_L (sI - A_L)^-1 B_L`` (or in z for a discrete loop), minimal controller.
-
-    Attributes
-    ----------
-    A, B, C : numpy.ndarray
-        Loop realization (states: plant, then controller or hold).
-    dt : float or None
-    closed_loop_poles : numpy.ndarray
-        Eigenvalues of the full closed loop (all controller states).
-    hidden_poles : numpy.ndarray
-    input_names : tuple of str
-    """
-
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    dt: float | None
-    closed_loop_poles: np.ndarray
-    hidden_poles: np.ndarray
-    input_names: tuple
-
-    @property
-    def closed_loop_matrix(self) -> np.ndarray:
-        return self.A - self.B @ self.C
-
-    def decay_rate(self) -> float:
-        """``-max Re s`` of the (minimal) loop's poles (s-plane equivalent), 1/s."""
-        ev = np.linalg.eigvals(self.closed_loop_matrix)
-        if ev.size == 0:
-            return float("inf")
-        if self.dt is None:
-            return float(-np.max(ev.real))
-        return float(-np.log(np.max(np.abs(ev))) / self.dt)
-
-    def stable(self) -> bool:
-        return self.decay_rate() > 0
-
-    def statespace(self) -> control.StateSpace:
-        """``L`` as a :class:`control.StateSpace` (inputs and outputs ``Q1..Q6``)."""
-        m = self.B.shape[1]
-        return control.ss(
-            self.A,
-            self.B,
-            self.C,
-            np.zeros((m, m)),
-            dt=0 if self.dt is None else self.dt,
-            inputs=list(self.input_names),
-            outputs=[f"{n}_returned" for n in self.input_names],
-            name="loop_at_input",
-        )
-
-    def channel(self, i: int) -> control.StateSpace:
-        """SISO loop of channel ``i`` with the other channels closed."""
-        m = self.B.shape[1]
-        o = [j for j in range(m) if j != i]
-        Ai = self.A - self.B[:, o] @ self.C[o, :]
-        return control.ss(
-            Ai, self.B[:, [i]], self.C[[i], :], 0, dt=0 if self.dt is None else self.dt
-        )
-
-    def sensitivity(self) -> control.StateSpace:
-        """``S = (I + L)^-1`` at the plant input."""
-        m = self.B.shape[1]
-        return control.ss(
-            self.closed_loop_matrix,
-            self.B,
-            -self.C,
-            np.eye(m),
-            dt=0 if self.dt is None else self.dt,
-        )
-
-    def batch(self) -> LoopBatch:
-        return LoopBatch(self.closed_loop_matrix[None], self.B[None], -self.C[None], dt=self.dt)
-
-
-def loop_model(
-    plant: FlexibleBoom,
-    op: OperatingPoint,
-    klin: ControllerLinearization,
-    *,
-    sampled: str = "discrete",
-    A: np.ndarray | None = None,
-    B: np.ndarray | None = None,
-    poles: bool = True,
-) -> LoopModel:
-    """Assemble the loop broken at the plant input from the two linearizations.
-
-    Parameters
-    ----------
-    plant : FlexibleBoom
-    op : OperatingPoint
-    klin : ControllerLinearization
-    sampled : {"discrete", "static", "delay"}
-        Model of a sampled controller's loop (ignored for continuous controllers).
-    A, B : numpy.ndarray, optional
-        The plant's Jacobians at ``op`` (default: :func:`workbench.linearize`).
-    poles : bool
-        Compute the full closed loop's poles and the hidden ones (skipped by the batch
-        engine, which needs the minimal loop only; then both are empty).
-    """
-    want_poles = poles
-    empty = np.zeros(0, complex)
-    if sampled not in SAMPLED_MODES:
-        raise ValueError(f"sampled must be one of {SAMPLED_MODES}, got {sampled!r}")
-    if A is None or B is None:
-        P = linearize(plant, op.x, op.u, op.params)
-        A, B = np.asarray(P.A), np.asarray(P.B)
-    nx, nu = B.shape
-    names = tuple(plant.input_names)
-    if klin.sample_period is not None and sampled == "discrete":
-        Phi, Gam = _zoh(A, B, klin.sample_period)
-        K = klin.D
-        poles = np.linalg.eigvals(Phi + Gam @ K) if want_poles else empty
-        return LoopModel(Phi, Gam, -K, klin.sample_period, poles, empty, names)
-    if klin.sample_period is not None and sampled == "delay":
-        num, den = control.pade(klin.sample_period / 2, 3)
-        d = control.ss(control.tf(num, den))
-        nd = d.nstates
-        Ad = np.kron(np.eye(nu), d.A)
-        Bd = np.kron(np.eye(nu), d.B)
-        Cd = np.kron(np.eye(nu), d.C)
-        Dd = np.kron(np.eye(nu), d.D)
-        AL = np.block([[A, B @ Cd], [np.zeros((nu * nd, nx)), Ad]])
-        BL = np.vstack([B @ Dd, Bd])
-        CL = -np.hstack([klin.D, np.zeros((nu, nu * nd))])
-        poles = np.linalg.eigvals(AL - BL @ CL) if want_poles else empty
-        return LoopModel(AL, BL, CL, None, poles, empty, names)
-    Ak, Bk, Ck, Dk = klin.A, klin.B, klin.C, klin.D
-    full = np.block([[A + B @ Dk, B @ Ck], [Bk, Ak]])
-    poles = np.linalg.eigvals(full) if want_poles else empty
-    Am, Bm, Cm = _minimal(Ak, Bk, Ck)
-    hidden = empty
-    if want_poles and Ak.size:
-        hidden = _match_remove(np.linalg.eigvals(Ak), np.linalg.eigvals(Am))
-    nzm = Am.shape[0]
-    AL = np.block([[A, np.zeros((nx, nzm))], [Bm, Am]])
-    BL = np.vstack([B, np.zeros((nzm, nu))])
-    CL = -np.hstack([Dk, Cm])
-    return LoopModel(AL, BL, CL, None, poles, np.asarray(hidden, dtype=complex), names)
-
-
-def loop_transfer(
-    controller: Controller,
-    plant: FlexibleBoom | None = None,
-    theta1: float = 2 * math.pi / 3,
-    theta2: float = 0.0,
-    params: PlatformParams | None = None,
-    *,
-    sampled: str = "discrete",
-) -> control.StateSpace:
-    """The loop transfer ``L = -K P`` broken at the plant input (python-control).
-
-    Parameters as :func:`margin_report`. Returns a square :class:`control.StateSpace`
-    (discrete-time for a sampled controller with ``sampled="discrete"``).
-    """
-    plant = plant or FlexibleBoom()
-    lin = LoopLinearizer(controller, plant)
-    op = operating_point(controller, plant, theta1, theta2, params, linearizer=lin)
-    klin = linearize_controller(controller, op, linearizer=lin)
-    return loop_model(plant, op, klin, sampled=sampled).statespace()
-
-
-# ---------------------------------------------------------------------- consistency
-def _flow_jacobian(plant: FlexibleBoom, T: float):
-    """CasADi Function ``(x, u, p) -> (d flow / dx, d flow / du)`` over one period."""
-    x = ca.MX.sym("x", plant.n_states)
-    u = ca.MX.sym("u", plant.n_inputs)
-    p = ca.MX.sym("p", plant.n_params)
-    xs = ca.MX.sym("xs", plant.n_states)
-    ps = ca.MX.sym("ps", plant.n_inputs + plant.n_params)
-    ode = plant.dynamics(xs, ps[: plant.n_inputs], ps[plant.n_inputs :])
-    F = ca.integrator(
-        "flow", "cvodes", {"x": xs, "p": ps, "ode": ode}, 0.0, T,
-        {"abstol": 1e-12, "reltol": 1e-12, "max_num_steps": 100000},
-    )  # fmt: skip
-    xf = F(x0=x, p=ca.vertcat(u, p))["xf"]
-    return ca.Function("flow_jac", [x, u, p], [ca.jacobian(xf, x), ca.jacobian(xf, u)])
-
-
-def pole_consistency(
-    controller: Controller,
-    plant: FlexibleBoom,
-    op: OperatingPoint,
-    loop: LoopModel,
-    *,
-    linearizer: LoopLinearizer | None = None,
-    sampled: str = "discrete",
-) -> float | None:
-    """Distance of the loop's poles from the nonlinear closed loop's Jacobian eigenvalues.
-
-    Continuous controllers: the eigenvalues of CasADi's Jacobian of the closed-loop ODE
-    over ``[x; z]``. Sampled, ``"static"``: of ``d/dx f(x, kappa(x))`` (central
-    differences through ``discrete_step``). Sampled, ``"discrete"``: of the Jacobian of
-    the nonlinear sampled map ``x_k -> x_{k+1}`` (CVODES sensitivities of the plant's
-    flow over one period at the held input, times the finite-difference gain). Not
-    defined for ``"delay"`` (the Pade states are not in the nonlinear model): None.
-
-    Returns
-    -------
-    float
-        ``max_i min_j |p_i - q_j| / max(1, |p_i|)`` over both directions.
-    """
-    lin = linearizer or LoopLinearizer(controller, plant)
-    if not lin.continuous and sampled == "delay":
-        return None
-    if not lin.continuous and sampled == "discrete":
-        T = controller.sample_period
-        Fx, Fu = _flow_jacobian(plant, T)(op.x, op.u, plant.param_vector(op.params))
-        K, _ = lin.sampled_gain(op.x, op.z, op.reference)
-        J = np.asarray(Fx) + np.asarray(Fu) @ K
-    else:
-        J = closed_loop_jacobian(controller, op, linearizer=lin)
-    ev = np.linalg.eigvals(J)
-    poles = np.asarray(loop.closed_loop_poles)
-    return _pole_distance(poles, ev)
-
-
-def _pole_distance(a: np.ndarray, b: np.ndarray) -> float:
-    if a.size == 0 and b.size == 0:
-        return 0.0
-    d1 = np.max(np.min(np.abs(a[:, None] - b[None, :]), axis=1) / np.maximum(1, np.abs(a)))
-    d2 = np.max(np.min(np.abs(b[:, None] - a[None, :]), axis=1) / np.maximum(1, np.abs(b)))
-    return float(max(d1, d2))
-
-
 # ---------------------------------------------------------------------- one point
 def _frequency_data_margins(batch: LoopBatch, i: int, omega: np.ndarray, ends):
     """``control.stability_margins`` on the exact response ``L_i = 1/S_ii - 1``.
@@ -636,6 +301,106 @@ def _frequency_data_margins(batch: LoopBatch, i: int, omega: np.ndarray, ends):
     gm = np.concatenate([np.atleast_1d(gm), 1.0 / np.abs(Le[neg])])
     wpc = np.concatenate([np.atleast_1d(wpc), ends[neg]])
     return gm, pm, wpc, wgc
+
+
+def _sii(batch: LoopBatch, i: int, w) -> np.ndarray:
+    w = np.atleast_1d(np.asarray(w, dtype=float))
+    return batch.diag(np.zeros(w.size, int), w, np.full(w.size, i))
+
+
+def _root_near(f, w: float, omega: np.ndarray) -> float | None:
+    """A root of ``f`` bracketed next to ``w`` (grid neighbours, then widening), or None."""
+    lo = omega[omega < w]
+    hi = omega[omega > w]
+    spans = [w * 1e-6, w * 1e-4]
+    if lo.size and hi.size:
+        spans.append(max(w - lo[-1], hi[0] - w))
+    spans.append(w * 1e-2)
+    w_max = omega[-1] if omega.size else w
+    for h in spans:
+        a, b = max(w - h, 1e-300), min(w + h, w_max)
+        if not a < w < b:
+            continue
+        fa, fb = f(a), f(b)
+        if np.sign(fa) * np.sign(fb) < 0:
+            return float(scipy.optimize.brentq(f, a, b, xtol=1e-14 * w, rtol=1e-15, maxiter=200))
+    return None
+
+
+def _polish_crossovers(batch: LoopBatch, i: int, gm, pm, wpc, wgc, omega, dt):
+    """Crossovers of channel ``i`` refined to roots of the exact response.
+
+    A gain crossover ``|L_i| = 1`` is the root of ``Re S_ii - 1/2``, a phase crossover
+    (``L_i`` real) one of ``Im S_ii`` (``L_i = 1/S_ii - 1``); each is found by Brent's
+    method on a bracket around the crossover python-control reports (which the
+    frequency-data method interpolates between grid points). The real end points
+    ``omega = 0`` and ``pi / T`` are exact and kept; so is a crossover without a bracket.
+    """
+    ends = (0.0,) if dt is None else (0.0, math.pi / dt)
+    gm, pm, wpc, wgc = (np.array(v, dtype=float) for v in (gm, pm, wpc, wgc))
+
+    def re_half(w):
+        return float(_sii(batch, i, w)[0].real - 0.5)
+
+    def im(w):
+        return float(_sii(batch, i, w)[0].imag)
+
+    for k, w in enumerate(wgc):
+        if np.isfinite(w) and w > 0:
+            r = _root_near(re_half, float(w), omega)
+            if r is not None:
+                L = 1.0 / _sii(batch, i, r)[0] - 1.0
+                wgc[k] = r
+                pm[k] = float(np.remainder(np.angle(L, deg=True), 360.0) - 180.0)
+    for k, w in enumerate(wpc):
+        if np.isfinite(w) and w > 0 and not any(abs(w - e) <= 1e-12 * max(e, 1) for e in ends):
+            r = _root_near(im, float(w), omega)
+            if r is not None:
+                L = 1.0 / _sii(batch, i, r)[0] - 1.0
+                wpc[k] = r
+                gm[k] = float(1.0 / abs(L))
+    return gm, pm, wpc, wgc
+
+
+def _bounded_max(f, w: np.ndarray, vals: np.ndarray, n_candidates: int = 3):
+    """Largest value of ``f`` near the ``n_candidates`` best local maxima of ``vals`` on ``w``.
+
+    Each is refined by bounded scalar minimization of ``-f`` in ``log omega`` between the
+    grid neighbours (Brent's method, to about 1e-10 in ``log omega``). Returns
+    ``(value, omega)``.
+    """
+    k = w.size
+    inner = np.r_[vals[0] >= vals[1 % k], (vals[1:-1] >= vals[:-2]) & (vals[1:-1] >= vals[2:])]
+    inner = np.r_[inner, vals[-1] >= vals[max(k - 2, 0)]] if k > 1 else np.array([True])
+    peaks = np.flatnonzero(inner)
+    peaks = peaks[np.argsort(-vals[peaks])][:n_candidates]
+    best_v, best_w = float(vals[peaks[0]]), float(w[peaks[0]])
+    lw = np.log(w)
+    for j in peaks:
+        a, b = lw[max(j - 1, 0)], lw[min(j + 1, k - 1)]
+        if not b > a:
+            continue
+        r = scipy.optimize.minimize_scalar(
+            lambda x: -f(math.exp(x)), bounds=(a, b), method="bounded",
+            options={"xatol": 1e-10},
+        )  # fmt: skip
+        if -r.fun > best_v:
+            best_v, best_w = float(-r.fun), float(math.exp(r.x))
+    return best_v, best_w
+
+
+def _report_grid(loop: LoopModel, lb: LoopBatch, w_extra) -> np.ndarray:
+    """Frequencies of the disk margin and peak sensitivity: log grid plus the poles."""
+    dt = loop.dt
+    lam = lb.continuous_poles()[0]
+    wf = np.concatenate([np.abs(lam), np.abs(lam.imag)])
+    w_hi = max(1e4, 10 * float(np.max(wf, initial=0.0))) if dt is None else math.pi / dt
+    w_lo = min(1e-3, 0.01 * float(np.min(wf[wf > 0]))) if np.any(wf > 0) else 1e-3
+    omega = np.concatenate([np.logspace(np.log10(w_lo), np.log10(w_hi), 200), wf, w_extra])
+    omega = np.unique(omega[(omega > 0) & (omega <= w_hi)])
+    if dt is not None:
+        omega = omega[omega < math.pi / dt]
+    return omega
 
 
 def _siso_margins(loop: LoopModel, i: int, batch: LoopBatch, omega: np.ndarray) -> ChannelMargins:
@@ -672,7 +437,8 @@ def _siso_margins(loop: LoopModel, i: int, batch: LoopBatch, omega: np.ndarray) 
         else:
             gm, pm, wpc, wgc = _frequency_data_margins(batch, i, omega, [0.0, math.pi / dt])
     gm, pm, wpc, wgc = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (gm, pm, wpc, wgc))
-    # |GM| above 180 dB: L has a zero or a pole there (see _frequency.GM_ZERO_LOOP)
+    gm, pm, wpc, wgc = _polish_crossovers(batch, i, gm, pm, wpc, wgc, omega, dt)
+    # |GM| above 180 dB: L has a zero or a pole there (see frequency.GM_ZERO_LOOP)
     ok = np.isfinite(gm) & (gm > 1.0 / GM_ZERO_LOOP) & (gm < GM_ZERO_LOOP)
     gm, wpc = gm[ok], wpc[ok]
     if gm.size:
@@ -689,6 +455,42 @@ def _siso_margins(loop: LoopModel, i: int, batch: LoopBatch, omega: np.ndarray) 
     else:
         pm_deg, w_gc, dm = _INF, float("nan"), _INF
     return ChannelMargins(name, gm_db, pm_deg, dm, w_pc, w_gc)
+
+
+def _disk_and_peak(loop: LoopModel, L: control.StateSpace, omega: np.ndarray):
+    """Disk margin and ``||S||_inf`` of a stable loop, refined off the grid ``omega``.
+
+    ``control.disk_margins`` (SLICOT ``ab13md`` per frequency) on ``omega``, then a
+    bounded scalar search of its ``alpha`` between the grid neighbours of the best
+    local minima. ``||S||_inf``: the larger of ``control.linfnorm`` and the refined
+    maximum of ``sigma_max(S)`` over ``omega`` (``linfnorm`` can stop short of the
+    peak, e.g. on the NMPC's sampled loop).
+    """
+    dt = loop.dt
+    S = loop.sensitivity()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a_grid, _, _ = control.disk_margins(L, omega, skew=0.0, returnall=True)
+
+        def alpha_at(w):
+            return float(control.disk_margins(L, np.array([w]), skew=0.0)[0])
+
+        neg, w_disk = _bounded_max(lambda w: -alpha_at(w), omega, -np.asarray(a_grid, float))
+        alpha = -neg
+        peak_lf, w_lf = control.linfnorm(S)
+    dgm, dpm = disk_margin_from_alpha(alpha)
+
+    def sigma_at(w):
+        x = 1j * w if dt is None else np.exp(1j * w * dt)
+        return float(np.linalg.norm(np.asarray(S(x)), 2))
+
+    w_all = np.unique(np.r_[omega, float(w_lf)]) if np.isfinite(w_lf) and w_lf > 0 else omega
+    sig = np.linalg.norm(np.moveaxis(S.frequency_response(w_all).fresp, -1, 0), 2, axis=(1, 2))
+    peak, wpeak = _bounded_max(sigma_at, w_all, sig)
+    if float(peak_lf) > peak:
+        peak, wpeak = float(peak_lf), float(w_lf)
+    disk = DiskMargin(alpha, float(dgm), float(dpm), frequency_rad_s=w_disk)
+    return disk, peak, wpeak
 
 
 def _op_summary(op: OperatingPoint) -> dict:
@@ -773,37 +575,13 @@ def margin_report(
     channels = tuple(_siso_margins(loop, i, lb, w_grid) for i in range(len(loop.input_names)))
     L = loop.statespace()
     if omega is None:
-        lam = np.linalg.eigvals(loop.closed_loop_matrix)
-        wf = np.abs(np.log(lam) / dt) if dt is not None else np.abs(lam)
-        wf = np.concatenate([wf, np.abs((np.log(lam) / dt).imag if dt else lam.imag)])
-        w_hi = max(1e4, 10 * float(np.max(wf))) if dt is None else math.pi / dt
-        w_lo = min(1e-3, 0.01 * float(np.min(wf[wf > 0]))) if np.any(wf > 0) else 1e-3
         w0 = float(fast.disk_frequency[0])
-        omega = np.concatenate(
-            [np.logspace(np.log10(w_lo), np.log10(w_hi), 200), wf, w0 * np.linspace(0.97, 1.03, 7)]
-        )
-        omega = np.unique(omega[(omega > 0) & (omega <= w_hi)])
-        if dt is not None:
-            omega = omega[omega < math.pi / dt]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        alpha, dgm, dpm = control.disk_margins(L, np.asarray(omega, dtype=float), skew=0.0)
-        if stable:
-            S = loop.sensitivity()
-            peak, wpeak = control.linfnorm(S)
-            if dt is not None:
-                wpeak = float(wpeak)
-        else:
-            peak, wpeak = _INF, float("nan")
-    alpha = float(alpha)
-    if not stable:
-        alpha, dgm, dpm = 0.0, 0.0, 0.0
-    disk = DiskMargin(
-        alpha=alpha,
-        gain_margin_db=float(dgm),
-        phase_margin_deg=float(dpm),
-        frequency_rad_s=float(fast.disk_frequency[0]),
-    )
+        omega = _report_grid(loop, lb, w0 * np.linspace(0.97, 1.03, 7))
+    omega = np.asarray(omega, dtype=float)
+    if stable:
+        disk, peak, wpeak = _disk_and_peak(loop, L, omega)
+    else:
+        disk, peak, wpeak = DiskMargin(0.0, 0.0, 0.0), _INF, float("nan")
     err = None
     if check_poles:
         err = pole_consistency(controller, plant, op, loop, linearizer=lin, sampled=sampled)
@@ -829,359 +607,3 @@ def margin_report(
         engine="python-control",
         decay_rate=loop.decay_rate(),
     )
-
-
-# ---------------------------------------------------------------------- batches
-@dataclass(frozen=True)
-class MarginBatch:
-    """Margins of one controller over a batch of operating points (the batch engine).
-
-    Attributes
-    ----------
-    controller : str
-    theta1, theta2, plant_load_mass : numpy.ndarray
-        (G,) configuration and plant load of each point.
-    stable : numpy.ndarray
-        (G,) bool.
-    gain_margin_db, phase_margin_deg, delay_margin_s : numpy.ndarray
-        (G, m) loop-at-a-time margins (``inf`` if infinite).
-    disk_alpha, disk_gain_margin_db, disk_phase_margin_deg : numpy.ndarray
-        (G,).
-    peak_sensitivity : numpy.ndarray
-        (G,) (``inf`` where the loop is unstable).
-    max_pole_real : numpy.ndarray
-        (G,) largest real part of the loop's poles (``log |z| / T`` in discrete time).
-    residual : numpy.ndarray
-        (G,) steady-state residual of each operating point.
-    input_names : tuple of str
-    domain : str
-    timings : dict
-        Wall time in s of each stage: ``operating_points``, ``linearization`` (for a
-        sampled controller: the finite differences through ``discrete_step``),
-        ``margins``, ``total``.
-    fd_error : float or None
-        Sampled controllers: at the first point, the larger of the central differences'
-        step check (``h`` against ``h / 4``) and the forward differences' distance from
-        the central ones (the other points use forward differences).
-    """
-
-    controller: str
-    theta1: np.ndarray
-    theta2: np.ndarray
-    plant_load_mass: np.ndarray
-    stable: np.ndarray
-    gain_margin_db: np.ndarray
-    phase_margin_deg: np.ndarray
-    delay_margin_s: np.ndarray
-    disk_alpha: np.ndarray
-    disk_gain_margin_db: np.ndarray
-    disk_phase_margin_deg: np.ndarray
-    peak_sensitivity: np.ndarray
-    max_pole_real: np.ndarray
-    residual: np.ndarray
-    input_names: tuple
-    domain: str = "continuous"
-    timings: dict = field(default_factory=dict)
-    fd_error: float | None = None
-
-    def __len__(self) -> int:
-        return len(self.theta1)
-
-    @property
-    def marginal(self) -> np.ndarray:
-        """(G,) bool: ``|max_pole_real| < 1e-4`` (see :attr:`MarginReport.marginal`)."""
-        return np.abs(self.max_pole_real) < MARGINAL_DECAY_RATE
-
-    def report(self, k: int) -> MarginReport:
-        """Point ``k`` as a :class:`MarginReport` (poles not kept: empty)."""
-        chans = tuple(
-            ChannelMargins(
-                n,
-                float(self.gain_margin_db[k, i]),
-                float(self.phase_margin_deg[k, i]),
-                float(self.delay_margin_s[k, i]),
-            )
-            for i, n in enumerate(self.input_names)
-        )
-        return MarginReport(
-            controller=self.controller,
-            theta1=float(self.theta1[k]),
-            theta2=float(self.theta2[k]),
-            closed_loop_stable=bool(self.stable[k]),
-            channels=chans,
-            disk_margin=DiskMargin(
-                float(self.disk_alpha[k]),
-                float(self.disk_gain_margin_db[k]),
-                float(self.disk_phase_margin_deg[k]),
-            ),
-            peak_sensitivity=float(self.peak_sensitivity[k]),
-            peak_sensitivity_frequency=float("nan"),
-            poles=(),
-            domain=self.domain,
-            plant_load_mass=float(self.plant_load_mass[k]),
-            engine="batch",
-            decay_rate=-float(self.max_pole_real[k]),
-        )
-
-    def to_pandas(self):
-        """Tidy table: one row per point and channel (disk margin etc. repeated)."""
-        import pandas as pd
-
-        rows = []
-        for k in range(len(self)):
-            for i, n in enumerate(self.input_names):
-                rows.append(
-                    {
-                        "controller": self.controller,
-                        "theta1": self.theta1[k],
-                        "theta2": self.theta2[k],
-                        "plant_load_mass": self.plant_load_mass[k],
-                        "input": n,
-                        "stable": bool(self.stable[k]),
-                        "marginal": bool(self.marginal[k]),
-                        "gain_margin_db": self.gain_margin_db[k, i],
-                        "phase_margin_deg": self.phase_margin_deg[k, i],
-                        "delay_margin_s": self.delay_margin_s[k, i],
-                        "disk_alpha": self.disk_alpha[k],
-                        "disk_gain_margin_db": self.disk_gain_margin_db[k],
-                        "disk_phase_margin_deg": self.disk_phase_margin_deg[k],
-                        "peak_sensitivity": self.peak_sensitivity[k],
-                        "max_pole_real": self.max_pole_real[k],
-                    }
-                )
-        return pd.DataFrame(rows)
-
-
-def _jacobian_map(plant: FlexibleBoom, n: int) -> ca.Function:
-    cache = plant.__dict__.setdefault("_margins_jac_maps", {})
-    if n not in cache:
-        x = ca.SX.sym("x", plant.n_states)
-        u = ca.SX.sym("u", plant.n_inputs)
-        p = ca.SX.sym("p", plant.n_params)
-        f = plant.dynamics(x, u, p)
-        fn = ca.Function("plant_jac", [x, u, p], [ca.jacobian(f, x), ca.jacobian(f, u)])
-        cache[n] = fn.map(n, "serial")
-    return cache[n]
-
-
-def _as_params(params, G: int, plant: FlexibleBoom) -> list:
-    if params is None:
-        return [plant.params] * G
-    if isinstance(params, PlatformParams):
-        return [params] * G
-    params = list(params)
-    if len(params) != G:
-        raise ValueError(f"params must be one PlatformParams or {G} of them, got {len(params)}")
-    return params
-
-
-def margin_batch(
-    controller: Controller,
-    plant: FlexibleBoom,
-    theta1,
-    theta2,
-    params: PlatformParams | list | None = None,
-    *,
-    sampled: str = "discrete",
-    linearizer: LoopLinearizer | None = None,
-    n_dense: int = 400,
-    n_coarse: int = 60,
-) -> MarginBatch:
-    """Margins of one controller over a batch of configurations and plant parameters.
-
-    The CasADi functions are built once (``linearizer``) and evaluated over all points
-    at once with ``Function.map``: the closed-loop steady states (Newton in lockstep),
-    the controller Jacobians and the plant Jacobians. The margins come from the
-    vectorized engine (:mod:`._frequency`); no python-control object is built per point.
-
-    Parameters
-    ----------
-    controller : Controller
-    plant : FlexibleBoom
-    theta1, theta2 : array_like
-        (G,) configurations in rad.
-    params : PlatformParams or sequence of PlatformParams, optional
-        Plant parameters, one for all points or one per point (default: the plant's).
-    sampled : {"discrete", "static", "delay"}
-    linearizer : LoopLinearizer, optional
-    n_dense, n_coarse : int
-        Frequency grids of the engine (:func:`._frequency.evaluate_margins`).
-
-    Returns
-    -------
-    MarginBatch
-    """
-    t_start = time.perf_counter()
-    th1 = np.atleast_1d(np.asarray(theta1, dtype=float)).ravel()
-    th2 = np.atleast_1d(np.asarray(theta2, dtype=float)).ravel()
-    if th1.shape != th2.shape:
-        raise ValueError(f"theta1 and theta2 must have the same length, got {th1.size}, {th2.size}")
-    G = th1.size
-    plist = _as_params(params, G, plant)
-    P = np.array([p.to_vector() for p in plist])
-    lin = linearizer or LoopLinearizer(controller, plant)
-    xd = np.array([set_point(a, b) for a, b in zip(th1, th2, strict=True)])
-    # ---- operating points
-    t0 = time.perf_counter()
-    if lin.continuous:
-        X, U, Z, res, _ = solve_steady_states(lin, xd, P)
-    else:
-        ops, gain = [], None
-        for k in range(G):
-            # the chord Newton reuses the gain of the previous point
-            x, u, z, ref, r, it, gain = _sampled_operating_point(lin, xd[k], plist[k], gain=gain)
-            ops.append(OperatingPoint(th1[k], th2[k], x, u, np.asarray(z), ref, plist[k], r, it))
-        X = np.array([op.x for op in ops])
-        U = np.array([op.u for op in ops])
-        res = np.array([op.residual for op in ops])
-    t1 = time.perf_counter()
-    fd_error = None
-    if not lin.continuous:
-        # checked central differences at the first point, and there the forward
-        # differences used at the others (one solve per state instead of two)
-        first = linearize_controller(controller, ops[0], linearizer=lin, check=True)
-        fwd = linearize_controller(controller, ops[0], linearizer=lin, check=False,
-                                   scheme="forward")  # fmt: skip
-        scale = max(float(np.max(np.abs(first.D))), 1e-300)
-        fd_error = max(first.fd_error, float(np.max(np.abs(fwd.D - first.D))) / scale)
-        klins = [first] + [
-            linearize_controller(controller, op, linearizer=lin, check=False, scheme="forward")
-            for op in ops[1:]
-        ]
-    # ---- Jacobians (mapped)
-    nx, nu = plant.n_states, plant.n_inputs
-    Aj, Bj = _jacobian_map(plant, G)(X.T, U.T, P.T)
-    A = np.asarray(Aj).reshape(nx, G, nx).transpose(1, 0, 2)
-    B = np.asarray(Bj).reshape(nx, G, nu).transpose(1, 0, 2)
-    if lin.continuous:
-        nz = lin.nz
-        _, _, Ak, Bk, Ck, Dk = lin.mapped("law_jacobian", G)(X.T, Z.T, xd.T)
-        Ak = np.asarray(Ak).reshape(nz, G, nz).transpose(1, 0, 2)
-        Bk = np.asarray(Bk).reshape(nz, G, nx).transpose(1, 0, 2)
-        Ck = np.asarray(Ck).reshape(nu, G, nz).transpose(1, 0, 2)
-        Dk = np.asarray(Dk).reshape(nu, G, nx).transpose(1, 0, 2)
-        klins = [ControllerLinearization(Ak[k], Bk[k], Ck[k], Dk[k]) for k in range(G)]
-    loops = []
-    for k in range(G):
-        op_k = OperatingPoint(th1[k], th2[k], X[k], U[k], np.zeros(0), None, plist[k])
-        loops.append(
-            loop_model(plant, op_k, klins[k], sampled=sampled, A=A[k], B=B[k], poles=False)
-        )
-    t2 = time.perf_counter()
-    # ---- margins, grouped by loop order
-    m = nu
-    out = {
-        "gm": np.full((G, m), np.nan),
-        "pm": np.full((G, m), np.nan),
-        "dm": np.full((G, m), np.nan),
-        "alpha": np.full(G, np.nan),
-        "peak": np.full(G, np.nan),
-        "stable": np.zeros(G, dtype=bool),
-        "maxre": np.full(G, np.nan),
-    }
-    dt = loops[0].dt
-    orders = np.array([lp.A.shape[0] for lp in loops])
-    for n in np.unique(orders):
-        idx = np.flatnonzero(orders == n)
-        batch = LoopBatch(
-            np.stack([loops[k].closed_loop_matrix for k in idx]),
-            np.stack([loops[k].B for k in idx]),
-            np.stack([-loops[k].C for k in idx]),
-            dt=dt,
-        )
-        r = evaluate_margins(batch, n_dense=n_dense, n_coarse=n_coarse)
-        st = r.stable
-        out["gm"][idx] = r.gain_margin_db
-        out["pm"][idx] = r.phase_margin_deg
-        out["dm"][idx] = r.delay_margin_s
-        out["alpha"][idx] = np.where(st, r.disk_alpha, 0.0)
-        out["peak"][idx] = np.where(st, r.peak_sensitivity, _INF)
-        out["stable"][idx] = st
-        lam = r.poles
-        if dt is None:
-            out["maxre"][idx] = np.max(lam.real, axis=1)
-        else:
-            out["maxre"][idx] = np.log(np.max(np.abs(lam), axis=1)) / dt
-    dgm = np.array([disk_margin_from_alpha(a)[0] if a > 0 else 0.0 for a in out["alpha"]])
-    dpm = np.array([disk_margin_from_alpha(a)[1] if a > 0 else 0.0 for a in out["alpha"]])
-    t3 = time.perf_counter()
-    return MarginBatch(
-        controller=controller.name,
-        theta1=th1,
-        theta2=th2,
-        plant_load_mass=np.array([p.load_mass for p in plist]),
-        stable=out["stable"],
-        gain_margin_db=out["gm"],
-        phase_margin_deg=out["pm"],
-        delay_margin_s=out["dm"],
-        disk_alpha=out["alpha"],
-        disk_gain_margin_db=dgm,
-        disk_phase_margin_deg=dpm,
-        peak_sensitivity=out["peak"],
-        max_pole_real=out["maxre"],
-        residual=np.asarray(res, dtype=float),
-        input_names=tuple(plant.input_names),
-        domain="continuous" if dt is None else "discrete",
-        timings={
-            "operating_points": t1 - t0,
-            "linearization": t2 - t1,
-            "margins": t3 - t2,
-            "total": t3 - t_start,
-        },
-        fd_error=fd_error,
-    )
-
-
-@dataclass(frozen=True)
-class MarginMap:
-    """Margins over a ``theta1 x theta2`` grid (arrays shaped ``(n1, n2[, m])``).
-
-    Attributes
-    ----------
-    theta1, theta2 : numpy.ndarray
-        The grid axes in rad.
-    batch : MarginBatch
-        The flat results (row-major over ``(theta1, theta2)``).
-    """
-
-    theta1: np.ndarray
-    theta2: np.ndarray
-    batch: MarginBatch
-
-    def field(self, name: str) -> np.ndarray:
-        """A result of :class:`MarginBatch` reshaped onto the grid."""
-        v = getattr(self.batch, name)
-        n1, n2 = self.theta1.size, self.theta2.size
-        return v.reshape((n1, n2) + v.shape[1:])
-
-    @property
-    def controller(self) -> str:
-        return self.batch.controller
-
-    def to_pandas(self):
-        return self.batch.to_pandas()
-
-
-def margin_map(
-    controller: Controller,
-    plant: FlexibleBoom,
-    theta1,
-    theta2,
-    params: PlatformParams | None = None,
-    **options,
-) -> MarginMap:
-    """Margins over the grid ``theta1 x theta2`` (see :func:`margin_batch`).
-
-    Examples
-    --------
-    >>> import numpy as np, workbench as wb
-    >>> mm = margin_map(wb.Backstepping(), wb.FlexibleBoom(),
-    ...                 np.linspace(1.6, 2.4, 3), np.linspace(-1, 1, 3))  # doctest: +SKIP
-    >>> mm.field("disk_alpha").shape                                       # doctest: +SKIP
-    (3, 3)
-    """
-    t1 = np.atleast_1d(np.asarray(theta1, dtype=float))
-    t2 = np.atleast_1d(np.asarray(theta2, dtype=float))
-    T1, T2 = np.meshgrid(t1, t2, indexing="ij")
-    batch = margin_batch(controller, plant, T1.ravel(), T2.ravel(), params, **options)
-    return MarginMap(theta1=t1, theta2=t2, batch=batch)

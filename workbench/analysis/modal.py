@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..linear import beam_frequencies
 from ..model.boom import FlexibleBoom
+from .linear import beam_frequencies
 
 __all__ = ["ModalMap", "modal_map"]
 

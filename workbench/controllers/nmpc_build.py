@@ -27,6 +27,7 @@ from __future__ import annotations
 import os
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import casadi as ca
 
@@ -34,6 +35,8 @@ from .. import codegen
 
 __all__ = [
     "SCHEMES",
+    "INPUT_NAMES",
+    "LiftedProblem",
     "step_residual",
     "stage_function",
     "prepare_function",
@@ -47,6 +50,9 @@ __all__ = [
 
 SCHEMES = ("exponential", "midpoint", "trapezoidal", "backward-euler")
 """Implicit one-step schemes for the prediction model."""
+
+INPUT_NAMES = ("x0", "X", "U", "Xref", "Uref", "p", "h", "wx", "wN", "us", "lbu", "ubu", "Psi")
+"""Inputs of the ``prepare`` and ``riccati`` functions, in order."""
 
 
 def step_residual(dynamics, scheme: str, xk, xk1, uk, p, h, Psi=None):
@@ -110,12 +116,47 @@ def stage_function(dynamics, scheme: str, nx: int, nu: int, n_params: int) -> ca
     )
 
 
-def _lifted_problem(stage: ca.Function, N: int, nx: int, nu: int, n_params: int):
+class LiftedProblem(NamedTuple):
+    """Symbols of the lifted Gauss-Newton problem and its stage linearizations.
+
+    The first thirteen fields are the inputs of :func:`prepare_function` and
+    :func:`riccati_function` (:data:`INPUT_NAMES`, in that order); ``Phi_all, Gam_all,
+    c_all, F_all`` are the mapped stage outputs and ``Phi, Gam, c`` their per-stage
+    blocks (lists of length ``N``).
+    """
+
+    x0: ca.MX
+    X: ca.MX
+    U: ca.MX
+    Xref: ca.MX
+    Uref: ca.MX
+    p: ca.MX
+    h: ca.MX
+    wx: ca.MX
+    wN: ca.MX
+    us: ca.MX
+    lbu: ca.MX
+    ubu: ca.MX
+    Psi: ca.MX
+    Phi_all: ca.MX
+    Gam_all: ca.MX
+    c_all: ca.MX
+    F_all: ca.MX
+    Phi: list
+    Gam: list
+    c: list
+
+    @property
+    def inputs(self) -> tuple:
+        """The function inputs, in the order of :data:`INPUT_NAMES`."""
+        return tuple(getattr(self, n) for n in INPUT_NAMES)
+
+
+def _lifted_problem(stage: ca.Function, N: int, nx: int, nu: int, n_params: int) -> LiftedProblem:
     """Symbols of the lifted Gauss-Newton problem and the stage linearizations along the plan.
 
-    Shared by :func:`prepare_function` and :func:`riccati_function`: the inputs
-    ``(x0, X, U, Xref, Uref, p, h, wx, wN, us, lbu, ubu, Psi)``, the mapped stage outputs
-    ``(Phi_all, Gam_all, c_all, F_all)`` and their per-stage blocks ``(Phi, Gam, c)``.
+    Shared by :func:`prepare_function` and :func:`riccati_function`; see
+    :class:`LiftedProblem`.
     """
     x0 = ca.MX.sym("x0", nx)
     X = ca.MX.sym("X", nx, N + 1)
@@ -138,28 +179,11 @@ def _lifted_problem(stage: ca.Function, N: int, nx: int, nu: int, n_params: int)
     Phi = [Phi_all[:, k * nx : (k + 1) * nx] for k in range(N)]
     Gam = [Gam_all[:, k * nu : (k + 1) * nu] for k in range(N)]
     c = [c_all[:, k] for k in range(N)]
-    return (
-        x0,
-        X,
-        U,
-        Xref,
-        Uref,
-        p,
-        h,
-        wx,
-        wN,
-        us,
-        lbu,
-        ubu,
-        Psi,
-        Phi_all,
-        Gam_all,
-        c_all,
-        F_all,
-        Phi,
-        Gam,
-        c,
-    )
+    return LiftedProblem(
+        x0=x0, X=X, U=U, Xref=Xref, Uref=Uref, p=p, h=h, wx=wx, wN=wN, us=us, lbu=lbu,
+        ubu=ubu, Psi=Psi, Phi_all=Phi_all, Gam_all=Gam_all, c_all=c_all, F_all=F_all,
+        Phi=Phi, Gam=Gam, c=c,
+    )  # fmt: skip
 
 
 def prepare_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int) -> ca.Function:
@@ -171,28 +195,9 @@ def prepare_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int
 
     with ``w_k = 1`` and ``w_N = wN`` (terminal weight); ``x_0`` is the measured state.
     """
-    (
-        x0,
-        X,
-        U,
-        Xref,
-        Uref,
-        p,
-        h,
-        wx,
-        wN,
-        us,
-        lbu,
-        ubu,
-        Psi,
-        Phi_all,
-        Gam_all,
-        c_all,
-        F_all,
-        Phi,
-        Gam,
-        c,
-    ) = _lifted_problem(stage, N, nx, nu, n_params)
+    lp = _lifted_problem(stage, N, nx, nu, n_params)
+    x0, X, U, Xref, Uref, us, wx, wN = lp.x0, lp.X, lp.U, lp.Xref, lp.Uref, lp.us, lp.wx, lp.wN
+    lbu, ubu, Phi, Gam, c, F_all = lp.lbu, lp.ubu, lp.Phi, lp.Gam, lp.c, lp.F_all
 
     # free response of the linearized plan: d_0 = x0 - X_0, d_{k+1} = Phi_k d_k + c_k
     d = [x0 - X[:, 0]]
@@ -235,9 +240,9 @@ def prepare_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int
     defect = ca.mmax(ca.fabs(F_all * ca.repmat(wx, 1, N)))
     return ca.Function(
         "nmpc_prepare",
-        [x0, X, U, Xref, Uref, p, h, wx, wN, us, lbu, ubu, Psi],
-        [H, g, lbv, ubv, Phi_all, Gam_all, c_all, defect],
-        ["x0", "X", "U", "Xref", "Uref", "p", "h", "wx", "wN", "us", "lbu", "ubu", "Psi"],
+        list(lp.inputs),
+        [H, g, lbv, ubv, lp.Phi_all, lp.Gam_all, lp.c_all, defect],
+        list(INPUT_NAMES),
         ["H", "g", "lbv", "ubv", "Phi", "Gam", "c", "defect"],
     )
 
@@ -255,28 +260,9 @@ def riccati_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int
     ``P_k = Q_k + Phi' P Phi + (Gam' P Phi)' K`` costs ``O(N nx^3)`` on 12x12 blocks,
     against ``O(N^2 nx^2 nu + (N nu)^3)`` for condensing and factorizing the dense QP.
     """
-    (
-        x0,
-        X,
-        U,
-        Xref,
-        Uref,
-        p,
-        h,
-        wx,
-        wN,
-        us,
-        lbu,
-        ubu,
-        Psi,
-        Phi_all,
-        Gam_all,
-        c_all,
-        F_all,
-        Phi,
-        Gam,
-        c,
-    ) = _lifted_problem(stage, N, nx, nu, n_params)
+    lp = _lifted_problem(stage, N, nx, nu, n_params)
+    x0, X, U, Xref, Uref, us, wx, wN = lp.x0, lp.X, lp.U, lp.Xref, lp.Uref, lp.us, lp.wx, lp.wN
+    Phi, Gam, c, F_all = lp.Phi, lp.Gam, lp.c, lp.F_all
     q2 = wx**2
     Pk = ca.diag(wN * q2)
     pk = wN * q2 * (X[:, N] - Xref[:, N])
@@ -309,9 +295,9 @@ def riccati_function(stage: ca.Function, N: int, nx: int, nu: int, n_params: int
     defect = ca.mmax(ca.fabs(F_all * ca.repmat(wx, 1, N)))
     return ca.Function(
         "nmpc_riccati",
-        [x0, X, U, Xref, Uref, p, h, wx, wN, us, lbu, ubu, Psi],
+        list(lp.inputs),
         [ca.horzcat(*cols_x), ca.horzcat(*cols_u), step, defect],
-        ["x0", "X", "U", "Xref", "Uref", "p", "h", "wx", "wN", "us", "lbu", "ubu", "Psi"],
+        list(INPUT_NAMES),
         ["X_next", "U_next", "step", "defect"],
     )
 

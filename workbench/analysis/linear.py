@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from .model.boom import FlexibleBoom, _check_vector
-from .params import PlatformParams
+from ..model.boom import FlexibleBoom, _check_vector
+from ..params import PlatformParams
 
 __all__ = ["linearize", "modal_analysis", "ModalAnalysis", "Mode", "beam_frequencies"]
 

@@ -1,6 +1,6 @@
 """Vectorized frequency-domain margins of a batch of closed loops.
 
-The engine behind :func:`workbench.analysis.margins.margin_batch` (the grids); the
+The engine behind :func:`workbench.analysis.batch.margin_batch` (the grids); the
 single-point report uses python-control and the tests check that both agree.
 
 Everything is computed from the **input sensitivity** ``S = (I + L)^-1`` of each loop,

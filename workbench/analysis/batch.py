@@ -1,0 +1,391 @@
+"""Margins over grids of configurations and plant parameters (the vectorized engine).
+
+:func:`margin_batch` builds the CasADi functions once and maps them over all points
+(closed-loop steady states, controller and plant Jacobians); the margins come from
+:func:`.frequency.evaluate_margins`, with no python-control object per point.
+:func:`margin_map` does the same on a ``theta1 x theta2`` grid. The tests check the
+numbers against :func:`.margins.margin_report` and an independent sweep.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..controllers.base import Controller
+from ..model.boom import FlexibleBoom
+from ..params import PlatformParams
+from .closed_loop import (
+    ControllerLinearization,
+    LoopLinearizer,
+    OperatingPoint,
+    _sampled_operating_point,
+    linearize_controller,
+    set_point,
+    solve_steady_states,
+)
+from .frequency import LoopBatch, disk_margin_from_alpha, evaluate_margins
+from .loop import loop_model
+from .margins import MARGINAL_DECAY_RATE, ChannelMargins, DiskMargin, MarginReport
+
+__all__ = ["MarginBatch", "MarginMap", "margin_batch", "margin_map"]
+
+_INF = float("inf")
+
+
+@dataclass(frozen=True)
+class MarginBatch:
+    """Margins of one controller over a batch of operating points (the batch engine).
+
+    Attributes
+    ----------
+    controller : str
+    theta1, theta2, plant_load_mass : numpy.ndarray
+        (G,) configuration and plant load of each point.
+    stable : numpy.ndarray
+        (G,) bool.
+    gain_margin_db, phase_margin_deg, delay_margin_s : numpy.ndarray
+        (G, m) loop-at-a-time margins (``inf`` if infinite).
+    disk_alpha, disk_gain_margin_db, disk_phase_margin_deg : numpy.ndarray
+        (G,).
+    peak_sensitivity : numpy.ndarray
+        (G,) (``inf`` where the loop is unstable).
+    max_pole_real : numpy.ndarray
+        (G,) largest real part of the loop's poles (``log |z| / T`` in discrete time).
+    residual : numpy.ndarray
+        (G,) steady-state residual of each operating point.
+    input_names : tuple of str
+    domain : str
+    timings : dict
+        Wall time in s of each stage: ``operating_points``, ``linearization`` (for a
+        sampled controller: the finite differences through ``discrete_step``),
+        ``margins``, ``total``.
+    fd_error : float or None
+        Sampled controllers: at the first point, the larger of the central differences'
+        step check (``h`` against ``h / 4``) and the forward differences' distance from
+        the central ones (the other points use forward differences).
+    """
+
+    controller: str
+    theta1: np.ndarray
+    theta2: np.ndarray
+    plant_load_mass: np.ndarray
+    stable: np.ndarray
+    gain_margin_db: np.ndarray
+    phase_margin_deg: np.ndarray
+    delay_margin_s: np.ndarray
+    disk_alpha: np.ndarray
+    disk_gain_margin_db: np.ndarray
+    disk_phase_margin_deg: np.ndarray
+    peak_sensitivity: np.ndarray
+    max_pole_real: np.ndarray
+    residual: np.ndarray
+    input_names: tuple
+    domain: str = "continuous"
+    timings: dict = field(default_factory=dict)
+    fd_error: float | None = None
+
+    def __len__(self) -> int:
+        return len(self.theta1)
+
+    @property
+    def marginal(self) -> np.ndarray:
+        """(G,) bool: ``|max_pole_real| < 1e-4`` (see :attr:`MarginReport.marginal`)."""
+        return np.abs(self.max_pole_real) < MARGINAL_DECAY_RATE
+
+    def report(self, k: int) -> MarginReport:
+        """Point ``k`` as a :class:`MarginReport` (poles not kept: empty)."""
+        chans = tuple(
+            ChannelMargins(
+                n,
+                float(self.gain_margin_db[k, i]),
+                float(self.phase_margin_deg[k, i]),
+                float(self.delay_margin_s[k, i]),
+            )
+            for i, n in enumerate(self.input_names)
+        )
+        return MarginReport(
+            controller=self.controller,
+            theta1=float(self.theta1[k]),
+            theta2=float(self.theta2[k]),
+            closed_loop_stable=bool(self.stable[k]),
+            channels=chans,
+            disk_margin=DiskMargin(
+                float(self.disk_alpha[k]),
+                float(self.disk_gain_margin_db[k]),
+                float(self.disk_phase_margin_deg[k]),
+            ),
+            peak_sensitivity=float(self.peak_sensitivity[k]),
+            peak_sensitivity_frequency=float("nan"),
+            poles=(),
+            domain=self.domain,
+            plant_load_mass=float(self.plant_load_mass[k]),
+            engine="batch",
+            decay_rate=-float(self.max_pole_real[k]),
+        )
+
+    def to_pandas(self):
+        """Tidy table: one row per point and channel (disk margin etc. repeated)."""
+        import pandas as pd
+
+        rows = []
+        for k in range(len(self)):
+            for i, n in enumerate(self.input_names):
+                rows.append(
+                    {
+                        "controller": self.controller,
+                        "theta1": self.theta1[k],
+                        "theta2": self.theta2[k],
+                        "plant_load_mass": self.plant_load_mass[k],
+                        "input": n,
+                        "stable": bool(self.stable[k]),
+                        "marginal": bool(self.marginal[k]),
+                        "gain_margin_db": self.gain_margin_db[k, i],
+                        "phase_margin_deg": self.phase_margin_deg[k, i],
+                        "delay_margin_s": self.delay_margin_s[k, i],
+                        "disk_alpha": self.disk_alpha[k],
+                        "disk_gain_margin_db": self.disk_gain_margin_db[k],
+                        "disk_phase_margin_deg": self.disk_phase_margin_deg[k],
+                        "peak_sensitivity": self.peak_sensitivity[k],
+                        "max_pole_real": self.max_pole_real[k],
+                    }
+                )
+        return pd.DataFrame(rows)
+
+
+def _jacobian_map(plant: FlexibleBoom, n: int) -> ca.Function:
+    cache = plant.__dict__.setdefault("_margins_jac_maps", {})
+    if n not in cache:
+        x = ca.SX.sym("x", plant.n_states)
+        u = ca.SX.sym("u", plant.n_inputs)
+        p = ca.SX.sym("p", plant.n_params)
+        f = plant.dynamics(x, u, p)
+        fn = ca.Function("plant_jac", [x, u, p], [ca.jacobian(f, x), ca.jacobian(f, u)])
+        cache[n] = fn.map(n, "serial")
+    return cache[n]
+
+
+def _as_params(params, G: int, plant: FlexibleBoom) -> list:
+    if params is None:
+        return [plant.params] * G
+    if isinstance(params, PlatformParams):
+        return [params] * G
+    params = list(params)
+    if len(params) != G:
+        raise ValueError(f"params must be one PlatformParams or {G} of them, got {len(params)}")
+    return params
+
+
+def margin_batch(
+    controller: Controller,
+    plant: FlexibleBoom,
+    theta1,
+    theta2,
+    params: PlatformParams | list | None = None,
+    *,
+    sampled: str = "discrete",
+    linearizer: LoopLinearizer | None = None,
+    n_dense: int = 400,
+    n_coarse: int = 60,
+) -> MarginBatch:
+    """Margins of one controller over a batch of configurations and plant parameters.
+
+    The CasADi functions are built once (``linearizer``) and evaluated over all points
+    at once with ``Function.map``: the closed-loop steady states (Newton in lockstep),
+    the controller Jacobians and the plant Jacobians. The margins come from the
+    vectorized engine (:mod:`.frequency`); no python-control object is built per point.
+
+    Parameters
+    ----------
+    controller : Controller
+    plant : FlexibleBoom
+    theta1, theta2 : array_like
+        (G,) configurations in rad.
+    params : PlatformParams or sequence of PlatformParams, optional
+        Plant parameters, one for all points or one per point (default: the plant's).
+    sampled : {"discrete", "static", "delay"}
+    linearizer : LoopLinearizer, optional
+    n_dense, n_coarse : int
+        Frequency grids of the engine (:func:`.frequency.evaluate_margins`).
+
+    Returns
+    -------
+    MarginBatch
+    """
+    t_start = time.perf_counter()
+    th1 = np.atleast_1d(np.asarray(theta1, dtype=float)).ravel()
+    th2 = np.atleast_1d(np.asarray(theta2, dtype=float)).ravel()
+    if th1.shape != th2.shape:
+        raise ValueError(f"theta1 and theta2 must have the same length, got {th1.size}, {th2.size}")
+    G = th1.size
+    plist = _as_params(params, G, plant)
+    P = np.array([p.to_vector() for p in plist])
+    lin = linearizer or LoopLinearizer(controller, plant)
+    xd = np.array([set_point(a, b) for a, b in zip(th1, th2, strict=True)])
+    # ---- operating points
+    t0 = time.perf_counter()
+    if lin.continuous:
+        X, U, Z, res, _ = solve_steady_states(lin, xd, P)
+    else:
+        ops, gain = [], None
+        for k in range(G):
+            # the chord Newton reuses the gain of the previous point
+            x, u, z, ref, r, it, gain = _sampled_operating_point(lin, xd[k], plist[k], gain=gain)
+            ops.append(OperatingPoint(th1[k], th2[k], x, u, np.asarray(z), ref, plist[k], r, it))
+        X = np.array([op.x for op in ops])
+        U = np.array([op.u for op in ops])
+        res = np.array([op.residual for op in ops])
+    t1 = time.perf_counter()
+    fd_error = None
+    if not lin.continuous:
+        # checked central differences at the first point, and there the forward
+        # differences used at the others (one solve per state instead of two)
+        first = linearize_controller(controller, ops[0], linearizer=lin, check=True)
+        fwd = linearize_controller(controller, ops[0], linearizer=lin, check=False,
+                                   scheme="forward")  # fmt: skip
+        scale = max(float(np.max(np.abs(first.D))), 1e-300)
+        fd_error = max(first.fd_error, float(np.max(np.abs(fwd.D - first.D))) / scale)
+        klins = [first] + [
+            linearize_controller(controller, op, linearizer=lin, check=False, scheme="forward")
+            for op in ops[1:]
+        ]
+    # ---- Jacobians (mapped)
+    nx, nu = plant.n_states, plant.n_inputs
+    Aj, Bj = _jacobian_map(plant, G)(X.T, U.T, P.T)
+    A = np.asarray(Aj).reshape(nx, G, nx).transpose(1, 0, 2)
+    B = np.asarray(Bj).reshape(nx, G, nu).transpose(1, 0, 2)
+    if lin.continuous:
+        nz = lin.nz
+        _, _, Ak, Bk, Ck, Dk = lin.mapped("law_jacobian", G)(X.T, Z.T, xd.T)
+        Ak = np.asarray(Ak).reshape(nz, G, nz).transpose(1, 0, 2)
+        Bk = np.asarray(Bk).reshape(nz, G, nx).transpose(1, 0, 2)
+        Ck = np.asarray(Ck).reshape(nu, G, nz).transpose(1, 0, 2)
+        Dk = np.asarray(Dk).reshape(nu, G, nx).transpose(1, 0, 2)
+        klins = [ControllerLinearization(Ak[k], Bk[k], Ck[k], Dk[k]) for k in range(G)]
+    loops = []
+    for k in range(G):
+        op_k = OperatingPoint(th1[k], th2[k], X[k], U[k], np.zeros(0), None, plist[k])
+        loops.append(
+            loop_model(plant, op_k, klins[k], sampled=sampled, A=A[k], B=B[k], poles=False)
+        )
+    t2 = time.perf_counter()
+    # ---- margins, grouped by loop order
+    m = nu
+    out = {
+        "gm": np.full((G, m), np.nan),
+        "pm": np.full((G, m), np.nan),
+        "dm": np.full((G, m), np.nan),
+        "alpha": np.full(G, np.nan),
+        "peak": np.full(G, np.nan),
+        "stable": np.zeros(G, dtype=bool),
+        "maxre": np.full(G, np.nan),
+    }
+    dt = loops[0].dt
+    orders = np.array([lp.A.shape[0] for lp in loops])
+    for n in np.unique(orders):
+        idx = np.flatnonzero(orders == n)
+        batch = LoopBatch(
+            np.stack([loops[k].closed_loop_matrix for k in idx]),
+            np.stack([loops[k].B for k in idx]),
+            np.stack([-loops[k].C for k in idx]),
+            dt=dt,
+        )
+        r = evaluate_margins(batch, n_dense=n_dense, n_coarse=n_coarse)
+        st = r.stable
+        out["gm"][idx] = r.gain_margin_db
+        out["pm"][idx] = r.phase_margin_deg
+        out["dm"][idx] = r.delay_margin_s
+        out["alpha"][idx] = np.where(st, r.disk_alpha, 0.0)
+        out["peak"][idx] = np.where(st, r.peak_sensitivity, _INF)
+        out["stable"][idx] = st
+        lam = r.poles
+        if dt is None:
+            out["maxre"][idx] = np.max(lam.real, axis=1)
+        else:
+            out["maxre"][idx] = np.log(np.max(np.abs(lam), axis=1)) / dt
+    dgm = np.array([disk_margin_from_alpha(a)[0] if a > 0 else 0.0 for a in out["alpha"]])
+    dpm = np.array([disk_margin_from_alpha(a)[1] if a > 0 else 0.0 for a in out["alpha"]])
+    t3 = time.perf_counter()
+    return MarginBatch(
+        controller=controller.name,
+        theta1=th1,
+        theta2=th2,
+        plant_load_mass=np.array([p.load_mass for p in plist]),
+        stable=out["stable"],
+        gain_margin_db=out["gm"],
+        phase_margin_deg=out["pm"],
+        delay_margin_s=out["dm"],
+        disk_alpha=out["alpha"],
+        disk_gain_margin_db=dgm,
+        disk_phase_margin_deg=dpm,
+        peak_sensitivity=out["peak"],
+        max_pole_real=out["maxre"],
+        residual=np.asarray(res, dtype=float),
+        input_names=tuple(plant.input_names),
+        domain="continuous" if dt is None else "discrete",
+        timings={
+            "operating_points": t1 - t0,
+            "linearization": t2 - t1,
+            "margins": t3 - t2,
+            "total": t3 - t_start,
+        },
+        fd_error=fd_error,
+    )
+
+
+@dataclass(frozen=True)
+class MarginMap:
+    """Margins over a ``theta1 x theta2`` grid (arrays shaped ``(n1, n2[, m])``).
+
+    Attributes
+    ----------
+    theta1, theta2 : numpy.ndarray
+        The grid axes in rad.
+    batch : MarginBatch
+        The flat results (row-major over ``(theta1, theta2)``).
+    """
+
+    theta1: np.ndarray
+    theta2: np.ndarray
+    batch: MarginBatch
+
+    def field(self, name: str) -> np.ndarray:
+        """A result of :class:`MarginBatch` reshaped onto the grid."""
+        v = getattr(self.batch, name)
+        n1, n2 = self.theta1.size, self.theta2.size
+        return v.reshape((n1, n2) + v.shape[1:])
+
+    @property
+    def controller(self) -> str:
+        return self.batch.controller
+
+    def to_pandas(self):
+        return self.batch.to_pandas()
+
+
+def margin_map(
+    controller: Controller,
+    plant: FlexibleBoom,
+    theta1,
+    theta2,
+    params: PlatformParams | None = None,
+    **options,
+) -> MarginMap:
+    """Margins over the grid ``theta1 x theta2`` (see :func:`margin_batch`).
+
+    Examples
+    --------
+    >>> import numpy as np, workbench as wb
+    >>> mm = margin_map(wb.Backstepping(), wb.FlexibleBoom(),
+    ...                 np.linspace(1.6, 2.4, 3), np.linspace(-1, 1, 3))  # doctest: +SKIP
+    >>> mm.field("disk_alpha").shape                                       # doctest: +SKIP
+    (3, 3)
+    """
+    t1 = np.atleast_1d(np.asarray(theta1, dtype=float))
+    t2 = np.atleast_1d(np.asarray(theta2, dtype=float))
+    T1, T2 = np.meshgrid(t1, t2, indexing="ij")
+    batch = margin_batch(controller, plant, T1.ravel(), T2.ravel(), params, **options)
+    return MarginMap(theta1=t1, theta2=t2, batch=batch)
