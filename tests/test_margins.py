@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 import workbench as wb
 from workbench.analysis import (
@@ -306,3 +307,104 @@ def test_sampled_loop_models(controllers):
     assert np.max(np.abs(disc.poles)) < 1 and disc.sample_period == c.sample_period
     assert static.domain == "continuous" and not static.closed_loop_stable
     assert len(delay.poles) == 12 + 6 * 3 and delay.pole_check_error is None
+
+
+# ---------------------------------------------------------------------- refined extrema
+def _dense_sensitivity(loop, w):
+    """``S = I + C_S (sI - A_S)^-1 B_S`` by plain linear solves (no modal form)."""
+    A, B, C = loop.A - loop.B @ loop.C, loop.B.astype(complex), -loop.C
+    s = 1j * w if loop.dt is None else np.exp(1j * w * loop.dt)
+    M = s[:, None, None] * np.eye(A.shape[0]) - A
+    return np.eye(B.shape[1]) + C @ np.linalg.solve(M, np.broadcast_to(B, (w.size,) + B.shape))
+
+
+def _mu_scipy(M, logd0, gtol):
+    """``min_D sigma_max(D M D^-1)`` (complex scalar blocks) by BFGS on ``log d``."""
+
+    def f(ld):
+        d = np.exp(np.r_[0.0, ld])
+        U, sv, Vh = np.linalg.svd(M * d[:, None] / d[None, :])
+        return sv[0], (sv[0] * (np.abs(U[:, 0]) ** 2 - np.abs(Vh[0, :]) ** 2))[1:]
+
+    r = scipy.optimize.minimize(f, logd0, jac=True, method="BFGS", options={"gtol": gtol})
+    return float(r.fun), r.x
+
+
+def _refined_max(f, w, vals, n=3):
+    """Bounded scalar maximization of ``f`` around the ``n`` best local maxima on ``w``."""
+    loc = np.flatnonzero(np.r_[True, vals[1:] >= vals[:-1]] & np.r_[vals[:-1] >= vals[1:], True])
+    best = -np.inf
+    for j in loc[np.argsort(-vals[loc])][:n]:
+        lo, hi = w[max(j - 1, 0)], w[min(j + 1, w.size - 1)]
+        r = scipy.optimize.minimize_scalar(
+            lambda x: -f(x), bounds=(lo, hi), method="bounded", options={"xatol": 1e-12 * hi}
+        )
+        best = max(best, -r.fun, vals[j])
+    return best
+
+
+@pytest.mark.parametrize("name", ["nmpc", "fuzzy-pid"])
+def test_report_extrema_match_a_dense_independent_sweep(name, controllers, reports):
+    """||S||_inf, disk alpha and the loop-at-a-time margins to 1e-6 relative: numpy
+    frequency responses on a dense grid (plus the pole frequencies) and scipy refinement.
+
+    The NMPC's sampled loop is the case where the grid alone (and ``control.linfnorm``)
+    were optimistic: alpha 0.448972 and ||S||_inf 20.0380 against 0.448593 and 20.0414."""
+    if name not in wb.CONTROLLERS:
+        pytest.skip(f"no {name}")
+    c = controllers[("paper", name)]
+    rep = reports[("paper", name)]
+    plant = _plant("paper")
+    op = operating_point(c, plant, *PAPER)
+    loop = loop_model(plant, op, linearize_controller(c, op))
+    lam = np.linalg.eigvals(loop.A - loop.B @ loop.C)
+    if loop.dt is None:
+        w_top, s_cl = 1e4, lam
+    else:
+        w_top, s_cl = math.pi / loop.dt * (1 - 1e-12), np.log(lam) / loop.dt
+    wp = np.abs(s_cl.imag)
+    wp = wp[(wp > 1e-3) & (wp < w_top)]
+
+    def grid(n):
+        return np.unique(np.r_[np.logspace(-3, np.log10(w_top), n), wp])
+
+    # peak sensitivity
+    w = grid(20_000)
+    sig = np.linalg.svd(_dense_sensitivity(loop, w), compute_uv=False)[:, 0]
+
+    def sigma(x):
+        return np.linalg.svd(_dense_sensitivity(loop, np.array([x]))[0], compute_uv=False)[0]
+
+    assert rep.peak_sensitivity == pytest.approx(_refined_max(sigma, w, sig, n=5), rel=1e-6)
+    # disk margin: alpha = 1 / max_w mu(S - I/2)
+    w = grid(400)
+    M = _dense_sensitivity(loop, w) - 0.5 * np.eye(6)
+    mus, ld = np.empty(w.size), np.zeros(5)
+    for k in range(w.size):
+        mus[k], ld = _mu_scipy(M[k], ld, 1e-8)
+
+    def mu(x):
+        Mx = _dense_sensitivity(loop, np.array([x]))[0] - 0.5 * np.eye(6)
+        return _mu_scipy(Mx, ld, 1e-12)[0]
+
+    assert rep.disk_margin.alpha == pytest.approx(1.0 / _refined_max(mu, w, mus), rel=1e-6)
+    # loop-at-a-time: the crossover of the smallest |PM| and the least delay margin
+    w = grid(50_000)
+    for i, ch in enumerate(rep.channels):
+        if not math.isfinite(ch.phase_margin_deg):
+            continue
+        Li = loop.channel(i)
+        Lw = _sweep(Li, w, dt=loop.dt)
+
+        def mag(x, Li=Li):
+            return abs(_sweep(Li, np.array([x]), dt=loop.dt)[0]) - 1.0
+
+        k = np.flatnonzero(np.diff(np.sign(np.abs(Lw) - 1.0)))
+        wgc = np.array([scipy.optimize.brentq(mag, w[j], w[j + 1], xtol=1e-14) for j in k])
+        Lc = _sweep(Li, wgc, dt=loop.dt)
+        pm = np.remainder(np.angle(Lc, deg=True), 360.0) - 180.0
+        j = int(np.argmin(np.abs(pm)))
+        assert ch.gain_crossover_rad_s == pytest.approx(wgc[j], rel=1e-6)
+        assert ch.phase_margin_deg == pytest.approx(pm[j], rel=1e-6, abs=1e-9)
+        dm = np.min(np.remainder(np.radians(pm), 2 * np.pi) / wgc)
+        assert ch.delay_margin_s == pytest.approx(dm, rel=1e-6)

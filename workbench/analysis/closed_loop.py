@@ -1,61 +1,11 @@
 """Operating points and linearizations of the closed loop (plant plus controller).
 
-This module is the linear-algebra front end of :mod:`workbench.analysis.margins`. For a
-controller and a plant it finds the closed-loop equilibrium at a configuration
-``(theta1, theta2)`` and linearizes the controller *including its own states* there.
-
-Operating point
-    The reference is the constant set point ``x_d = [theta1, theta2, 0, 0, 0, 0]``
-    (:class:`~workbench.reference.ConstantReference`: zero rate and acceleration). The
-    operating point is the steady state of the *closed loop*, not just of the plant: the
-    unknowns are the coordinates ``x1`` (rates ``x2 = 0``) and the controller state
-    ``z``, the equations are ``dx2/dt = f2(x, u(x, z)) = 0`` and ``dz/dt = 0``. They are
-    solved by Newton's method with minimum-norm steps (pseudo-inverse), starting from
-    ``x1 = x_d`` and ``z = controller.initial_state(x)``. What that gives, per
-    controller:
-
-    * backstepping: no state; ``x1 = x_d`` when the nominal model is exact, else the
-      offset equilibrium that the model error leaves (no integral action);
-    * fuzzy PID: ``x1 = x_d`` on the integrating channels and the integrator values
-      that hold the load (``Ki0 z = Q_ff - Q_hold``); the modal channels (PD, no
-      static modal load in the paper model) leave the modes at rest;
-    * NN backstepping: ``x1 = x_d`` and weights with ``ghat = W^T zeta(x*)`` equal to
-      the steady-state mismatch ``-Hbar_nom^-1 Q_hold``. At ``eta = 0`` the adaptive
-      law vanishes for *every* ``W``, so the equilibria form a continuum
-      (``W^T zeta* = ghat*``: 6 equations in 60 weights); minimum-norm Newton from
-      ``W = 0`` picks the least-norm member, ``W = zeta* ghat*^T / |zeta*|^2``, which
-      is also where the adaptation (``dW ~ zeta e2^T``, starting at 0) drives it. The
-      other 54 weight directions are neutral: closed-loop poles at exactly 0 that the
-      loop can neither excite nor see (removed by the minimal realization of the
-      controller in the margin analysis, listed as hidden poles). Note that the
-      smoothed ``||eta||_eps`` has zero slope at ``eta = 0``, so the leakage term does
-      not appear in the linearization; the paper's non-smooth ``||eta||`` has no
-      linearization there at all (see :mod:`workbench.controllers.nn_backstepping`).
-    * a sampled controller (NMPC): the plan ``z`` is iterated to its fixed point
-      with ``x`` held (``discrete_step`` on the constant reference); under a model
-      error (no integral action, so an offset) a Broyden iteration on ``x1`` and the
-      plan together, started from the finite-difference gain, finds the offset
-      equilibrium (:func:`_sampled_operating_point`).
-
-Controller linearization
-    A continuous controller's law ``(u, dz) = law(t, x, z, ref)`` is differentiated by
-    CasADi: ``dz' = A_k dz + B_k dx``, ``du = C_k dz + D_k dx`` at ``(0, x*, z*)``.
-    Everything the law contains comes with it: NN weights, PID integrators, the slope
-    of the fuzzy gain surfaces (interpolants) and of the saturation. The functions are
-    built once per controller with the set point ``x_d`` and the plant parameters as
-    symbolic inputs, so one function serves a whole grid (``Function.map``).
-
-    A sampled controller (``sample_period`` set, no CasADi law) is linearized as the
-    static gain ``D_k = d kappa / dx`` of its solved law ``u = kappa(x; z*)`` with the
-    plan ``z*`` frozen (the warm start is not a state of the linear model), by central
-    differences through ``discrete_step``. The differences are *checked*: computed
-    with steps ``h`` and ``h / 4``; the relative discrepancy is returned
-    (``fd_error``). For the NMPC in real-time-iteration mode one Gauss-Newton step is
-    affine in the measured state, so both agree to rounding; at the steady state the
-    Gauss-Newton Hessian is exact (zero residuals), so this gain is also that of the
-    fully converged NMPC. The zero-order hold is not in this static gain; see
-    :func:`workbench.analysis.loop.loop_transfer` (``sampled_delay``) and the
-    exact sampled-data check (``sampled_spectral_radius``) in the margin report.
+For a controller and a plant, :func:`operating_point` finds the closed-loop equilibrium
+at a configuration ``(theta1, theta2)`` (constant set point, controller state at its
+equilibrium value) and :func:`linearize_controller` linearizes the controller there,
+its own states included (CasADi Jacobians; checked finite differences for a sampled
+controller). :class:`LoopLinearizer` holds the compiled functions for reuse over a
+grid. What the equilibrium is for each controller: docs/design/margins.md.
 """
 
 from __future__ import annotations

@@ -1,37 +1,11 @@
 """Vectorized frequency-domain margins of a batch of closed loops.
 
-The engine behind :func:`workbench.analysis.batch.margin_batch` (the grids); the
-single-point report uses python-control and the tests check that both agree.
-
-Everything is computed from the **input sensitivity** ``S = (I + L)^-1`` of each loop,
-in the closed-loop state-space form ``S(s) = I + C_S (s I - A_S)^-1 B_S``, which is
-smooth on the imaginary axis whenever the closed loop is stable (the loop transfer
-``L`` itself has the plant's undamped elastic poles *on* the axis). Two identities make
-``S`` enough:
-
-* the loop-at-a-time loop of channel ``i`` (loop ``i`` broken, the others closed) is
-  ``L_i = 1 / S_ii - 1`` (Schur complement of ``I + L``), so
-* its gain crossovers ``|L_i| = 1`` are the zeros of ``Re S_ii - 1/2``, and its phase
-  crossovers (``L_i`` real and negative) are the zeros of ``Im S_ii`` with
-  ``Re S_ii`` outside ``[0, 1]``. Both are smooth functions of ``omega``: crossovers are
-  bracketed on a dense grid (plus the closed-loop pole frequencies) and refined by the
-  Illinois method on exact evaluations. ``omega = 0`` (and ``pi / T`` in discrete
-  time), where ``L`` is real, count as phase crossovers as in python-control's
-  polynomial method.
-
-The loop evaluations use the modal form ``S(s) = I + sum_k r_k / (s - lambda_k)`` from
-one eigendecomposition per loop (cheap at many frequencies); a loop whose eigenvector
-matrix is ill-conditioned falls back to linear solves. Margins follow python-control's
-conventions: of several phase crossovers the gain margin closest to 0 dB, of several
-gain crossovers the phase margin smallest in magnitude; the delay margin is the least
-``(PM mod 2 pi) / omega_c`` over all gain crossovers.
-
-The disk margin is ``alpha = 1 / max_omega mu(S - I/2)`` with ``mu`` for a diagonal
-complex perturbation (one scalar per input; skew 0, python-control's default). The
-batch engine bounds ``mu`` by ``sigma_max(D M D^-1)`` with ``D`` from Osborne
-balancing (an upper bound, so ``alpha`` is conservative) and refines ``D`` by
-gradient steps at the worst frequency; python-control's ``disk_margins`` uses
-SLICOT's ``ab13md`` (the optimized upper bound) frequency by frequency.
+The engine behind :func:`workbench.analysis.batch.margin_batch`: every margin comes
+from the input sensitivity ``S = (I + L)^-1`` in closed-loop state-space form,
+evaluated in modal form (:class:`LoopBatch`); crossovers are bracketed on a dense grid
+and refined by the Illinois method, peaks by golden section, the disk margin from an
+optimized-D upper bound on ``mu``. Use :func:`evaluate_margins`. Derivations:
+docs/design/margins.md.
 """
 
 from __future__ import annotations
@@ -461,7 +435,7 @@ def _mu_peak(full_at, w0: np.ndarray, span: float = 0.12, n: int = 7):
     return best_v, best_w
 
 
-def _peak_refine(fun, w: np.ndarray, vals: np.ndarray, n_candidates: int = 2, iters: int = 12):
+def _peak_refine(fun, w: np.ndarray, vals: np.ndarray, n_candidates: int = 2, iters: int = 40):
     """Refine the maxima of ``fun`` (vectorized over loops) around the best grid points.
 
     ``w``, ``vals``: (G, k); ``fun(omega (G,)) -> (G,)``. Golden-section search in

@@ -485,7 +485,8 @@ def _disk_and_peak(loop: LoopModel, L: control.StateSpace, omega: np.ndarray):
         return float(np.linalg.norm(np.asarray(S(x)), 2))
 
     w_all = np.unique(np.r_[omega, float(w_lf)]) if np.isfinite(w_lf) and w_lf > 0 else omega
-    sig = np.linalg.norm(np.moveaxis(S.frequency_response(w_all).fresp, -1, 0), 2, axis=(1, 2))
+    resp = np.asarray(S.frequency_response(w_all).complex).reshape(S.noutputs, S.ninputs, -1)
+    sig = np.linalg.norm(np.moveaxis(resp, -1, 0), 2, axis=(1, 2))
     peak, wpeak = _bounded_max(sigma_at, w_all, sig)
     if float(peak_lf) > peak:
         peak, wpeak = float(peak_lf), float(w_lf)
