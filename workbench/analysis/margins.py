@@ -115,7 +115,8 @@ class DiskMargin:
     gain_margin_db, phase_margin_deg : float
         The gain and phase variations that disk contains.
     frequency_rad_s : float
-        Frequency of the worst case.
+        Frequency of the worst case (refined between grid points in
+        :func:`margin_report`).
     """
 
     alpha: float
@@ -537,7 +538,8 @@ def margin_report(
     omega : array_like, optional
         Frequencies of ``control.disk_margins`` (default: 200 log-spaced over the loop's
         range, the closed-loop pole frequencies and the neighbourhood of the worst
-        frequency located by the batch engine).
+        frequency located by the batch engine). The disk margin and ``||S||_inf`` are
+        refined between grid points, so ``omega`` only has to bracket their extrema.
     check_poles : bool
         Compare the poles with the nonlinear closed loop's Jacobian
         (:func:`pole_consistency`).
