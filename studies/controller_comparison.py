@@ -1,0 +1,13 @@
+"""Design card: runs :mod:`workbench.studies.controller_comparison` (same flags as ``workbench study``).
+
+Usage::
+
+    python studies/controller_comparison.py --help
+"""
+
+import sys
+
+from workbench.studies.controller_comparison import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,13 @@
+"""Design card: runs :mod:`workbench.studies.paper_reproduction` (same flags as ``workbench study``).
+
+Usage::
+
+    python studies/paper_reproduction.py --help
+"""
+
+import sys
+
+from workbench.studies.paper_reproduction import main
+
+if __name__ == "__main__":
+    sys.exit(main())
