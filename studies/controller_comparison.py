@@ -1,4 +1,4 @@
-"""Design card: runs :mod:`workbench.studies.controller_comparison` (same flags as ``workbench study``).
+"""Design card: runs :mod:`workbench.studies.controller_comparison`.
 
 Usage::
 

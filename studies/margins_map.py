@@ -1,4 +1,4 @@
-"""Design card: runs :mod:`workbench.studies.margins_map` (same flags as ``workbench study``).
+"""Design card: runs :mod:`workbench.studies.margins_map`.
 
 Usage::
 

@@ -1,4 +1,4 @@
-"""Design card: runs :mod:`workbench.studies.paper_reproduction` (same flags as ``workbench study``).
+"""Design card: runs :mod:`workbench.studies.paper_reproduction`.
 
 Usage::
 

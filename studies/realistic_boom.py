@@ -1,4 +1,4 @@
-"""Design card: runs :mod:`workbench.studies.realistic_boom` (same flags as ``workbench study``).
+"""Design card: runs :mod:`workbench.studies.realistic_boom`.
 
 Usage::
 

@@ -1,4 +1,4 @@
-"""Design card: runs :mod:`workbench.studies.robustness_mc` (same flags as ``workbench study``).
+"""Design card: runs :mod:`workbench.studies.robustness_mc`.
 
 Usage::
 
