@@ -5,6 +5,7 @@ Usage::
 
     python3 tasks.py main      # modal table and the paper reproduction study (out/)
     python3 tasks.py test      # run the whole test suite
+    python3 tasks.py mutate [module ...]   # mutation testing (tools/mutate.py --list)
 
 Each command creates ``.venv`` next to this file on first use and installs the
 workbench (editable, with its test extras) into it. The install is redone only
@@ -72,13 +73,25 @@ def ensure_env() -> Path:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] not in {"main", "test", "env"}:
+    if not argv or argv[0] not in {"main", "test", "env", "mutate"}:
         print(__doc__)
         return 2
     py = ensure_env()
     cmd, rest = argv[0], argv[1:]
     if cmd == "env":
         return 0
+    if cmd == "mutate":
+        # the mutation extra (mutmut) is installed on first use, not with the test extras
+        has = subprocess.call(
+            [str(py), "-c", "import mutmut"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        if has != 0:
+            print("[tasks] installing the mutation extra", flush=True)
+            subprocess.check_call(
+                [str(py), "-m", "pip", "install", "--quiet", "-e", f".[{EXTRAS},mutation]"],
+                cwd=ROOT,
+            )
+        return subprocess.call([str(py), str(ROOT / "tools" / "mutate.py"), *rest], cwd=ROOT)
     if cmd == "main":
         # the main job: modal table, then the paper reproduction study
         rc = subprocess.call([str(py), "-m", "workbench", "modal"], cwd=ROOT)

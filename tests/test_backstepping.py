@@ -75,10 +75,11 @@ def test_nn_law_is_finite_and_differentiable_at_eta_zero():
     x0 = paper_initial_state()  # exactly on the reference: eta = 0
     jac = np.asarray(J(0.0, x0, np.zeros(c.n_states)))
     assert np.all(np.isfinite(jac))
-    # the smoothed norm is within eps of the true norm
-    e = np.array([3e-3, -4e-3])
-    eps = c.eps
-    assert abs((np.sqrt(e @ e + eps**2) - eps) - np.linalg.norm(e)) <= eps
+    # through the controller's own law: on the reference (eta = 0) the smoothed norm is
+    # exactly 0, so the leakage vanishes whatever the weights are
+    W = np.random.default_rng(0).normal(size=c.n_states)
+    dW = ca.Function("dW", [ts, xs, zs], [dz])(0.0, x0, W)
+    assert np.all(np.asarray(dW) == 0.0)
 
 
 def test_paper_network_is_one_adaptive_bias():

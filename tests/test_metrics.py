@@ -6,6 +6,8 @@ hand (no simulation), so a wrong axis, window, norm or column in
 Q2 smoothness fails here.
 """
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -233,7 +235,9 @@ def test_a_failed_run_reports_t_reached_and_its_data():
     x = state_from(xd)
     x[:, 1] += 0.1 * t
     res = synthetic(t, x, xd, status=wb.Status.DIVERGED, t_reached=0.7)
-    m = wb.tracking_metrics(res)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an empty window is NaN without a warning
+        m = wb.tracking_metrics(res)
     assert m["t_reached_s"] == pytest.approx(0.7)
     assert m["max_abs_error_theta2_rad"] == pytest.approx(0.07)
     # no sample at t >= 1 s: the late RMS is undefined, not zero
@@ -247,8 +251,26 @@ def test_needs_a_reference():
         t=res.t, x=res.x, u=res.u, z=res.z, platform=res.platform,
         state_names=res.state_names, input_names=res.input_names,
     )  # fmt: skip
-    with pytest.raises(ValueError, match="reference"):
+    with pytest.raises(
+        ValueError, match="^tracking_metrics needs a closed-loop result with a reference$"
+    ):
         wb.tracking_metrics(open_loop)
+
+
+def test_a_run_without_samples_reports_nan_not_an_error():
+    """A case that failed before its first output: every metric NaN, t_reached its own."""
+    t = np.zeros(0)
+    res = wb.SimResult(
+        t=t, x=np.zeros((0, 12)), u=np.zeros((0, 6)), z=np.zeros((0, 0)),
+        platform=np.zeros((0, 2)), state_names=wb.STATE_NAMES, input_names=wb.INPUT_NAMES,
+        reference=np.zeros((0, 6)), reference_platform=np.zeros((0, 2)),
+        status=wb.Status.FAILED, t_reached=0.0,
+    )  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "mean of empty slice" on the way
+        m = wb.tracking_metrics(res)
+    assert m.pop("t_reached_s") == 0.0
+    assert len(m) == 12 and all(np.isnan(v) for v in m.values()), m
 
 
 # ---------------------------------------------------------------- the sweep's success table

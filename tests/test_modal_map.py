@@ -68,7 +68,9 @@ def test_rigid_poles_follow_gravity(mm):
     j0 = int(np.argmin(np.abs(TH2)))
     rigid = mm.rigid_poles[:, :, j0]
     assert np.all(np.sum(np.abs(rigid) < 1e-6, axis=-1) >= 2)
-    assert np.all(np.max(mm.rigid_poles.real, axis=-1) >= -1e-9)
+    # every theta1 of the map is above the horizontal (sin theta1 > 0): beam 1 topples,
+    # a real pole at 0.86-2.7 1/s (measured); a wrong gravity sign leaves none
+    assert np.all(np.max(mm.rigid_poles.real, axis=-1) > 0.5)
 
 
 def test_table_and_figures(mm, tmp_path):

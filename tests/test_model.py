@@ -33,13 +33,19 @@ def test_mass_matrix_blocks_as_erratum_1(boom):
 
 
 def test_erratum_2_modal_acceleration_enters_theta_rows(boom):
-    """The theta rows hold V q'' (a force), not V q': with zero rates, Hbar dx2 = Q - bias."""
+    """The theta rows hold V q'' (a force), not V q': Hbar dx2 = Q - bias, and neither the
+    bias nor the accelerations depend on the modal rates (checked at non-zero rates)."""
     rng = np.random.default_rng(0)
-    x = np.concatenate([rng.normal(size=6) * [1, 1, 1e-3, 1e-3, 1e-3, 1e-3], np.zeros(6)])
+    x = np.concatenate([rng.normal(size=6) * [1, 1, 1e-3, 1e-3, 1e-3, 1e-3], rng.normal(size=6)])
     u = rng.normal(size=6) * 1e3
     acc = boom.rhs(x, u)[6:]
     bias = np.asarray(boom.bias(x, boom.param_vector())).ravel()
     assert np.allclose(boom.mass(x) @ acc, u - bias, rtol=1e-10, atol=1e-6)
+    x_fast = x.copy()
+    x_fast[8:] += [3.0, -2.0, 4.0, 1.0]  # modal rates only
+    bias_fast = np.asarray(boom.bias(x_fast, boom.param_vector())).ravel()
+    assert np.array_equal(bias_fast[:2], bias[:2])
+    assert np.allclose(boom.rhs(x_fast, u)[6:], acc, rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("th1,th2", [(2 * np.pi / 3, 0.0), (0.5, -0.4), (1.2, 1.0)])

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from workbench import FlexibleBoom, PaperReference, get_scenario, make_controller, tracking_metrics
+from workbench import (
+    FlexibleBoom,
+    PaperReference,
+    Status,
+    get_scenario,
+    make_controller,
+    tracking_metrics,
+)
 from workbench.controllers import nmpc_build
 from workbench.controllers.nmpc import NMPC
 
@@ -25,22 +32,24 @@ def nmpc_exact():
 
 
 def _finished(res):
-    """A run that ended cleanly: reached the end, or stopped with a clean status."""
-    assert res.status.value in ("ok", "diverged", "failed")
-    assert res.stats["samples"] >= 1
+    """A run that reached its final time (measured: every run here does, even the one
+    whose bounds cannot hold the boom: it falls, within the divergence bound)."""
+    assert res.status is Status.OK, res.message
+    assert res.t_reached == pytest.approx(res.t[-1]) and res.stats["samples"] >= 1
     return res
 
 
 # ---------------------------------------------------------------------- tracking
 def test_tracks_paper_exact_with_small_error(nmpc_exact):
-    # bound: 1e-4 rad and 1 mm (measured: ~5e-7 rad and ~4e-6 m over 3 s)
+    # bounds about 5x the measured values over 3 s: 1.1e-7 rad (theta1), 2.2e-7 rad
+    # (theta2), 1.7e-6 m (platform), 8.5e-7 m (modes)
     res = EXACT.simulate(nmpc_exact, t_final=3.0)
     assert res.ok, res.message
     m = tracking_metrics(res)
-    assert m["max_abs_error_theta1_rad"] < 1e-4
-    assert m["max_abs_error_theta2_rad"] < 1e-4
-    assert m["max_platform_error_m"] < 1e-3
-    assert max(m[f"max_abs_delta{i}_m"] for i in ("11", "12", "21", "22")) < 1e-4
+    assert m["max_abs_error_theta1_rad"] < 6e-7
+    assert m["max_abs_error_theta2_rad"] < 1e-6
+    assert m["max_platform_error_m"] < 1e-5
+    assert max(m[f"max_abs_delta{i}_m"] for i in ("11", "12", "21", "22")) < 5e-6
     assert res.stats["failed_steps"] == 0
     assert res.stats["samples"] == 300
     assert 0 < res.stats["solve_time_median_s"] <= res.stats["solve_time_max_s"]

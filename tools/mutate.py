@@ -1,0 +1,226 @@
+#!/usr/bin/env python3
+"""Mutation testing of the workbench with mutmut, one module at a time.
+
+Usage (from the repository root; needs the ``mutation`` extra)::
+
+    python3 tasks.py mutate                 # every module, in the order below
+    python3 tasks.py mutate metrics paper   # some modules
+    .venv/bin/python tools/mutate.py --list
+
+Each module is mutated in its own scratch copy of the project under
+``build/mutation/<module>/`` (mutmut reads its configuration from the working folder's
+``pyproject.toml``), with a fast selection of the tests that should kill its mutants,
+one worker (``--max-children``, default 1: the machine is shared) and compilation off
+(``WORKBENCH_COMPILE=0``: a mutant of the model would otherwise compile a new library).
+The score is killed / (mutants - equivalent), with the equivalent mutants and the
+reason for each listed in ``tools/mutation_equivalent.json`` (and
+``docs/design/testing.md``). The results are written to
+``build/mutation/<module>/score.json`` (mutmut's output in ``mutmut.log`` beside it;
+``mutmut show NAME`` there shows a mutant); the run prints every surviving mutant that is
+not listed as equivalent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+EQUIVALENT = ROOT / "tools" / "mutation_equivalent.json"
+
+MODULES: dict[str, dict] = {
+    "metrics": {
+        "files": ["workbench/metrics.py"],
+        "tests": ["tests/test_metrics.py"],
+        # its mutants do not change the model: the shared compile cache stays valid
+        "compile": True,
+    },
+    "paper": {
+        "files": ["workbench/model/paper.py"],
+        "tests": ["tests/test_model_hand.py", "tests/test_model.py"],
+    },
+    "lagrange": {
+        "files": ["workbench/model/lagrange.py"],
+        "tests": ["tests/test_model_hand.py", "tests/test_lagrange.py"],
+    },
+    "controllers": {
+        "files": [
+            "workbench/controllers/backstepping.py",
+            "workbench/controllers/nn_backstepping.py",
+        ],
+        "tests": ["tests/test_tracking.py", "tests/test_backstepping.py"],
+        "select": ["-k", "not fuzzy and not nmpc"],
+    },
+    "margins": {
+        "files": ["workbench/analysis/margins.py"],
+        "tests": ["tests/test_margins.py"],
+    },
+}
+"""Module -> the files mutated and the tests run against their mutants."""
+
+
+def _mutmut_section(spec: dict) -> str:
+    tests = [*spec["tests"], *spec.get("select", []), "-x", "-q", "-p", "no:cacheprovider"]
+    lines = [
+        "",
+        "[tool.mutmut]",
+        'source_paths = ["workbench", "studies"]',
+        f"only_mutate = {json.dumps(spec['files'])}",
+        f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
+        # fork workers from a server that has collected the tests but run none, so no
+        # in-process cache (plants, closed loops) built from unmutated code is inherited
+        'process_isolation = "forkserver"',
+        'forkserver_warmup = "collect"',
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _scratch(module: str, spec: dict, tests_from: str | None = None) -> Path:
+    work = ROOT / "build" / "mutation" / module
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.so", ".hypothesis")
+    for folder in ("workbench", "studies", "tests"):
+        shutil.copytree(ROOT / folder, work / folder, ignore=ignore)
+    if tests_from:
+        # the tests as they were at a git revision (to score the suite before a change)
+        shutil.rmtree(work / "tests")
+        archive = subprocess.run(
+            ["git", "archive", tests_from, "tests"], cwd=ROOT, capture_output=True, check=True
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", str(work)], input=archive, check=True)
+    text = (ROOT / "pyproject.toml").read_text()
+    # pytest's own options stay; mutmut's section is this module's
+    (work / "pyproject.toml").write_text(text + _mutmut_section(spec))
+    return work
+
+
+def _results(work: Path, py: Path) -> dict[str, str]:
+    """mutant name -> status, from ``mutmut results --all true``."""
+    out = subprocess.run(
+        [str(py), "-m", "mutmut", "results", "--all", "true"],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        check=False,
+    ).stdout
+    res = {}
+    for line in out.splitlines():
+        name, sep, status = line.strip().rpartition(": ")
+        if sep and "__mutmut_" in name:
+            res[name] = status.strip()
+    return res
+
+
+def run_module(
+    module: str,
+    max_children: int,
+    py: Path,
+    tests: list[str] | None = None,
+    tests_from: str | None = None,
+) -> dict:
+    spec = dict(MODULES[module])
+    if tests:
+        spec["tests"], spec["select"] = tests, []
+        module_dir = f"{module}-before"
+    else:
+        module_dir = module
+    work = _scratch(module_dir, spec, tests_from)
+    env = dict(os.environ)
+    if not spec.get("compile"):
+        env["WORKBENCH_COMPILE"] = "0"
+        env["WORKBENCH_CACHE"] = str(work / ".cache")
+    env["MPLBACKEND"] = "Agg"
+    env.pop("PYTHONPATH", None)
+    t0 = time.time()
+    print(f"[mutate] {module}: {', '.join(spec['files'])}", flush=True)
+    with open(work / "mutmut.log", "w") as log:
+        proc = subprocess.run(
+            [str(py), "-m", "mutmut", "run", "--max-children", str(max_children)],
+            cwd=work,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            check=False,
+        )
+    wall = time.time() - t0
+    results = _results(work, py)
+    equivalent = json.loads(EQUIVALENT.read_text()) if EQUIVALENT.exists() else {}
+    killed = sorted(n for n, s in results.items() if s in ("killed", "timeout", "segfault"))
+    survived = sorted(n for n, s in results.items() if s not in ("killed", "timeout", "segfault"))
+    equiv = sorted(n for n in survived if n in equivalent)
+    live = sorted(n for n in survived if n not in equivalent)
+    non_equivalent = len(results) - len(equiv)
+    score = {
+        "module": module,
+        "files": spec["files"],
+        "tests": spec["tests"],
+        "mutants": len(results),
+        "killed": len(killed),
+        "equivalent": len(equiv),
+        "surviving": live,
+        "statuses": {s: sum(1 for v in results.values() if v == s) for s in set(results.values())},
+        "score": len(killed) / non_equivalent if non_equivalent else float("nan"),
+        "wall_time_s": round(wall, 1),
+        "mutmut_exit_code": proc.returncode,
+    }
+    (work / "score.json").write_text(json.dumps(score, indent=2) + "\n")
+    print(
+        f"[mutate] {module}: {len(killed)} killed / {non_equivalent} non-equivalent "
+        f"({len(equiv)} equivalent) = {100 * score['score']:.1f} % in {wall:.0f} s",
+        flush=True,
+    )
+    for name in live[:30]:
+        print(f"    survived: {name}")
+    if live:
+        more = f" (and {len(live) - 30} more)" if len(live) > 30 else ""
+        print(f"    {more}list: {work / 'score.json'}; `mutmut show NAME` in {work}")
+    return score
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("modules", nargs="*", help=f"modules to mutate (default all: {list(MODULES)})")
+    ap.add_argument("--max-children", type=int, default=1, help="parallel mutant workers")
+    ap.add_argument("--list", action="store_true", help="list the modules and their tests")
+    ap.add_argument(
+        "--tests",
+        nargs="+",
+        help="run these test files instead of the module's selection (e.g. to score the "
+        "tests as they were before)",
+    )
+    ap.add_argument(
+        "--tests-from", metavar="REV", help="take tests/ from this git revision (with --tests)"
+    )
+    args = ap.parse_args(argv)
+    if args.list:
+        for m, spec in MODULES.items():
+            print(f"{m:<12} {' '.join(spec['files'])}  <-  {' '.join(spec['tests'])}")
+        return 0
+    unknown = [m for m in args.modules if m not in MODULES]
+    if unknown:
+        print(f"unknown module(s) {unknown}; choose from {list(MODULES)}", file=sys.stderr)
+        return 2
+    py = Path(sys.executable)
+    scores = [
+        run_module(m, args.max_children, py, args.tests, args.tests_from)
+        for m in args.modules or list(MODULES)
+    ]
+    print("\nmodule        killed / non-equivalent   score")
+    for s in scores:
+        print(
+            f"{s['module']:<13} {s['killed']:>6} / {s['mutants'] - s['equivalent']:<16} "
+            f"{100 * s['score']:5.1f} %"
+        )
+    return 0 if all(not s["surviving"] for s in scores) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
