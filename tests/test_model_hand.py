@@ -6,6 +6,9 @@ configuration where no term vanishes by accident: ``theta1 != theta2``, non-zero
 modal coordinates and non-zero rates of every coordinate. The energy model's mass
 matrix and gravity loads are checked against its documented energies the same way, and
 the gravity-driven rigid poles of both models against the rigid 2x2 pendulum.
+
+The plants are built in each test (function-scoped fixtures), so that mutation testing
+(``tools/mutate.py``) attributes every test to the model code it exercises.
 """
 
 import math
@@ -25,7 +28,7 @@ QD = [0.7, -1.3, 0.21, -0.13, 0.05, 0.31]
 X = np.array(Q + QD)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def paper():
     return wb.FlexibleBoom(wb.PlatformParams(load_mass=LOAD))
 
@@ -161,7 +164,7 @@ def test_hand_equilibrium_torques(paper):
 
 
 # ------------------------------------------------------------------ the energy model
-@pytest.fixture(scope="module")
+@pytest.fixture
 def lagrange():
     return wb.FlexibleBoom(wb.PlatformParams(load_mass=LOAD), model="lagrange")
 
