@@ -63,8 +63,10 @@ def test_every_controller_recovers_from_a_perturbed_start(controller_name, scena
     # the initial offset is the largest error: the loop pulls it in, never pushes it out
     assert m["max_abs_error_theta2_rad"] == pytest.approx(0.08, rel=1e-6)
     assert m["max_abs_error_theta1_rad"] == pytest.approx(0.05, rel=1e-6)
-    assert m["rms_error_theta2_rad"] < 3 * rms_th2
-    assert m["rms_platform_error_m"] < 3 * rms_pf
+    # exact backstepping's error after 1 s is e^-20 of the offset, below the integration
+    # error (measured 3e-10 rad compiled, 5e-9 rad with WORKBENCH_COMPILE=0): a floor
+    assert m["rms_error_theta2_rad"] < max(3 * rms_th2, 1e-7)
+    assert m["rms_platform_error_m"] < max(3 * rms_pf, 1e-6)
     if scenario == "paper":
         # the unknown 200 kg load leaves an error that no controller here removes by 3 s
         assert m["rms_error_theta2_rad"] > rms_th2 / 3
