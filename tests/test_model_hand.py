@@ -258,3 +258,19 @@ def test_modal_map_rigid_poles_match_the_rigid_pendulum():
         want = rigid_prediction(th1[0], t2)
         got = np.sort_complex(mm.rigid_poles[0, 0, j])
         assert np.abs(got - want).max() < 2e-3 * np.abs(want).max()
+
+
+# ------------------------------------------------------------------ the assumed modes
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_mode_shape_and_slope_by_hand(k):
+    """phi_k(s) = sin(k pi (d - s)/d) = (-1)^(k+1) sin(k pi s/d), and its slope."""
+    from workbench.model.lagrange import mode_shape
+
+    d = 7.5
+    for s in (0.0, 1.3, 3.75, 6.2, 7.5):
+        phi = float(mode_shape(k, s, d))
+        slope = float(mode_shape(k, s, d, derivative=1))
+        assert phi == pytest.approx(math.sin(k * PI * (d - s) / d), abs=1e-14)
+        assert slope == pytest.approx(-k * PI / d * math.cos(k * PI * (d - s) / d), abs=1e-14)
+    with pytest.raises(ValueError, match=r"^derivative must be 0 or 1, got 2$"):
+        mode_shape(k, 1.0, d, derivative=2)
