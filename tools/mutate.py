@@ -168,13 +168,16 @@ def run_module(
         "surviving": live,
         "statuses": {s: sum(1 for v in results.values() if v == s) for s in set(results.values())},
         "score": len(killed) / non_equivalent if non_equivalent else float("nan"),
+        # mutmut counts a timeout as killed; on a loaded machine a timeout may be slowness
+        "timeouts": sum(1 for v in results.values() if v == "timeout"),
         "wall_time_s": round(wall, 1),
         "mutmut_exit_code": proc.returncode,
     }
     (work / "score.json").write_text(json.dumps(score, indent=2) + "\n")
     print(
         f"[mutate] {module}: {len(killed)} killed / {non_equivalent} non-equivalent "
-        f"({len(equiv)} equivalent) = {100 * score['score']:.1f} % in {wall:.0f} s",
+        f"({len(equiv)} equivalent; {score['timeouts']} of the killed by timeout) "
+        f"= {100 * score['score']:.1f} % in {wall:.0f} s",
         flush=True,
     )
     for name in live[:30]:
