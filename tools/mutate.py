@@ -125,6 +125,7 @@ def run_module(
     py: Path,
     tests: list[str] | None = None,
     tests_from: str | None = None,
+    score_only: bool = False,
 ) -> dict:
     spec = dict(MODULES[module])
     if tests:
@@ -132,6 +133,11 @@ def run_module(
         module_dir = f"{module}-before"
     else:
         module_dir = module
+    if score_only:
+        # score what an earlier (possibly interrupted) run checked, without running
+        work = ROOT / "build" / "mutation" / module_dir
+        wall, code = float("nan"), None
+        return _score(module, spec, work, py, wall, code)
     work = _scratch(module_dir, spec, tests_from)
     env = dict(os.environ)
     if not spec.get("compile"):
@@ -150,8 +156,11 @@ def run_module(
             stderr=subprocess.STDOUT,
             check=False,
         )
-    wall = time.time() - t0
-    results = _results(work, py)
+    return _score(module, spec, work, py, time.time() - t0, proc.returncode)
+
+
+def _score(module: str, spec: dict, work: Path, py: Path, wall: float, code) -> dict:
+    results = {n: s for n, s in _results(work, py).items() if s != "not checked"}
     equivalent = json.loads(EQUIVALENT.read_text()) if EQUIVALENT.exists() else {}
     killed = sorted(n for n, s in results.items() if s in ("killed", "timeout", "segfault"))
     survived = sorted(n for n, s in results.items() if s not in ("killed", "timeout", "segfault"))
@@ -171,7 +180,7 @@ def run_module(
         # mutmut counts a timeout as killed; on a loaded machine a timeout may be slowness
         "timeouts": sum(1 for v in results.values() if v == "timeout"),
         "wall_time_s": round(wall, 1),
-        "mutmut_exit_code": proc.returncode,
+        "mutmut_exit_code": code,
     }
     (work / "score.json").write_text(json.dumps(score, indent=2) + "\n")
     print(
@@ -200,6 +209,11 @@ def main(argv: list[str] | None = None) -> int:
         "tests as they were before)",
     )
     ap.add_argument(
+        "--score-only",
+        action="store_true",
+        help="score the mutants an earlier (possibly interrupted) run checked; run nothing",
+    )
+    ap.add_argument(
         "--tests-from", metavar="REV", help="take tests/ from this git revision (with --tests)"
     )
     args = ap.parse_args(argv)
@@ -213,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     py = Path(sys.executable)
     scores = [
-        run_module(m, args.max_children, py, args.tests, args.tests_from)
+        run_module(m, args.max_children, py, args.tests, args.tests_from, args.score_only)
         for m in args.modules or list(MODULES)
     ]
     print("\nmodule        killed / non-equivalent   score")
