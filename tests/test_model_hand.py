@@ -274,3 +274,30 @@ def test_mode_shape_and_slope_by_hand(k):
         assert slope == pytest.approx(-k * PI / d * math.cos(k * PI * (d - s) / d), abs=1e-14)
     with pytest.raises(ValueError, match=r"^derivative must be 0 or 1, got 2$"):
         mode_shape(k, 1.0, d, derivative=2)
+
+
+def test_paper_form_of_the_energy_model_is_the_paper_model():
+    """Energy model minus its dropped terms (default 2 modes) = the printed model, whose
+    bias lacks only N1's velocity term; with 3 modes the same split has 8 coordinates."""
+    import casadi as ca
+
+    from workbench.model.lagrange import paper_form_terms
+
+    Hbar, bias = hand_hbar_bias()
+    th1, th2, _, _, d21, _ = Q
+    bias[0] -= 2 / PI * M2 * D1 * math.sin(th1 - th2) * (QD[0] + QD[1]) * d21
+    p = wb.PlatformParams(load_mass=LOAD).to_vector()
+
+    def evaluate(q, qd, *modes):
+        xs, vs, ps = ca.SX.sym("q", len(q)), ca.SX.sym("v", len(q)), ca.SX.sym("p", 8)
+        f = ca.Function("f", [xs, vs, ps], list(paper_form_terms(xs, vs, ps, *modes)))
+        return (np.asarray(a) for a in f(q, qd, p))
+
+    H2, b2 = evaluate(Q, QD)
+    assert H2 == pytest.approx(Hbar, rel=1e-12, abs=1e-9)
+    assert b2.ravel() == pytest.approx(bias, rel=1e-10, abs=1e-7)
+    q3 = [Q[0], Q[1], 1e-3, -2e-3, 5e-4, 3e-3, -1e-3, 2e-4]
+    H3, b3 = evaluate(q3, [0.3] * 8, 3)
+    assert H3.shape == (8, 8) and b3.shape == (8, 1)
+    # the third mode of beam 1 carries the modal mass m1/2 and no gravity in the paper form
+    assert H3[4, 4] == pytest.approx(M1 / 2)
