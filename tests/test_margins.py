@@ -1,4 +1,4 @@
-"""Closed-loop linearization and stability margins (workbench.analysis, issue 6)."""
+"""Closed-loop linearization and stability margins (workbench.analysis)."""
 
 import json
 import math

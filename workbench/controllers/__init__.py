@@ -1,4 +1,4 @@
-"""Controllers: one file per controller, one shared interface (:mod:`.base`)."""
+"""Controllers: one file per controller, one interface (:mod:`workbench.controllers.base`)."""
 
 from .backstepping import Backstepping
 from .base import Controller, ReferenceSignals, StepInfo

@@ -1,69 +1,27 @@
 """Backstepping control of the boom, equations (8)-(14) of the paper.
 
 ``e1 = x1 - x_d`` (8), virtual control ``alpha1 = -c1 e1`` (9),
-``e2 = x2 - alpha1 - dx_d`` (10) and the law (14)
+``e2 = x2 - alpha1 - dx_d`` (10) and the law (14)::
 
     Q = Hbar [-e1 - c2 e2 - c1 (x2 - dx_d) + ddx_d - g(x)],
     g(x) = -Hbar^-1 (Kbar x2^2 + Cbar x1 + Nbar)            (12)
 
 with ``Hbar`` and ``g`` from the controller's own nominal model. With an exact model the
-tracking error obeys ``e1'' + (c1 + c2) e1' + (1 + c1 c2) e1 = 0`` on every coordinate.
+tracking error obeys ``e1'' + (c1 + c2) e1' + (1 + c1 c2) e1 = 0`` on every coordinate
+(poles ``-20 +- 1j`` for the paper's ``c1 = c2 = 20``).
 
-**Plant variants** (:mod:`.base`). With full actuation the law is (14) on all
-``n = 2 + 2 modes`` coordinates of the nominal model (``"paper"`` or ``"lagrange"``).
+With two cylinders (``actuation="cylinders"``) the modes cannot be commanded: the law
+assigns the acceleration of two outputs, ``F = A^-1 [v_y - g]`` with ``v_y`` the bracket
+of (14) on ``y``. ``output`` is ``"lengths"`` (default, collocated with the forces) or
+``"angles"``; ``inversion`` is ``"rigid"`` (default) or ``"flexible"``.
 
-**Cylinders** (``actuation="cylinders"``): two forces ``F``, entering as
-``Q = B(q) F``, ``B = J^T``, ``J = dL/dq`` (``L`` the cylinder lengths). The modes cannot
-be commanded, so the law assigns the acceleration of two outputs ``y`` with the modes as
-internal dynamics (partial feedback linearization): with the nominal
-``y'' = A(x) F + g(x)`` (:class:`.base.CollocatedModel`),
+>>> import workbench as wb
+>>> ctrl = wb.Backstepping()
+>>> ctrl.c1, ctrl.c2
+(20.0, 20.0)
 
-    F = A^-1 [v_y - g],     v_y = -e1 - c2 e2 - c1 (y' - y_d') + y_d''   (eq. 14 on y)
-
-so that ``y'' = v_y`` for the model inverted: ``A^-1`` takes the place of ``Hbar``.
-Two choices make four laws:
-
-* ``output``: ``"lengths"`` (default), ``y = L(q)``, collocated with the forces; or
-  ``"angles"``, ``y = theta``, the beams' chord angles (the platform's coordinates).
-  The reference is ``y_d = L(x_d)`` (with its derivatives along ``x_d``) or
-  ``theta_d``; the modal references are not used.
-* ``inversion``: ``"rigid"`` (default), the rigid boom (the nominal model with the
-  modes at zero: the slow model of a singular-perturbation reduction, the modes being
-  fast next to the 20 rad/s loop); or ``"flexible"``, the full nominal model.
-
-What they do on the ``"realistic"`` plant (:data:`workbench.SCENARIOS`), and why the
-defaults:
-
-* angles + flexible is the exact collocated partial feedback linearization suggested by
-  eliminating the modal accelerations, ``S theta'' + c = B_s F`` with
-  ``S = M - V H^-1 V^T``, ``c = b_theta - V H^-1 b_q``, ``B_s = B_theta - V H^-1 B_q``
-  (:func:`.base.rigid_reduction`, :func:`.base.collocated_forces`): ``theta'' = v_theta``
-  exactly, but the chord angle is not collocated with a cylinder that pushes 2 m along a
-  pinned-pinned beam (``B_q`` is as large as ``B_theta``), and the zero dynamics (the
-  modes with ``theta`` held) are unstable: real eigenvalues +657, +1350, +3333 1/s at
-  (2 pi/3, 0). The loop blows up to the force limits in a fraction of a second.
-* angles + rigid (computed torque of the rigid boom through ``B_theta``): the fast
-  non-collocated feedback destabilizes the modes (``delta21`` grows to 0.15 m).
-* lengths + flexible: exact linearization of a collocated output; its zero dynamics are
-  the boom with both cylinders locked, stable (9.8 Hz at 0.26 % and 27.6 Hz at 0.6 %
-  damping with 2 % modal damping), so it tracks; but ``A^-1 = (J Hbar^-1 J^T)^-1`` is
-  the small local modal mass at the pins, which makes the loop soft against a model
-  error (0.015 rad on theta2 with the unknown 200 kg load).
-* lengths + rigid (default): collocated, with the rigid boom's inertia seen by the
-  cylinders, ``A^-1 = (J_theta M^-1 J_theta^T)^-1``: 0.5 mrad with the exact model,
-  7 mrad with the unknown load, and the smallest forces.
-
-The reference ``y_d = L(x_d)`` has the modes at zero, but gravity deflects them
-statically (about 3e-4 m), so tracking the lengths leaves the chord angles about 1e-4 rad
-off even with an exact model. The zero dynamics are damped only by the structure: the
-law tracks, it does not add damping to the boom's vibration. ``F`` is clipped to the
-nominal cylinders' force limits (``FlexibleBoom.input_limits``).
-
-Sampled-data operation of the collocated laws needs a fast rate: their rate gain
-``A^-1 (c1 + c2)`` acts, at high frequency, on the small local modal mass at the pins,
-a closed-loop pole of the order of -4000 1/s. On ``"realistic-exact"`` the sampled loop
-tracks to 0.5 mrad at 0.2 ms and 0.1 ms, but not at 0.5 ms (11 mrad, forces at their
-limits) or 1 ms (54 mrad); the fuzzy PID and NN backstepping on the lengths likewise.
+The four cylinder laws, their zero dynamics and the sampling rates they need are in
+docs/design/controllers.md.
 """
 
 from __future__ import annotations

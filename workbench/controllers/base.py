@@ -5,42 +5,20 @@ integrators, an NMPC's warm start) is passed in and returned, never hidden on th
 object. Two kinds exist:
 
 * a **continuous** controller writes its law with CasADi operations in
-  :meth:`Controller.law`; :func:`workbench.simulate` then builds one closed-loop ODE over
-  ``[x; z]`` (plant and controller states) and hands it to one SUNDIALS integrator. The
-  same law runs sampled-data (zero-order hold on ``u``, forward Euler on ``z``) at a
-  chosen period through :meth:`Controller.discrete_step`.
+  :meth:`Controller.law`; :func:`workbench.simulate` builds one closed-loop ODE over
+  ``[x; z]`` (plant and controller states). The same law runs sampled-data (zero-order
+  hold on ``u``, forward Euler on ``z``) through :meth:`Controller.discrete_step`.
 * a natively **sampled** controller (NMPC) sets ``sample_period`` and overrides
-  :meth:`Controller.discrete_step`; it is stepped once per period with a zero-order
-  hold and the plant is integrated in between.
+  :meth:`Controller.discrete_step`; the plant is integrated between its samples.
 
-**Plant variants.** Every controller of the workbench carries its nominal plant variant
-as one configuration field, ``variant`` (a :class:`~workbench.model.PlantVariant`,
-default the paper's plant), and builds its nominal :class:`~workbench.model.FlexibleBoom`
-from it and its nominal parameters (:func:`build_nominal_boom`; the controller's
-:attr:`Controller.nominal_boom`). Its law then works on ``n = 2 + 2 modes`` coordinates
-and returns ``n`` generalized forces (full actuation) or the two cylinder forces.
-
-Three conventions make one controller usable with any variant:
-
-* **References** are 6-vectors ``[theta1, theta2, delta11, delta12, delta21, delta22]``
-  (:mod:`workbench.reference`). :func:`coordinate_reference` maps one to ``n``
-  coordinates: the angles as given, modal reference ``k`` of beam ``i`` from the
-  reference for ``k <= 2`` and zero for ``k > 2`` (with one mode per beam the reference's
-  second modal entries are dropped). With 2 modes the map is the identity, so the
-  paper's controllers see exactly the paper's reference. A reference that already has
-  ``n`` entries is used as it is.
-* **Measurements** of a plant with a different number of modes are projected onto the
-  controller's coordinates (:func:`project_state`): the angles and the first modes of
-  each beam that the controller models; modes it does not model are not measured, and
-  modes it models that the plant lacks read zero. This is what an unmodelled-mode
-  study needs (a 3-mode plant under a 2-mode controller); with the same variant it is
-  the identity.
-* **Cylinders** (``actuation="cylinders"``): two inputs, the modes are not directly
-  actuated. The laws assign the acceleration of two outputs, ``y'' = A(x) F + g(x)``
-  (:class:`CollocatedModel`): by default the cylinder lengths (collocated with the
-  forces) with the rigid boom's inertia; :mod:`.backstepping` explains the choice (the
-  beams' chord angles have unstable zero dynamics). The laws clip ``F`` to the nominal
-  cylinders' force limits (:func:`workbench.model.saturation.saturate`).
+Every controller carries its nominal plant variant, ``variant`` (a
+:class:`~workbench.model.PlantVariant`, default the paper's plant), and builds its
+nominal boom from it (:func:`build_nominal_boom`, :attr:`Controller.nominal_boom`).
+The helpers here make one law work with any variant: :func:`coordinate_reference` maps
+the 6-entry reference to the controller's coordinates, :func:`project_state` projects a
+plant's state with another number of modes, and :class:`CollocatedModel` is the
+two-output model ``y'' = A(x) F + g(x)`` that the laws invert when two cylinders drive
+the boom. The conventions and their reasons are in docs/design/controllers.md.
 """
 
 from __future__ import annotations
@@ -147,7 +125,7 @@ def project_state(x, modes: int):
 
 
 def coordinate_reference(ref: ReferenceSignals, modes: int) -> ReferenceSignals:
-    """The 6-entry reference mapped to ``2 + 2 modes`` coordinates (module docstring).
+    """The 6-entry reference mapped to ``2 + 2 modes`` coordinates (docs/design/controllers.md).
 
     The identity for ``modes = 2`` and for a reference that already has ``2 + 2 modes``
     entries.

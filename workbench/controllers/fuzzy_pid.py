@@ -1,106 +1,24 @@
 """Self-tuning fuzzy PID, the baseline of the paper's references Miao et al. [1] and Meng [4].
 
-One PID channel per generalized coordinate (the paper's fully actuated setting), with
-gains tuned online by the Mamdani rule base of MODEL_NOTES.md ("Fuzzy PID",
-:mod:`.fuzzy_inference`: seven labels NB..PB, triangular memberships on [-3, 3], 49
-rules per gain, min/max inference, centroid):
+One PID channel per generalized coordinate, with gains tuned online by the Mamdani rule
+base of :mod:`.fuzzy_inference` (seven labels, 49 rules per gain)::
 
     e   = x1 - x_d,        ec = x2 - dx_d                      (the paper's e1, eq. 8)
     e_n = clip(3 e / e_s, -3, 3),   ec_n = clip(3 ec / ec_s, -3, 3)
     K   = K0 + dK,   dK = r K0 y(e_n, ec_n) / 3     for K = Kp, Ki, Kd (r per gain)
     Q   = Q_ff(x) - (Kp e + I + Kd ec),    dI/dt = Ki e  (+ back-calculation)
 
-**Sign convention of the rule table.** The table is written for ``e = y - r``, i.e.
-``e = x - x_d`` as here: on a rising step the error starts at NB with ec about ZO,
-where the table raises Kp (PM) and lowers Ki (NM, against windup); as the output nears
-the target (e -> ZO, ec PB) it lowers Kp (NM) against overshoot: the textbook
-heuristics. With ``e = r - y`` the same table would do the opposite. The table is
-nearly *odd*, ``y(-e, -ec) = -y(e, ec)`` (41 of 49 cells of dKp, 47 of dKi; dKd has no
-such symmetry), so it is not a function of ``|e|``: on a falling step, or on the other
-half-wave of the sinusoidal reference here, it lowers Kp at large error. That is the
-rule base of the references, kept as it is.
+The angles get a PID each, the modal coordinates velocity feedback. The base gains
+``K0`` come from the nominal model (:func:`base_gains`: a triple pole at
+``-omega_b = -20 rad/s`` on each joint, damping ratio 0.2 added to each mode);
+``Q_ff`` is the nominal gravity (``feedforward="gravity"``, default) or zero. With
+``input_limits`` the integrators use back-calculation anti-windup. With two cylinders
+the channels are the cylinder lengths (default) or the angles
+(:func:`cylinder_base_gains`). The closed loop evaluates the rule base as CasADi
+interpolants on :func:`surface_grid` (:func:`surface_interpolants`).
 
-**Channels.** theta1 and theta2 get a PID each. The four modal coordinates get a
-velocity-feedback channel (``Kp0 = Ki0 = 0``): the paper model has no static modal
-load (``Nbar = [N; 0]``), so no integral action is needed there, and the modes' own
-stiffness (60-300 Hz) needs no reinforcement, only damping. A gain with ``K0 = 0`` has
-no correction, so only Kd is tuned on these channels. The controller state ``z`` is one
-integrator per channel with ``Ki0 > 0`` (theta1, theta2): ``z = I / Ki0`` in rad s, the
-integral term ``I`` (N m) scaled to the size of an error. Integrating ``Ki e`` (not
-``e``, then multiplied by Ki) means a change of Ki changes the rate of integration, not
-the torque already accumulated: no bump when the gains move.
-
-**Base gains K0 from the nominal model** (linearized about rest, decoupled):
-
-* joint channels: the joint inertia ``J_i = M_ii`` of the nominal mass matrix
-  (``M11 = (m1/3 + m2 + m) d1^2``, ``M22 = (m2/3 + m) d2^2``, independent of the
-  configuration) and the loop ``J s^3 + Kd s^2 + Kp s + Ki`` with a triple pole at
-  ``-omega_b``: ``Kp = 3 J omega_b^2``, ``Ki = J omega_b^3``, ``Kd = 3 J omega_b``.
-  Default ``omega_b = 20 rad/s``, the bandwidth of the paper's backstepping (poles
-  -20 +- 1j), a decade below the first elastic mode (60 Hz = 380 rad/s).
-* modal channels: ``Kd = 2 zeta_m omega_i H_ii``, ``omega_i = sqrt(C_ii / H_ii)`` the
-  mode's frequency (modal mass H and stiffness C of the nominal model): damping ratio
-  ``zeta_m`` added to the undamped modes. Default 0.2: the digital loop at a 1 kHz
-  sample rate stays stable (ZOH; at ``zeta_m = 0.5`` the 294 Hz mode's sampled loop has
-  an eigenvalue of modulus 1.48 at 1 ms).
-* The rule base does not vanish at rest (``dKd(ZO, ZO) = NS``), so the derived K0 are
-  divided by ``1 + r y(0, 0) / 3``: the gains at zero error, which are those of the
-  linearized loop (``u = K(e) e`` linearizes to ``K(0) e``), are the designed ones.
-  The coupling ``M12`` moves the linearized joint poles of the paper-exact loop to
-  -11.6, -12.1 +- 5.6j, -15.8 +- 15.8j and -74.8; modal damping ratios become 0.21-0.26.
-
-**Input scaling.** ``e_s`` (``error_scale``) is the error that saturates the rule base
-(normalized input 3): 1e-3 rad on the angles (7.5 and 8.5 mm at the platform; about
-the peak error of the paper scenario's unknown-load transient, so the rule base acts
-over most of its range: the normalized theta2 error reaches 2.2 there), and 1e-4 m
-on the modes (about 3 times the quasi-static deflection ``C^-1 V^T theta''`` of
-2-4e-5 m that the reference's peak acceleration of 1 rad/s^2 causes). ``ec_s``
-(``rate_scale``) is the rate of an error of size ``e_s`` moving at the loop's speed:
-``omega_b e_s`` on the angles, ``omega_i e_s`` on the modes.
-
-**Output ranges.** The defuzzified ``y`` lies in ``[-8/3, 8/3]`` (the centroid of a
-full PB shoulder), so with the default ``r = 0.5`` (Kp, Ki and Kd alike) every gain
-stays within ``K0 (1 -+ 0.44)``: positive, near the designed poles.
-
-**Model knowledge used.** The nominal model's joint inertias (for K0), modal masses and
-stiffnesses (modal Kd0) and, with ``feedforward="gravity"`` (default), its gravity
-torques ``Q_ff = [N1, N2, 0, 0, 0, 0]`` at the measured angles (zero rates and
-deflections): PID plus gravity compensation. ``feedforward="none"`` uses no model at
-run time. No inertia or Coriolis feed-forward. In the "paper" scenario the
-controller's model lacks the 200 kg load; its gravity (about 7 and 17 kN m) is left to
-the integrators.
-
-**Anti-windup.** With ``input_limits`` the controller saturates its own output and
-integrates by back-calculation, ``dI/dt = Ki e + (Q_raw - Q_sat) / T_t`` with
-``T_t = sqrt(Kd0 / Ki0)`` (``sqrt(Ti Td)``, Astrom and Hagglund): continuous, so the
-closed-loop ODE stays well posed. Pass the same limits as the scenario's
-``input_limits`` (the simulator's saturation is then idempotent); the simulator does
-not tell the controller its limits, and without them the integrators wind up.
-
-**Plant variants** (:mod:`.base`). Full actuation: one channel per coordinate of the
-nominal model (``2 + 2 modes``: two PIDs and ``2 modes`` modal D channels per beam, with
-:func:`base_gains` of that model). Cylinders (``actuation="cylinders"``): two PID
-channels with the same triple pole, no modal channels (the modes are not actuated). With
-``output="lengths"`` (default) the channels are the cylinder lengths, ``e = L(q) -
-L(x_d)``, with ``J`` of :func:`cylinder_base_gains` the rigid boom's inertia seen by
-each cylinder, and their outputs are the forces; the gravity feed-forward is the rigid
-boom's holding force ``B_theta^-1 b_theta`` at the measured angles. With
-``output="angles"`` the channels are ``theta1, theta2`` and their torques are mapped to
-forces by ``F = B_theta^-1 Q_theta``: non-collocated, and on the ``"realistic"`` plant
-the loop destabilizes the modes (``delta21`` 0.17 m, forces at their limits), while the
-lengths track to 2.3 mrad with the unknown load. The error scale of the lengths is
-1e-3 m (about 1 mrad with the 1 m moment arms). The output is clipped to the nominal
-cylinders' force limits by default, with the back-calculation anti-windup below.
-
-**Fast and reference inference.** The closed-loop ODE evaluates the three surfaces as
-CasADi interpolants (bilinear on :func:`surface_grid`, 289 points per axis: step
-0.025, halved within 0.1 of each label peak, from the exact NumPy inference of
-:class:`.fuzzy_inference.FuzzyRuleBase`); they accept SX symbols, so the law joins the
-simulator's SX closed loop. Against the exact inference the interpolation error is
-below 0.015 on the [-3, 3] output universe at every cell centre (median 7e-5; first
-order in the grid step, largest near the label peaks; tests/test_fuzzy_pid.py,
-docs/design/paper_reproduction.md). Sampled-data operation is the base
-class's :meth:`Controller.discrete_step` (zero-order hold on Q, forward Euler on z).
+The rule table's sign convention, the gain, scale and anti-windup derivations and the
+interpolation error are in docs/design/controllers.md.
 """
 
 from __future__ import annotations
@@ -336,10 +254,11 @@ class FuzzyPID(Controller):
         Saturation of the controller's output, with back-calculation anti-windup. With
         cylinders the default is the nominal cylinders' force limits.
     variant : PlantVariant
-        The nominal plant variant (default the paper's plant, :mod:`.base`). With full
-        actuation there is one channel per coordinate (``2 + 2 modes``).
+        The nominal plant variant (default the paper's plant,
+        :mod:`workbench.controllers.base`). With full actuation there is one channel per
+        coordinate (``2 + 2 modes``).
     output : {"lengths", "angles"}
-        With cylinders: the two channels' measured output (module docstring).
+        With cylinders: the two channels' measured output (docs/design/controllers.md).
 
     Examples
     --------

@@ -1,98 +1,26 @@
 """Nonlinear model predictive control of the boom: a real-time NMPC baseline at 100 Hz.
 
-Not in the paper: a baseline beside its backstepping controllers (issue 5). At every
-sample ``t_k`` the controller solves, from the measured state ``x(t_k)``, the tracking
-problem over ``N`` samples of length ``Ts``::
+Not in the paper: a baseline beside its backstepping controllers. At every sample
+``t_k`` the controller solves, from the measured state ``x(t_k)``, the tracking problem
+over ``N`` samples of length ``Ts``::
 
     min  1/2 sum_{k=1..N} w_k |(x_k - x_ref,k) / x_scale|^2
        + 1/2 sum_{k=0..N-1} |(u_k - u_ref,k) / u_scale|^2
-    s.t. x_{k+1} = Phi(x_k, u_k)   (one step of the nominal model, see below)
-         x_0 = x(t_k),   |u_k| <= input_limits
+    s.t. x_{k+1} = Phi(x_k, u_k),   x_0 = x(t_k),   |u_k| <= input_limits
 
-and applies ``u_0`` with a zero-order hold (``w_k = 1``, ``w_N = terminal_weight``).
-``x_ref`` is the reference ``[x_d; dx_d]`` and ``u_ref`` the input that makes the
-nominal model follow it (inverse dynamics ``Hbar(x_d) ddx_d + bias(x_d, dx_d)`` of
-eq. 5 at mid-sample), so effort is penalized relative to the gravity-holding and
-feedforward input, not in absolute terms.
+and applies ``u_0`` with a zero-order hold. ``u_ref`` is the nominal inverse dynamics
+along the reference (eq. 5), so effort is penalized relative to the gravity-holding
+input. ``Phi`` is one step of the nominal model (``FlexibleBoom.dynamics``) by the
+``"exponential"`` scheme (exponential Euler with the Jacobian frozen along the
+reference, which keeps the 60-300 Hz modes' true phase; implicit rules are options).
+The solver is a Gauss-Newton SQP on the lifted problem with compiled steps
+(:mod:`.nmpc_build`): a Riccati recursion without input limits, a condensed box QP
+(DAQP) with them. ``mode`` is ``"rti"`` (default, one iteration per sample), ``"sqp"``
+or ``"ipopt"``. The controller state is the shifted plan; a failed step applies the
+previous plan and reports ``StepInfo(success=False)``.
 
-Prediction model and its discretization
-    Predictions use the same symbolic model as the plant,
-    ``FlexibleBoom(nominal).dynamics(x, u, p)`` with ``p`` the nominal parameter
-    vector. Its four modal coordinates are undamped oscillators at 60-300 Hz:
-    ``omega Ts`` is 3.8 to 18.5 at ``Ts = 10 ms``, so an explicit scheme (forward
-    Euler, RK4: stable for ``omega Ts < 2.8``) blows up. Stability of the *predictor*
-    is not enough, though. The modes lie above the Nyquist frequency (50 Hz), and the
-    controller measures them and acts on them, so the one-sample map must also have
-    the right *phase*. A-stable implicit rules do not. The implicit midpoint and
-    trapezoidal rules turn a mode by ``2 atan(omega Ts / 2)`` per sample instead of
-    ``omega Ts`` (for the 242 Hz mode that is 2.88 rad against the true 2.62 rad
-    modulo ``2 pi``). Backward Euler damps the mode away and so predicts a static
-    response. Measured on ``paper-exact`` (3 s, default weights), the largest
-    one-sample prediction error of the modal rates is 1.9e-3 m/s (midpoint,
-    trapezoidal) and 9.6e-4 m/s (backward Euler), against 3.9e-6 m/s for the scheme
-    below. With the modes weighted hard (deflection scale 1e-5 m, rate scale
-    1e-2 m/s), the loop with any of the three implicit rules pumps energy into a
-    mode and diverges within 1-2 s, while the scheme below tracks to 2e-6 rad for
-    10 s. With the default weights all four schemes are stable, and the scheme
-    below tracks 3x (midpoint) to 300x (backward Euler) more closely. The implicit
-    rules stay available as options, for this comparison.
-
-    The default scheme ``"exponential"`` is therefore an exact-discretization
-    scheme, exponential Euler with the Jacobian frozen along the reference::
-
-        x_{k+1} = x_k + Psi_k f(x_k, u_k),   Psi_k = int_0^Ts exp(A_k s) ds,
-        A_k = df/dx at the reference mid-sample.
-
-    It is exact for the boom linearized about the reference under a zero-order hold
-    (``exp(A Ts)`` and its ZOH input matrix), so it gives each mode's true phase and
-    amplitude per sample for any ``omega Ts``. Its error is first order in the
-    distance of the plan from the reference, which stays of the order of mrad.
-    The modes' true phase requires the true model: with the "paper" scenario's
-    unknown load the nominal modal frequencies are off by 25-35%. That, and not the
-    scheme, limits how hard the modes may be weighted (:func:`default_state_scales`).
-    ``Psi_k`` depends only on the reference, so each one is computed once (compiled
-    scaling and squaring, :func:`.nmpc_build.psi_function`) and memoized, which costs
-    one new ``Psi`` per sample.
-
-Solver
-    A Gauss-Newton SQP on the lifted multiple-shooting problem: the plan's states and
-    inputs are the iterate. Each iteration linearizes every step (CasADi AD), then
-    either runs a Riccati recursion on the 12x12 blocks when there are no input
-    limits (``O(N nx^3)``), or condenses the states out and solves the dense QP in
-    the ``6 N`` inputs with box bounds (DAQP by default; qpOASES, OSQP, ... through
-    ``casadi.conic``). Linearization, Riccati and condensing are CasADi functions,
-    generated as C and compiled with ``gcc`` once into a cache directory
-    (:mod:`.nmpc_build`), or run on CasADi's virtual machine with a warning if no
-    compiler works. NumPy linear algebra is kept off the per-sample path: on a
-    loaded 2-core machine its threaded BLAS costs milliseconds for 120x120 solves.
-
-Modes
-    ``"rti"`` (default): the real-time iteration (Diehl), one SQP iteration per
-    sample from the shifted previous plan. The first sample iterates to convergence.
-    ``"sqp"``: SQP iterations until the scaled step and defect are below
-    ``tolerance`` (at most ``max_iterations``). ``"ipopt"``: the same discretized NLP
-    solved by IPOPT (exact Hessian), warm started from the shifted plan.
-
-Plant variants
-    The prediction model is the nominal plant of the controller's variant
-    (:mod:`.base`): ``n_states`` and ``n_inputs`` follow it, with the state and input
-    scales of :func:`default_state_scales` and :func:`default_input_scales`. With the
-    two cylinders the inputs are the forces, limited by default to the nominal
-    cylinders' force limits (so the QP is DAQP's), and ``u_ref`` is the rigid boom's
-    inverse dynamics through the cylinders. On the ``"realistic"`` scenario (unknown
-    200 kg load) the default 100 Hz loop excites the modes in bursts (``delta21`` up to
-    0.048 m, forces at their limits 17 % of the time); at ``sample_period=0.005`` with
-    ``horizon=40`` (the same 0.2 s) it tracks to 0.7 mrad with 1.7 ms median solves.
-
-Warm start, state and fallback
-    The controller state ``z`` is an ``initialized`` flag and the plan (states and
-    inputs), shifted to start at the next sample. It is passed in and returned
-    (:class:`~workbench.controllers.base.Controller`). A failed QP, a non-finite
-    step, or a full solve that does not converge applies the shifted previous plan
-    instead and reports ``StepInfo(success=False)``. Nothing raises.
-    Two caches are kept on the object: the compiled reference function per
-    reference and the memoized ``Psi_k``. Both are pure functions of
-    ``(reference, t)``, so they never change a result.
+The choice of scheme (with the measured prediction errors), the solver, the weights
+and the cylinder variant's numbers are in docs/design/controllers.md.
 """
 
 from __future__ import annotations
@@ -208,7 +136,7 @@ def _vector(owner: str, name: str, value, size: int):
 
 @dataclass(frozen=True, eq=False)
 class NMPC(Controller):
-    """Real-time nonlinear MPC on the nominal flexible model (see the module docstring).
+    """Real-time nonlinear MPC on the nominal flexible model (docs/design/controllers.md).
 
     Parameters
     ----------
@@ -225,7 +153,7 @@ class NMPC(Controller):
     scheme : {"exponential", "midpoint", "trapezoidal", "backward-euler"}
         One-step scheme of the prediction model. Only ``"exponential"`` (the
         default) gives a stable closed loop with the flexible plant at 100 Hz (see
-        the module docstring). The implicit rules are there for comparison.
+        docs/design/controllers.md). The implicit rules are there for comparison.
     input_limits : float or sequence of n_inputs floats or None
         Actuator limits ``|u_i| <= limit_i`` (N m, N) imposed in the optimization.
         None: unbounded with full actuation, the nominal cylinders' force limits with
@@ -255,10 +183,11 @@ class NMPC(Controller):
         :func:`workbench.controllers.nmpc_build.default_cache_dir`).
     variant : PlantVariant
         The nominal plant variant, which is also the prediction model (default the
-        paper's plant, :mod:`.base`). With cylinders the predictions have the two
-        cylinder forces as inputs, and the feedforward ``u_ref`` is the rigid boom's
-        inverse dynamics through the cylinders, ``B_theta^-1 (M theta_d'' + b_theta)``
-        at the reference (modes at zero). The modal references are 0 (the paper's), so
+        paper's plant, :mod:`workbench.controllers.base`). With cylinders the
+        predictions have the two cylinder forces as inputs, and the feedforward
+        ``u_ref`` is the rigid boom's inverse dynamics through the cylinders,
+        ``B_theta^-1 (M theta_d'' + b_theta)`` at the reference (modes at zero). The
+        modal references are 0 (the paper's), so
         the modes' static gravity deflection costs a little: with the default scales
         (7.5-8.5 mm) it is negligible.
 

@@ -2,54 +2,24 @@
 
 The law (18) is backstepping's (14) with ``g(x)`` replaced by the network output
 ``ghat = W^T zeta(x)`` (17); ``Hbar`` is still the controller's nominal mass matrix. The
-RBF network has ``zeta_j = exp(-||x - b_j||^2 / (2 sigma_j^2))`` over the input
-``x = [x1; x2]`` (12 inputs, paper: 10 units, centers 0, widths 50). The weights
-``W`` (units x 6) follow the adaptive law (20) in matrix form
+RBF network (:class:`RBFNetwork`) has ``zeta_j = exp(-||x - b_j||^2 / (2 sigma_j^2))``
+over ``x = [x1; x2]`` (paper: 10 units, centers 0, widths 50), and the weights follow
+the adaptive law (20) in matrix form::
 
     dW/dt = (zeta e2^T - gamma ||eta||_eps W) Sigma,    eta = [e1; e2],
 
-with ``Sigma = 250 I`` and ``gamma = 0.005`` in the paper.
+with ``Sigma = 250 I`` and ``gamma = 0.005`` in the paper. ``||eta||_eps =
+sqrt(||eta||^2 + eps^2) - eps`` is a smooth norm (``eps`` = 1e-6): the paper's initial
+state lies on the reference, where ``||eta||`` has no derivative and an implicit
+integrator's Jacobian would be NaN.
 
-**The norm at eta = 0.** The paper's initial state lies exactly on the reference, so
-``eta = 0`` at t = 0, where ``||eta||`` has no derivative: the Jacobian that an implicit
-integrator needs is NaN there (CasADi differentiates ``sqrt`` at 0 to inf * 0). The law
-uses the smooth norm ``||eta||_eps = sqrt(||eta||^2 + eps^2) - eps`` (``eps`` = 1e-6 by
-default): zero at eta = 0, differentiable everywhere, and within ``eps`` of ``||eta||``
-everywhere, so the leakage term differs from the paper's by at most
-``gamma * eps * |W|``.
+With two cylinders the law is backstepping's collocated one (:mod:`.backstepping`) with
+the drift learned instead of modelled, ``F = A^-1 (v_y - ghat_y)`` on two outputs.
+:func:`spread_centers` builds a network whose centers cover the operating range (the
+paper's ten units are identical: one adaptive bias per output).
 
-**Plant variants** (:mod:`.base`). With full actuation the law is (18) on all
-``n = 2 + 2 modes`` coordinates; the network has ``n_states`` inputs and ``n`` outputs.
-With the two cylinders (``actuation="cylinders"``) the law is backstepping's
-collocated one (:mod:`.backstepping`) with the drift learned instead of modelled: with
-the nominal ``y'' = A(x) F + g(x)`` of the chosen output and inversion
-(:class:`.base.CollocatedModel`; default: the cylinder lengths, the rigid boom's
-inertia),
-
-    F = A^-1 (v_y - ghat_y),     ghat_y = W^T zeta(x)   (2 outputs)
-    dW/dt = (zeta e2_y^T - gamma ||eta||_eps W) Sigma,   eta = [e1_y; e2_y]
-
-with ``v_y``, ``e1_y = y - y_d``, ``e2_y`` eq. (14)'s terms on ``y``: the paper's law (18)
-and adaptive law (20) on two outputs, where only ``A^-1`` (the nominal inertia seen by
-the cylinders) is model knowledge, as only ``Hbar`` is in (18). The network still sees
-the whole measured state. ``F`` is clipped to the nominal cylinders' force limits; the
-adaptation does not see the clipping.
-
-On the cylinder boom the paper's adaptation gain is too high: with ``zeta ~ 1`` the ten
-units act as one integrator of gain ``10 * 250`` on ``e2``, which puts the loop's
-oscillatory poles near -10 +- 49j rad/s (7.8 Hz), next to the 9.8 Hz mode of the boom
-with its cylinders locked; with the unknown 200 kg load the loop diverges to the force
-limits. ``sigma = 25`` (poles near -10 +- 12j and -20) is stable there. The default
-stays the paper's 250 (so the paper's cases are unchanged); the realistic study
-(``studies/realistic_boom.py``) shows both.
-With ``inversion="flexible"`` the law diverges for any ``sigma``: its ``A^-1`` is the
-small local modal mass at the pins, so without a model of gravity the boom sags by
-0.45 rad before the network has learned it.
-
-**What the paper's network is.** With every center at 0 and one width of 50, the ten
-units are identical and each is 0.997-0.999 over the operating range: the network acts
-as one adaptive bias per output. :func:`spread_centers` builds a network whose centers
-cover the operating range, for the ablation study.
+The smoothing bound, the cylinder law and the adaptation gain it needs are in
+docs/design/controllers.md.
 """
 
 from __future__ import annotations
@@ -165,7 +135,7 @@ class NNBackstepping(Controller):
     ----------
     nominal : PlatformParams
         The controller's nominal model; only its mass matrix ``Hbar`` is used (eq. 18)
-        (with cylinders: ``S`` and ``B_s``, see the module docstring).
+        (with cylinders: ``S`` and ``B_s``, docs/design/controllers.md).
     network : RBFNetwork, optional
         The RBF layer (default: the paper's 12-10-6, centers 0, widths 50, on the
         nominal plant's ``n_states`` inputs, :meth:`RBFNetwork.paper`).

@@ -1,47 +1,20 @@
 """Two hydraulic cylinders as the boom's actuators: geometry and generalized forces.
 
-The paper treats all generalized forces ``Q`` as inputs (fully actuated). On the machine
+The paper treats all generalized forces ``Q`` as inputs (fully actuated); on the machine
 two double-acting cylinders move the boom, one per beam. Their forces ``F = [F1, F2]``
-(N, positive pushes the cylinder longer) enter every generalized-force component through
-the virtual work ``delta W = F1 delta L1 + F2 delta L2``:
+(N, positive pushes the cylinder longer) enter through the virtual work,
+``Q = J_c(q)^T F`` with ``J_c = dL/dq`` and ``L`` the cylinder lengths, written
+symbolically (the attachment pins move with the beams' assumed modes) and differentiated
+by CasADi.
 
-.. math:: Q = J_c(q)^T F, \\qquad J_c = \\partial L / \\partial q,
+* :class:`CylinderGeometry`: the pins, brackets and force limits (default: a lift
+  cylinder from the turntable to beam 1, a knuckle cylinder from beam 1 to beam 2,
+  5e5 N each);
+* :func:`cylinder_lengths`, :func:`cylinder_forces`: ``L(q)`` and ``J_c(q)^T F``.
 
-with ``L = [L1, L2]`` the cylinder lengths as functions of the generalized coordinates.
-The lengths are written symbolically (CasADi) and differentiated by CasADi, including the
-mode shapes at the attachment points: a pin at distance ``a`` along beam ``i`` with a
-bracket offset ``c`` normal to the beam sits at
-
-.. math:: r = O_i + a\\, e_i + w_i(a)\\, n_i + c\\,(\\cos\\psi\\, n_i - \\sin\\psi\\, e_i),
-          \\qquad w_i(a) = \\sum_k \\delta_{ik}\\varphi_{ik}(a), \\quad
-          \\psi = w_i'(a),
-
-where ``O_1`` is the beam-1 pivot (origin), ``O_2 = d1 e1`` the knuckle, and
-``phi_ik(a) = sin(k pi (d_i - a)/d_i) = (-1)^(k+1) sin(k pi a/d_i)`` the assumed modes in
-the paper's sign convention (:mod:`workbench.model.lagrange`). The bracket turns with the
-beam's section (slope ``psi``); with ``c = 0`` the pin moves by the deflection ``w_i(a)``
-normal to the beam only.
-
-Default geometry (in the paper's frame, where beam 1 leans back over the turntable at
-``theta1 = 2 pi/3`` and beam 2 folds forward at ``theta2 = 0``):
-
-* lift cylinder 1 from the turntable point ``(-1.0, -0.6)`` m (1 m behind and 0.6 m below
-  the beam-1 pivot) to a pin 2.0 m along beam 1 on a 0.3 m bracket on the cylinder's side:
-  moment arm ``|dL1/dtheta1|`` 1.06 m at ``theta1 = 2 pi/3``, above 0.29 m for ``theta1``
-  from 45 to 190 deg; its line passes through the pivot only at 22.5 and 202.5 deg;
-  length 0.9-3.2 m over 30-190 deg;
-* knuckle cylinder 2 from a pin 5.5 m along beam 1 (2 m before the knuckle) to a pin
-  1.0 m along beam 2, both on 0.4 m brackets on the outside of the fold: moment arm about
-  the knuckle 0.93 m at the paper's configuration and above 0.32 m for a fold angle
-  ``theta2 - theta1`` from -60 deg to -180 deg (fully folded); length 1.3-3.0 m;
-* force limits 5e5 N per cylinder (double-acting; the same limit pushing and pulling).
-
-Holding forces at ``theta1 = 2 pi/3`` (200 kg load): ``theta2 = 0``: F1 = -57 N (the
-boom's centre of mass is almost above the pivot, and the knuckle cylinder's reaction
-carries beam 1's moment), F2 = 42.6 kN; over ``theta2`` in [-1, 1] rad: F1 up to 17 kN,
-F2 22-60 kN, far inside the limits.
-
-Cylinder stroke limits and the cylinders' own mass are not modelled.
+The plant uses it as ``FlexibleBoom(actuation="cylinders")``. Cylinder stroke limits and
+the cylinders' own mass are not modelled. The pin kinematics, the default geometry's
+moment arms and the holding forces are in docs/design/model.md.
 """
 
 from __future__ import annotations

@@ -1,119 +1,20 @@
-r"""An energy-consistent model of the two-beam boom, derived with Lagrange's equations.
+"""An energy-consistent model of the two-beam boom, derived with Lagrange's equations.
 
-The paper's equations (1)-(5) (:mod:`workbench.model.paper`) come from a flexible
-multibody derivation whose higher-order terms were dropped. This module derives the
-same system from its kinetic and potential energy, with CasADi's symbolic
-differentiation doing the calculus, so that the model conserves ``T + V`` exactly when
-no force acts.
+The paper's equations (1)-(5) (:mod:`workbench.model.paper`) drop higher-order terms of
+the flexible multibody derivation. This module writes the kinetic and potential energy
+of the same kinematics (``n`` assumed sine modes per beam, 1-4, in the paper's sign
+convention) and lets CasADi differentiate them: Lagrange's equations give
+``Hbar(q) q'' + bias(q, q') = Q``, which conserves ``T + V`` exactly when no force acts.
 
-Kinematics (the paper's assumptions)
-------------------------------------
-Beam ``i`` (length ``d_i``, mass ``m_i``, uniform density ``rho_i = m_i / d_i``, bending
-stiffness ``EI_i``) has the absolute angle ``theta_i`` from the horizontal, the unit
-vectors ``e_i = (cos theta_i, sin theta_i)`` along it and ``n_i = (-sin theta_i,
-cos theta_i)`` normal to it, and the transverse deflection (assumed modes)
+* :func:`energy_terms`: ``T`` and ``V``; :func:`lagrange_terms`: ``Hbar`` and the bias,
+  with the optional modal damping of :func:`modal_damping`;
+* :func:`dropped_terms`: what the paper's model drops; :func:`paper_form_terms`: what is
+  left, for ``n = 2`` the paper's ``Hbar`` exactly and its bias without the velocity
+  term of ``N1`` (which has no counterpart in the energy derivation);
+* :func:`mode_shape`, :func:`modal_constants`: the assumed modes and their integrals.
 
-.. math:: w_i(s) = \sum_{k=1}^{n} \delta_{ik} \varphi_{ik}(s), \qquad
-          \varphi_{ik}(s) = \sin\frac{k\pi(d_i - s)}{d_i}
-                          = (-1)^{k+1}\sin\frac{k\pi s}{d_i}.
-
-The sign ``(-1)^{k+1}`` is the paper's convention: its ``V12 = +m1 d1/(2 pi)`` and
-``V24 = +m2 d2/(2 pi)`` mean that the second modal coordinate has the opposite sign of
-``sin(2 pi s/d)`` (``MODEL_NOTES.md``). Generalized to ``k`` modes, the rule is that every
-mode couples to its beam's rotation with a positive coefficient ``m d/(k pi)``; for
-``k = 1, 2`` it is exactly the paper's coordinates, so the matrices can be compared.
-Beam 1 is pinned at the origin, ``r_1(s) = s e_1 + w_1(s) n_1``; beam 2 is pinned at the
-tip of beam 1 (``w_1(d_1) = 0``), ``r_2(s) = d_1 e_1 + s e_2 + w_2(s) n_2``; the load ``m``
-sits at the tip of beam 2, ``r_m = d_1 e_1 + d_2 e_2``.
-
-Energies (integrals over ``s`` in closed form)
-----------------------------------------------
-With ``c12 = cos(theta1 - theta2)``, ``s12 = sin(theta1 - theta2)`` and the modal integrals
-
-* ``int rho_i phi_jk phi_ik ds = (m_i/2) [j = k]`` (modal mass),
-* ``beta_ik = int rho_i phi_ik ds = 2 m_i/(k pi)`` for odd ``k``, ``0`` for even ``k``,
-* ``gamma_ik = int rho_i s phi_ik ds = m_i d_i/(k pi)``,
-* ``kappa_ik = EI_i int phi_ik''^2 ds = EI_i (k pi)^4 / (2 d_i^3)`` (modal stiffness),
-
-the kinetic energy ``T = 1/2 int rho |dr/dt|^2 ds + 1/2 m |dr_m/dt|^2`` is
-
-.. math::
-    2T &= \dot\theta_1^2\Big(\tfrac{m_1}{3}d_1^2 + \tfrac{m_1}{2}\textstyle\sum_k
-          \delta_{1k}^2\Big) + 2\dot\theta_1\sum_k\gamma_{1k}\dot\delta_{1k}
-          + \tfrac{m_1}{2}\sum_k\dot\delta_{1k}^2 \\
-       &+ m_2 d_1^2\dot\theta_1^2 + \dot\theta_2^2\Big(\tfrac{m_2}{3}d_2^2
-          + \tfrac{m_2}{2}\sum_k\delta_{2k}^2\Big) + 2\dot\theta_2\sum_k\gamma_{2k}
-          \dot\delta_{2k} + \tfrac{m_2}{2}\sum_k\dot\delta_{2k}^2 \\
-       &+ 2 d_1\dot\theta_1\Big[c_{12}\big(\tfrac{m_2 d_2}{2}\dot\theta_2
-          + \sum_k\beta_{2k}\dot\delta_{2k}\big) + s_{12}\dot\theta_2\sum_k
-          \beta_{2k}\delta_{2k}\Big]
-        + m\big(d_1^2\dot\theta_1^2 + d_2^2\dot\theta_2^2
-          + 2 d_1 d_2 c_{12}\dot\theta_1\dot\theta_2\big)
-
-and the potential energy (gravity on the beams, their modes and the load, plus bending)
-
-.. math::
-    V = g\Big[\big(\tfrac{m_1}{2} + m_2 + m\big) d_1\sin\theta_1
-        + \big(\tfrac{m_2}{2} + m\big) d_2\sin\theta_2
-        + \cos\theta_1\sum_k\beta_{1k}\delta_{1k}
-        + \cos\theta_2\sum_k\beta_{2k}\delta_{2k}\Big]
-        + \tfrac12\sum_{i,k}\kappa_{ik}\delta_{ik}^2 .
-
-Lagrange's equations
---------------------
-With ``q = [theta1, theta2, delta_11..delta_1n, delta_21..delta_2n]`` the equations
-``d/dt(dT/dq') - dT/dq + dV/dq = Q`` are ``Hbar(q) q'' + bias(q, q') = Q`` with
-
-* ``Hbar = d^2 T / dq'^2`` (:func:`casadi.hessian`),
-* ``bias = (d/dq (dT/dq')) q' - dT/dq + dV/dq + D q'`` (:func:`casadi.jtimes` for the
-  first term), where ``D = diag(0, 0, 2 zeta omega_ik m_i/2)`` is an optional modal
-  (Rayleigh-type) damping with ratio ``zeta`` and ``omega_ik = sqrt(2 kappa_ik / m_i) =
-  (k pi)^2 sqrt(EI_i / (m_i d_i^3))``, the clamped beams' natural frequencies.
-
-The modal block of ``Hbar`` is ``diag(m_i/2)`` (orthogonal sines), so the plant's block
-elimination (:func:`workbench.model.linalg.block_solve`) applies for any ``n``.
-
-The terms the paper's model drops
----------------------------------
-Subtracting the following from the energy model (:func:`dropped_terms`) leaves the paper's
-structure (:func:`paper_form_terms`), which for ``n = 2`` is the paper's ``Hbar`` exactly and
-the paper's bias without one term (below). Sums run over ``k = 1..n``; ``beta_ik`` vanishes
-for even ``k`` (for ``n = 2`` only ``delta_11``, ``delta_21`` appear, with
-``beta_i1 = 2 m_i/pi``).
-
-Mass matrix (δ-dependent inertia):
-
-* ``M11 += (m1/2) sum_k delta_1k^2`` (rotational inertia of the deflected beam 1),
-* ``M22 += (m2/2) sum_k delta_2k^2``,
-* ``M12 = M21 += d1 s12 sum_k beta_2k delta_2k`` (``(2 m2 d1/pi) s12 delta21`` for n = 2).
-
-Bias, ``theta1`` row:
-
-* ``m1 theta1' sum_k delta_1k delta_1k'`` (Coriolis of the deflected beam 1),
-* ``-d1 c12 theta2'^2 sum_k beta_2k delta_2k`` (from the theta-dependence of the M12 term),
-* ``+2 d1 s12 theta2' sum_k beta_2k delta_2k'`` (velocity products from the
-  theta-dependence of V and of the M12 term),
-* ``-g sin(theta1) sum_k beta_1k delta_1k`` (gravity moment of the deflection).
-
-Bias, ``theta2`` row:
-
-* ``m2 theta2' sum_k delta_2k delta_2k'``,
-* ``+d1 c12 theta1'^2 sum_k beta_2k delta_2k``,
-* ``-g sin(theta2) sum_k beta_2k delta_2k``.
-
-Bias, modal rows:
-
-* ``delta_1k``: ``-(m1/2) theta1'^2 delta_1k`` (centrifugal softening) and
-  ``+g cos(theta1) beta_1k`` (gravity load on the mode; the paper has ``Nbar = [N; 0]``),
-* ``delta_2k``: ``-(m2/2) theta2'^2 delta_2k`` and ``+g cos(theta2) beta_2k``.
-
-Not recoverable by deleting terms: the velocity term of the paper's ``N1``,
-``(2/pi) m2 d1 s12 (theta1' + theta2') delta21``, has no counterpart in the energy
-derivation (and its units, kg m^2/s, are not those of a torque). The energy model's only
-``theta1``-row term in ``s12`` and the modal motion of beam 2 is
-``+2 d1 s12 theta2' beta_21 delta21' = (4/pi) m2 d1 s12 theta2' delta21'`` (listed above).
-Everything else of the paper (``M``, ``V``, ``H``, ``U``, ``K``, ``C`` and the gravity
-part of ``N``) is reproduced exactly.
+The plant uses it as ``FlexibleBoom(model="lagrange", modes=n)``. The kinematics, the
+energies in closed form and the list of dropped terms are in docs/design/model.md.
 """
 
 from __future__ import annotations
@@ -202,7 +103,7 @@ def _constants(p, n):
 
 
 def energy_terms(x1, x2, p, modes: int = 2):
-    """Kinetic and potential energy ``(T, V)`` of the boom in J (module docstring).
+    """Kinetic and potential energy ``(T, V)`` of the boom in J (docs/design/model.md).
 
     Parameters
     ----------
@@ -300,7 +201,7 @@ def lagrange_terms(x1, x2, p, modes: int = 2, damping_ratio: float = 0.0):
 
 
 def dropped_terms(x1, x2, p, modes: int = 2):
-    """The terms of the energy model that the paper's model drops (module docstring).
+    """The terms of the energy model that the paper's model drops (docs/design/model.md).
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""Linearized analysis over the workspace: modal maps and stability-margin maps (issue 6).
+"""Linearized analysis over the workspace: modal maps and stability-margin maps.
 
 1. Modal vibration of the open-loop boom linearized at the static equilibria of a grid
    of configurations ``(theta1, theta2)`` and load masses: elastic frequencies, damping,

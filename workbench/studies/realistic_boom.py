@@ -1,36 +1,18 @@
-"""Do the paper's conclusions hold on a realistic boom? (issue 9)
+"""Do the paper's conclusions hold on a realistic boom?
 
-The paper's comparison (Section 4) re-run on a plant closer to the machine than the
-paper's: the energy-consistent model (2 sine modes per beam) with 2 % modal damping,
-driven by its two hydraulic cylinders (``|F| <= 500 kN``) instead of six independent
-generalized forces, so the modes are not directly actuated
-(:data:`workbench.REALISTIC_SCENARIOS`):
+The paper's comparison (Section 4) re-run on a plant closer to the machine: the
+energy-consistent model with 2 % modal damping, driven by its two hydraulic cylinders
+(``|F| <= 500 kN``) instead of six independent generalized forces
+(:data:`workbench.REALISTIC_SCENARIOS`: ``realistic``, the paper's unknown 200 kg load;
+``realistic-exact``; ``realistic-mismatch``, an unmodelled third mode per beam and
+softer, heavier beams; and the paper's own case). Every controller acts on the cylinder
+lengths, the output collocated with the forces; the angle-PFL backstepping is run as a
+check.
 
-* ``realistic``: the paper's uncertainty, a 200 kg load the controllers do not know;
-* ``realistic-exact``: the controllers' model equals the plant;
-* ``realistic-mismatch``: a third, unmodelled mode per beam, half the modal damping,
-  300 kg, beams 30 % softer and 10 % heavier than the controllers' 2-mode model;
-* ``paper`` (backstepping and NN backstepping only): the paper's own case, for the
-  conclusion as the paper draws it.
-
-The controllers act on the cylinder lengths, the output collocated with the forces
-(:mod:`workbench.controllers.backstepping` explains why: the beams' chord angles have
-unstable zero dynamics with cylinders). Configurations:
-
-* ``backstepping``: eq. (14) on the lengths with the rigid boom's inertia and drift;
-* ``nn-backstepping (paper gains)``: eq. (18), (20) on the lengths, ``Sigma = 250 I``;
-* ``nn-backstepping (sigma 25)``: the same with ``Sigma = 25 I``;
-* ``fuzzy-pid``: fuzzy PID on the lengths, gravity feed-forward;
-* ``nmpc (100 Hz)`` and ``nmpc (200 Hz, N=40)``: the NMPC on the 2-input cylinder
-  model with the force limits;
-* ``backstepping (angle PFL)``: the exact partial feedback linearization of the chord
-  angles (``theta'' = v_theta``), the law the paper's coordinates suggest, as a check.
-
-Metrics are computed from the saved trajectories by state name (the modal coordinates
-of the 3-mode plant are not at the 2-mode plant's columns). "After the transient" is
-``t >= 2 s``. Outputs in ``OUT``: ``table.csv`` (one row per case), ``summary.md``
-(the table and the answer), figures ``theta2_error.png``, ``platform_error.png``,
-``delta21.png``, ``cylinder_forces.png``, and the cases in ``OUT/cases`` (resumable).
+Outputs in ``OUT``: ``table.csv`` (one row per case), ``summary.md`` (the table and the
+answer), figures ``theta2_error.png``, ``platform_error.png``, ``delta21.png``,
+``cylinder_forces.png``, and the cases in ``OUT/cases`` (resumable). The cases, the
+configurations and how the metrics are read are in docs/design/studies.md.
 
 Usage::
 
