@@ -186,7 +186,7 @@ def test_sampled_data_with_eight_states(name):
 
 def test_sampled_data_on_the_cylinder_boom():
     # the collocated laws need a fast sample rate: their rate gain acts on the small
-    # local modal mass at the pins (stable at 0.2 ms, not at 1 ms; module docstring)
+    # local modal mass at the pins (stable at 0.2 ms, not at 1 ms; docs/design/controllers.md)
     sc = wb.get_scenario("realistic-exact")
     res = wb.run_scenario(
         sc, wb.scenario_controller(sc, "backstepping"), t_final=0.3, sample_period=2e-4

@@ -534,7 +534,7 @@ def margin_report(
     params : PlatformParams, optional
         Plant parameters (default: the plant's).
     sampled : {"discrete", "static", "delay"}
-        Model of a sampled controller's loop (module docstring).
+        Model of a sampled controller's loop (:func:`~workbench.analysis.loop.loop_model`).
     omega : array_like, optional
         Frequencies of ``control.disk_margins`` (default: 200 log-spaced over the loop's
         range, the closed-loop pole frequencies and the neighbourhood of the worst

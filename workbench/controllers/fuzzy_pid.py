@@ -154,9 +154,9 @@ def base_gains(
 
     Joint channels: triple closed-loop pole at ``-bandwidth`` on ``J s^2`` with ``J`` the
     diagonal entry of the nominal mass matrix; modal channels: velocity feedback giving
-    damping ratio ``modal_damping`` at the mode's frequency ``sqrt(C_ii / H_ii)``. See the
-    module docstring. The nominal plant is ``variant`` (default the paper's), fully
-    actuated.
+    damping ratio ``modal_damping`` at the mode's frequency ``sqrt(C_ii / H_ii)``
+    (derivation: docs/design/controllers.md). The nominal plant is ``variant`` (default
+    the paper's), fully actuated.
 
     Returns
     -------
