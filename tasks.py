@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -83,6 +84,8 @@ def main(argv: list[str]) -> int:
         return 0
     if cmd == "docs":
         out = rest[0] if rest else "out/docs"
+        # the per-module pages are generated anew, so a moved module leaves no stale page
+        shutil.rmtree(ROOT / "docs" / "api" / "generated", ignore_errors=True)
         build = [str(py), "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html"]
         return subprocess.call([*build, "docs/api", out], cwd=ROOT)
     if cmd == "mutate":

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import workbench as wb
-from studies.paper_reproduction import q2_smoothness
-from studies.robustness_mc import success_table
+from workbench.studies.paper_reproduction import q2_smoothness
+from workbench.studies.robustness_mc import success_table
 
 D1, D2 = 7.5, 8.5
 
