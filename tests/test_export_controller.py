@@ -1,0 +1,121 @@
+"""Exported controllers: C99 sources that compile without warnings, replay the Python
+controller's trajectory, and drive the workbench's sampled-data closed loop via ctypes."""
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+import workbench as wb
+from workbench.export import ExportedController, build, c_name, export_controller
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("make") is None or (shutil.which("gcc") or shutil.which("cc")) is None,
+    reason="needs make and a C compiler",
+)
+
+PERIOD = 0.001
+CONTINUOUS = ("backstepping", "nn-backstepping", "fuzzy-pid")
+CFLAGS = "-std=c99 -Wall -Werror -O1"
+
+
+def _export(folder, name, **kw):
+    sc = wb.get_scenario("paper")
+    ctrl = sc.controller(name, **kw)
+    period = ctrl.sample_period or PERIOD
+    manifest = export_controller(
+        ctrl,
+        folder,
+        period=period,
+        replay_steps=20,
+        x0=np.array(sc.x0),
+        params=sc.plant,
+        plant=sc.plant_model(),
+        scenario=sc.name,
+    )
+    return sc, ctrl, manifest
+
+
+@pytest.fixture(scope="module", params=CONTINUOUS)
+def exported(request, tmp_path_factory):
+    folder = tmp_path_factory.mktemp(request.param)
+    sc, ctrl, manifest = _export(folder, request.param)
+    log = build(folder, cflags=CFLAGS)
+    return request.param, folder, sc, ctrl, manifest, log
+
+
+def test_sources_compile_cleanly_and_replay_passes(exported):
+    name, folder, _, ctrl, manifest, log = exported
+    prefix = c_name(name)
+    assert "warning" not in log.lower()
+    # the header documents the API and the sizes
+    header = (folder / f"{prefix}.h").read_text()
+    for token in (f"{prefix}_init", f"{prefix}_step(", f"{prefix.upper()}_N_STATE", "gains"):
+        assert token in header
+    assert manifest["n_state"] == ctrl.n_states
+    assert manifest["n_reference"] == 18
+    run = subprocess.run(
+        [str(folder / f"test_{prefix}"), str(folder / f"{prefix}_replay.csv")],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "20 steps replayed" in run.stdout and run.stdout.strip().endswith("ok")
+
+
+def test_library_has_no_mutable_globals_or_allocation(exported):
+    name, folder, *_ = exported
+    prefix = c_name(name)
+    nm = shutil.which("nm")
+    if nm is None:
+        pytest.skip("needs nm")
+    syms = subprocess.run([nm, str(folder / f"lib{prefix}.a")], capture_output=True, text=True)
+    kinds = [line.split()[-2] for line in syms.stdout.splitlines() if len(line.split()) >= 2]
+    assert not set(kinds) & set("BbDdCcG"), "writable data in the library"
+    undefined = {line.split()[-1] for line in syms.stdout.splitlines() if " U " in line}
+    assert not undefined & {"malloc", "calloc", "realloc", "free"}
+
+
+def test_replay_check_can_fail(exported):
+    """A perturbed recorded output makes the C test program fail."""
+    name, folder, *_ = exported
+    prefix = c_name(name)
+    lines = (folder / f"{prefix}_replay.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    col = head.index("u_Q2")
+    row = lines[5].split(",")
+    row[col] = repr(float(row[col]) * (1 + 1e-6) + 1e-6)
+    lines[5] = ",".join(row)
+    bad = folder / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    run = subprocess.run([str(folder / f"test_{prefix}"), str(bad)], capture_output=True, text=True)
+    assert run.returncode == 1
+    assert "FAIL" in run.stdout and "output[1]" in run.stderr
+
+
+def test_ctypes_closed_loop_matches_python(exported):
+    """The C step in workbench.simulate reproduces the Python sampled-data closed loop."""
+    name, folder, sc, ctrl, *_ = exported
+    c = ExportedController(folder)
+    assert not c.is_continuous and c.sample_period == PERIOD
+    ref_py = sc.simulate(ctrl, t_final=0.3, dt=PERIOD, sample_period=PERIOD)
+    ref_c = sc.simulate(c, t_final=0.3, dt=PERIOD)
+    assert ref_py.status is wb.Status.OK and ref_c.status is wb.Status.OK
+    e_py = ref_py.x[:, :6] - ref_py.reference[:, :6]
+    e_c = ref_c.x[:, :6] - ref_c.reference[:, :6]
+    assert np.max(np.abs(e_c - e_py)) <= 1e-9 * np.max(np.abs(e_py))
+    np.testing.assert_allclose(ref_c.u, ref_py.u, rtol=1e-9, atol=1e-9 * np.max(np.abs(ref_py.u)))
+    np.testing.assert_allclose(ref_c.z, ref_py.z, rtol=1e-9, atol=1e-12)
+
+
+def test_wrong_period_is_refused(exported):
+    _, folder, sc, *_ = exported
+    c = ExportedController(folder)
+    with pytest.raises(ValueError, match="period"):
+        c.discrete_step(0.0, np.array(sc.x0), np.zeros(c.n_states), wb.PaperReference(), 0.002)
+
+
+def test_export_rejects_bad_period(tmp_path):
+    with pytest.raises(ValueError, match="period"):
+        export_controller(wb.get_scenario("paper").controller("backstepping"), tmp_path, period=0)

@@ -1,0 +1,18 @@
+"""Designs that leave Python: controllers as embeddable C, the boom as an FMU.
+
+:func:`export_controller` writes a controller's discrete step as a C99 library
+(:mod:`.controller`); :func:`export_fmu` writes the plant as an FMI 2.0 FMU
+(:mod:`.fmu`).
+"""
+
+from .controller import ExportedController, build, c_name, export_controller, step_functions
+from .fmu import export_fmu
+
+__all__ = [
+    "ExportedController",
+    "build",
+    "c_name",
+    "export_controller",
+    "export_fmu",
+    "step_functions",
+]

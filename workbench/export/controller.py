@@ -1,0 +1,476 @@
+"""Controllers as self-contained C99 libraries: the discrete step at a fixed period.
+
+:func:`export_controller` writes, into one folder, the CasADi-generated C of the
+controller's sampled-data step, a header with a small API (``wb_<name>_init``,
+``wb_<name>_step``), a Makefile, a C test program and a trajectory recorded from the
+Python controller for it to replay (``wb_<name>_replay.csv``). :class:`ExportedController`
+loads the built library through :mod:`ctypes` as a sampled
+:class:`~workbench.controllers.base.Controller`, so :func:`workbench.simulate` can run it.
+
+>>> import workbench as wb                                          # doctest: +SKIP
+>>> from workbench.export import export_controller, ExportedController
+>>> sc = wb.get_scenario("paper")                                   # doctest: +SKIP
+>>> export_controller(sc.controller("backstepping"), "out/bs", period=0.001)  # doctest: +SKIP
+>>> c = ExportedController("out/bs")                                # doctest: +SKIP
+>>> sc.simulate(c, t_final=1.0, dt=0.001)                           # doctest: +SKIP
+
+The step of a continuous controller is exactly what
+:meth:`~workbench.controllers.base.Controller.discrete_step` does: the law's ``u`` held
+over the period and forward Euler on the controller state. Its reference input is the
+reference and its two derivatives at the sample instant. The NMPC's step is built in
+:mod:`.nmpc`. docs/design/export.md describes the layout and the measured step times.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import re
+import shutil
+import subprocess
+import textwrap
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .._version import __version__
+from ..controllers.base import Controller, ReferenceSignals, StepInfo
+from ..io import atomic_write_text, dumps_json, loads_json
+from .csource import fill, generate, template
+
+__all__ = [
+    "StepFunctions",
+    "c_name",
+    "step_functions",
+    "export_controller",
+    "build",
+    "ExportedController",
+    "reference_vector",
+]
+
+
+def c_name(controller_name: str) -> str:
+    """The C prefix of an exported controller: ``"nn-backstepping" -> "wb_nn_backstepping"``."""
+    ident = re.sub(r"[^0-9a-zA-Z_]", "_", controller_name).strip("_").lower()
+    if not ident:
+        raise ValueError(f"controller name {controller_name!r} gives no C identifier")
+    return f"wb_{ident}"
+
+
+@dataclass
+class StepFunctions:
+    """The CasADi functions of one exported controller and their description.
+
+    Attributes
+    ----------
+    step : casadi.Function
+        ``(measurement, reference, state) -> (output, next_state)``.
+    initial : casadi.Function
+        ``(measurement) -> state``.
+    reference_layout : str
+        What the reference vector holds (for the header).
+    kind : str
+        One sentence on what the step does (for the header).
+    extra_work : dict
+        Extra arrays of the work struct (name -> size), for steps with a C driver.
+    """
+
+    step: ca.Function
+    initial: ca.Function
+    reference_layout: str
+    kind: str
+    reference_offsets: tuple = (0.0,)
+    extra_work: dict = field(default_factory=dict)
+    source: str = "controller.c.in"
+    extra_functions: tuple = ()
+    substitutions: dict = field(default_factory=dict)
+
+
+def _continuous_step(controller: Controller, period: float, n_x: int) -> StepFunctions:
+    """The sampled law of a continuous controller: ``u`` and ``z + period dz``."""
+    xs = ca.SX.sym("measurement", n_x)
+    rs = ca.SX.sym("reference", 18)
+    zs = ca.SX.sym("state", controller.n_states)
+    ts = ca.SX.sym("t")
+    ref = ReferenceSignals(rs[0:6], rs[6:12], rs[12:18])
+    u, dz = controller.law(ts, xs, zs, ref)
+    u, dz = ca.vec(ca.SX(u)), ca.vec(ca.SX(dz))
+    if ca.depends_on(ca.vertcat(u, dz), ts):
+        raise ValueError(
+            f"{type(controller).__name__}.law depends on the time explicitly; the export "
+            "needs a law of the measurement, the reference signals and its state"
+        )
+    step = ca.Function("step", [xs, rs, zs], [u, zs + period * dz])
+    if type(controller).initial_state is not Controller.initial_state:
+        raise ValueError(
+            f"{type(controller).__name__} overrides initial_state; the export of a "
+            "continuous controller supports the default (zeros)"
+        )
+    x0 = ca.SX.sym("measurement", n_x)
+    initial = ca.Function("initial", [x0], [ca.SX.zeros(controller.n_states)])
+    return StepFunctions(
+        step=step,
+        initial=initial,
+        reference_layout=(
+            "x_d (6), dx_d/dt (6), d2x_d/dt2 (6) at the sample instant, coordinates "
+            "[theta1, theta2, delta11, delta12, delta21, delta22] (rad, m; per s, per s^2)"
+        ),
+        kind=(
+            f"the continuous law's output held over the period and forward Euler on the "
+            f"controller state (z_next = z + {period!r} dz/dt), as Controller.discrete_step"
+        ),
+    )
+
+
+def step_functions(controller: Controller, period: float) -> StepFunctions:
+    """The CasADi functions of ``controller``'s step at ``period`` (continuous or NMPC)."""
+    if not (np.isfinite(period) and period > 0):
+        raise ValueError(f"period must be finite and > 0, got {period!r}")
+    if controller.is_continuous:
+        return _continuous_step(controller, float(period), controller.n_plant_states)
+    from .nmpc import nmpc_step  # the NMPC's own builder
+
+    return nmpc_step(controller, float(period))
+
+
+def reference_vector(reference, offsets=(0.0,)) -> ca.Function:
+    """``t -> [x_d, dx_d, ddx_d]`` at ``t + offset`` for each offset, stacked (18 each)."""
+    ts = ca.SX.sym("t")
+    parts = []
+    for off in offsets:
+        xd, dxd, ddxd = reference.signals(ts + off)
+        parts += [ca.vec(ca.SX(xd)), ca.vec(ca.SX(dxd)), ca.vec(ca.SX(ddxd))]
+    return ca.Function("reference_vector", [ts], [ca.vertcat(*parts)])
+
+
+def _wrap_comments(text: str, width: int = 88) -> str:
+    """Wrap the `` * `` lines of C block comments to ``width`` columns."""
+    out = []
+    for line in text.splitlines():
+        if line.startswith(" * ") and len(line) > width:
+            out += textwrap.wrap(line[3:], width, initial_indent=" * ", subsequent_indent=" * ")
+        else:
+            out.append(line)
+    return "\n".join(out) + "\n"
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v))
+
+
+def _replay(controller, period, reference, x0, params, plant, n_steps, ref_fn):
+    """Rows ``t, x, r, z, u, z_next`` of a sampled-data run of the Python controller."""
+    from ..simulate import simulate
+
+    t_final = n_steps * period
+    t = np.linspace(0.0, t_final, n_steps + 1)
+    res = simulate(
+        plant,
+        controller,
+        t=t,
+        x0=x0,
+        reference=reference,
+        params=params,
+        sample_period=period,
+    )
+    X = np.asarray(res.x)
+    Z = np.asarray(res.z).reshape(len(X), -1) if controller.n_states else None
+    rows = []
+    z = np.asarray(controller.initial_state(X[0]), dtype=float).ravel()
+    for k in range(len(X) - 1):
+        tk = float(t[k])
+        u, zn, info = controller.discrete_step(tk, X[k], z, reference, period)
+        if not info.success:
+            raise RuntimeError(f"the Python controller failed at t = {tk:g} s: {info.status}")
+        r = np.asarray(ref_fn(tk)).ravel()
+        rows.append(np.concatenate([[tk], X[k], r, z, np.ravel(u), np.ravel(zn)]))
+        if Z is not None and not np.allclose(Z[k], z, rtol=1e-12, atol=1e-12):
+            raise RuntimeError("the replay's controller state differs from the simulation's")
+        z = np.asarray(zn, dtype=float).ravel()
+    if not rows:
+        raise RuntimeError("the replay run produced no step (it failed at the start)")
+    return np.array(rows)
+
+
+def export_controller(
+    controller: Controller,
+    out,
+    *,
+    period: float,
+    reference=None,
+    x0=None,
+    params=None,
+    plant=None,
+    replay_steps: int = 100,
+    scenario: str | None = None,
+) -> dict:
+    """Write ``controller``'s step at ``period`` as a C99 library into the folder ``out``.
+
+    Parameters
+    ----------
+    controller : Controller
+        A continuous controller or the NMPC (its own ``sample_period`` must equal
+        ``period``).
+    out : str or Path
+        Folder to write (created; existing files of the same names are replaced).
+    period : float
+        Sample period in s.
+    reference, x0, params, plant
+        The run recorded for the replay test: reference (default the paper's), initial
+        plant state, true parameters and plant model (default the controller's nominal
+        plant).
+    replay_steps : int
+        Number of samples recorded for the replay test.
+    scenario : str, optional
+        Name recorded in the manifest.
+
+    Returns
+    -------
+    dict
+        The manifest, also written as ``<prefix>.json``: sizes, names, files.
+    """
+    from ..reference import PaperReference
+
+    if not isinstance(controller, Controller):
+        raise TypeError(f"controller must be a Controller, got {type(controller).__name__}")
+    replay_steps = int(replay_steps)
+    if replay_steps < 1:
+        raise ValueError(f"replay_steps must be >= 1, got {replay_steps}")
+    fns = step_functions(controller, period)
+    name = c_name(controller.name)
+    upper = name.upper()
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    law = ca.Function(f"{name}_law", fns.step.sx_in(), fns.step.call(fns.step.sx_in()))
+    init = ca.Function(
+        f"{name}_initial", fns.initial.sx_in(), fns.initial.call(fns.initial.sx_in())
+    )
+    generate([law, init, *fns.extra_functions], folder, f"{name}_casadi")
+
+    nominal_plant = controller.nominal_plant
+    n_m = law.size1_in(0)
+    n_r = law.size1_in(1)
+    n_z = law.size1_in(2)
+    n_u = law.size1_out(0)
+    one = lambda n: max(1, int(n))  # noqa: E731  (C has no zero-size arrays)
+    nominal = getattr(controller, "nominal", None)
+    variant = {k: getattr(controller, k) for k in ("model", "modes", "actuation")}
+    values = dict(
+        NAME=name,
+        NAME_UPPER=upper,
+        CONTROLLER=controller.name,
+        VERSION=__version__,
+        CASADI=ca.__version__,
+        KIND=fns.kind,
+        NOMINAL=", ".join(f"{k} = {v:g}" for k, v in nominal.as_dict().items())
+        if nominal is not None
+        else "none",
+        VARIANT=", ".join(f"{k} = {v}" for k, v in variant.items()),
+        REFERENCE_LAYOUT=fns.reference_layout,
+        MEASUREMENT_NAMES=", ".join(nominal_plant.state_names),
+        OUTPUT_NAMES=", ".join(nominal_plant.input_names),
+        PERIOD=_fmt(period),
+        N_MEASUREMENT=n_m,
+        N_REFERENCE=n_r,
+        N_STATE=n_z,
+        N_STATE_ALLOC=one(n_z),
+        N_OUTPUT=n_u,
+        SZ_ARG=one(law.sz_arg()),
+        SZ_RES=one(law.sz_res()),
+        SZ_IW=one(law.sz_iw()),
+        SZ_W=one(law.sz_w()),
+        SZ_ARG_INIT=one(init.sz_arg()),
+        SZ_RES_INIT=one(init.sz_res()),
+        SZ_IW_INIT=one(init.sz_iw()),
+        SZ_W_INIT=one(init.sz_w()),
+        EXTRA_WORK="".join(f"  double {k}[{one(v)}];\n" for k, v in fns.extra_work.items()),
+        **fns.substitutions,
+    )
+    files = {
+        f"{name}.h": _wrap_comments(fill(template("controller.h.in"), values)),
+        f"{name}.c": fill(template(fns.source), values),
+        f"test_{name}.c": fill(template("test_controller.c.in"), values),
+        "Makefile": fill(template("Makefile.in"), values),
+    }
+    for fname, text in files.items():
+        atomic_write_text(folder / fname, text)
+
+    reference = reference or PaperReference()
+    plant = plant or nominal_plant
+    if x0 is None:
+        x0 = np.zeros(plant.n_states)
+        x0[0], x0[plant.n_coordinates + 1] = 2 * np.pi / 3, 1.0
+    ref_fn = reference_vector(reference, fns.reference_offsets)
+    rows = _replay(controller, period, reference, x0, params, plant, replay_steps, ref_fn)
+    header = (
+        ["t"]
+        + [f"m_{n}" for n in nominal_plant.state_names]
+        + [f"r{i}" for i in range(n_r)]
+        + [f"z{i}" for i in range(n_z)]
+        + [f"u_{n}" for n in nominal_plant.input_names]
+        + [f"znext{i}" for i in range(n_z)]
+    )
+    if rows.shape[1] != len(header):
+        raise RuntimeError(f"replay rows have {rows.shape[1]} columns, expected {len(header)}")
+    csv = ",".join(header) + "\n" + "".join(",".join(map(repr, r.tolist())) + "\n" for r in rows)
+    atomic_write_text(folder / f"{name}_replay.csv", csv)
+    manifest = {
+        "format": "workbench-exported-controller",
+        "version": 1,
+        "workbench_version": __version__,
+        "casadi_version": ca.__version__,
+        "controller": controller.name,
+        "configuration": repr(controller),
+        "scenario": scenario,
+        "prefix": name,
+        "period": float(period),
+        "n_measurement": n_m,
+        "n_reference": n_r,
+        "n_state": n_z,
+        "n_output": n_u,
+        "reference_offsets": [float(o) for o in fns.reference_offsets],
+        "measurement_names": list(nominal_plant.state_names),
+        "output_names": list(nominal_plant.input_names),
+        "state_names": list(controller.state_names),
+        "reference_layout": fns.reference_layout,
+        "replay_steps": len(rows),
+        "files": sorted([*files, f"{name}_casadi.c", f"{name}_casadi.h", f"{name}_replay.csv"]),
+    }
+    atomic_write_text(folder / f"{name}.json", dumps_json(manifest))
+    return manifest
+
+
+def _manifest(folder: Path) -> dict:
+    found = sorted(folder.glob("wb_*.json"))
+    if len(found) != 1:
+        raise FileNotFoundError(
+            f"{folder} must hold exactly one exported controller manifest (wb_*.json), "
+            f"found {len(found)}"
+        )
+    return loads_json(found[0].read_text())
+
+
+def build(folder, *, cflags: str = "-std=c99 -Wall -O2", target: str = "all") -> str:
+    """Run ``make`` in an exported folder; the compiler's output (warnings included).
+
+    Raises
+    ------
+    RuntimeError
+        If ``make`` or a C compiler is missing, or the build fails (with its output).
+    """
+    make = shutil.which("make")
+    if make is None:
+        raise RuntimeError("building an exported controller needs `make` and a C compiler")
+    env = dict(os.environ)
+    env.setdefault("CC", shutil.which("gcc") or shutil.which("cc") or "cc")
+    proc = subprocess.run(
+        [make, "-s", "-C", str(folder), target, f"CFLAGS={cflags}"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"make {target} failed in {folder}:\n{proc.stdout}\n{proc.stderr}")
+    return proc.stdout + proc.stderr
+
+
+class ExportedController(Controller):
+    """An exported controller library, loaded through :mod:`ctypes`, as a sampled controller.
+
+    Parameters
+    ----------
+    folder : str or Path
+        A folder written by :func:`export_controller`; the shared library is built
+        there with ``make`` if it is missing.
+
+    The reference given to :meth:`discrete_step` is evaluated numerically at the sample
+    instant (and, for the NMPC, over its horizon) into the library's reference vector.
+    """
+
+    def __init__(self, folder) -> None:
+        self.folder = Path(folder)
+        m = _manifest(self.folder)
+        self.manifest = m
+        self.prefix = m["prefix"]
+        self.name = f"{m['controller']} (C)"
+        self.sample_period = float(m["period"])
+        so = self.folder / f"lib{self.prefix}.so"
+        if not so.exists():
+            build(self.folder, target=f"lib{self.prefix}.so")
+        lib = ctypes.CDLL(str(so.resolve()))
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._init = getattr(lib, f"{self.prefix}_init")
+        self._init.argtypes = [dp, dp]
+        self._init.restype = ctypes.c_int
+        self._step = getattr(lib, f"{self.prefix}_step_work")
+        self._step.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
+        self._step.restype = ctypes.c_int
+        size = getattr(lib, f"{self.prefix}_work_size")
+        size.restype = ctypes.c_size_t
+        self._work = ctypes.create_string_buffer(int(size()))
+        self._lib = lib
+        self._ref_fns: dict = {}
+
+    def __repr__(self) -> str:
+        return f"ExportedController({str(self.folder)!r})"
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(self.manifest["state_names"])
+
+    @property
+    def n_plant_states(self) -> int:
+        return int(self.manifest["n_measurement"])
+
+    def _buf(self, v, n: int):
+        a = np.ascontiguousarray(v, dtype=float).ravel()
+        if a.size != n:
+            raise ValueError(f"{self.name}: expected {n} values, got {a.size}")
+        return a
+
+    def initial_state(self, x0) -> np.ndarray:
+        x = self._buf(x0, self.manifest["n_measurement"])
+        z = np.zeros(max(1, self.n_states))
+        dp = ctypes.POINTER(ctypes.c_double)
+        self._init(x.ctypes.data_as(dp), z.ctypes.data_as(dp))
+        return z[: self.n_states].copy()
+
+    def reference_signals(self, reference, t: float) -> np.ndarray:
+        """The library's reference vector at the sample instant ``t``."""
+        fn = self._ref_fns.get(reference)
+        if fn is None:
+            fn = reference_vector(reference, self.manifest["reference_offsets"])
+            self._ref_fns[reference] = fn
+        return np.asarray(fn(float(t))).ravel()
+
+    def discrete_step(self, t, x, z, reference, period):
+        if abs(float(period) - self.sample_period) > 1e-12 * self.sample_period:
+            raise ValueError(
+                f"{self.name} was exported for the period {self.sample_period:g} s, "
+                f"the simulation samples every {period:g} s"
+            )
+        m = self.manifest
+        xm = self._buf(x, m["n_measurement"])
+        r = self._buf(self.reference_signals(reference, t), m["n_reference"])
+        state = np.zeros(max(1, m["n_state"]))
+        state[: m["n_state"]] = self._buf(z, m["n_state"])
+        u = np.zeros(m["n_output"])
+        dp = ctypes.POINTER(ctypes.c_double)
+        start = time.perf_counter()
+        rc = self._step(
+            ctypes.cast(self._work, ctypes.c_void_p),
+            xm.ctypes.data_as(dp),
+            r.ctypes.data_as(dp),
+            state.ctypes.data_as(dp),
+            u.ctypes.data_as(dp),
+        )
+        elapsed = time.perf_counter() - start
+        ok = rc == 0
+        return (
+            u,
+            state[: m["n_state"]].copy(),
+            StepInfo(success=ok, solve_time_s=elapsed, status="ok" if ok else f"C step {rc}"),
+        )
