@@ -16,7 +16,7 @@ pytestmark = pytest.mark.skipif(
 )
 
 PERIOD = 0.001
-CONTINUOUS = ("backstepping", "nn-backstepping", "fuzzy-pid")
+CONTROLLERS = ("backstepping", "nn-backstepping", "fuzzy-pid", "nmpc")
 CFLAGS = "-std=c99 -Wall -Werror -O1"
 
 
@@ -37,7 +37,7 @@ def _export(folder, name, **kw):
     return sc, ctrl, manifest
 
 
-@pytest.fixture(scope="module", params=CONTINUOUS)
+@pytest.fixture(scope="module", params=CONTROLLERS)
 def exported(request, tmp_path_factory):
     folder = tmp_path_factory.mktemp(request.param)
     sc, ctrl, manifest = _export(folder, request.param)
@@ -54,7 +54,8 @@ def test_sources_compile_cleanly_and_replay_passes(exported):
     for token in (f"{prefix}_init", f"{prefix}_step(", f"{prefix.upper()}_N_STATE", "gains"):
         assert token in header
     assert manifest["n_state"] == ctrl.n_states
-    assert manifest["n_reference"] == 18
+    n_preview = 2 * ctrl.horizon + 1 if name == "nmpc" else 1
+    assert manifest["n_reference"] == 18 * n_preview
     run = subprocess.run(
         [str(folder / f"test_{prefix}"), str(folder / f"{prefix}_replay.csv")],
         capture_output=True,
@@ -98,15 +99,19 @@ def test_ctypes_closed_loop_matches_python(exported):
     """The C step in workbench.simulate reproduces the Python sampled-data closed loop."""
     name, folder, sc, ctrl, *_ = exported
     c = ExportedController(folder)
-    assert not c.is_continuous and c.sample_period == PERIOD
-    ref_py = sc.simulate(ctrl, t_final=0.3, dt=PERIOD, sample_period=PERIOD)
-    ref_c = sc.simulate(c, t_final=0.3, dt=PERIOD)
+    period = ctrl.sample_period or PERIOD
+    assert not c.is_continuous and c.sample_period == period
+    ref_py = sc.simulate(ctrl, t_final=0.3, dt=period, sample_period=period)
+    ref_c = sc.simulate(c, t_final=0.3, dt=period)
     assert ref_py.status is wb.Status.OK and ref_c.status is wb.Status.OK
     e_py = ref_py.x[:, :6] - ref_py.reference[:, :6]
     e_c = ref_c.x[:, :6] - ref_c.reference[:, :6]
     assert np.max(np.abs(e_c - e_py)) <= 1e-9 * np.max(np.abs(e_py))
     np.testing.assert_allclose(ref_c.u, ref_py.u, rtol=1e-9, atol=1e-9 * np.max(np.abs(ref_py.u)))
-    np.testing.assert_allclose(ref_c.z, ref_py.z, rtol=1e-9, atol=1e-12)
+    if ctrl.n_states:
+        np.testing.assert_allclose(
+            ref_c.z, ref_py.z, rtol=1e-9, atol=1e-9 * np.max(np.abs(ref_py.z))
+        )
 
 
 def test_wrong_period_is_refused(exported):
@@ -114,6 +119,14 @@ def test_wrong_period_is_refused(exported):
     c = ExportedController(folder)
     with pytest.raises(ValueError, match="period"):
         c.discrete_step(0.0, np.array(sc.x0), np.zeros(c.n_states), wb.PaperReference(), 0.002)
+
+
+def test_nmpc_export_covers_the_riccati_path_only(tmp_path):
+    sc = wb.get_scenario("paper")
+    with pytest.raises(ValueError, match="input_limits"):
+        export_controller(sc.controller("nmpc", input_limits=8e4), tmp_path, period=0.01)
+    with pytest.raises(ValueError, match="sample_period"):
+        export_controller(sc.controller("nmpc"), tmp_path, period=0.005)
 
 
 def test_export_rejects_bad_period(tmp_path):

@@ -312,6 +312,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clear", action="store_true")
     p.set_defaults(func=_cmd_cache)
 
+    from .export.command import add_parser as add_export
+
+    add_export(sub)
+
     p = sub.add_parser("demo", help="the main job with defaults")
     p.set_defaults(func=_cmd_demo)
     return parser

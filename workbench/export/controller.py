@@ -85,7 +85,7 @@ class StepFunctions:
     reference_offsets: tuple = (0.0,)
     extra_work: dict = field(default_factory=dict)
     source: str = "controller.c.in"
-    extra_functions: tuple = ()
+    functions: dict = field(default_factory=dict)
     substitutions: dict = field(default_factory=dict)
 
 
@@ -122,6 +122,7 @@ def _continuous_step(controller: Controller, period: float, n_x: int) -> StepFun
             f"the continuous law's output held over the period and forward Euler on the "
             f"controller state (z_next = z + {period!r} dz/dt), as Controller.discrete_step"
         ),
+        functions={"law": step},
     )
 
 
@@ -144,6 +145,13 @@ def reference_vector(reference, offsets=(0.0,)) -> ca.Function:
         xd, dxd, ddxd = reference.signals(ts + off)
         parts += [ca.vec(ca.SX(xd)), ca.vec(ca.SX(dxd)), ca.vec(ca.SX(ddxd))]
     return ca.Function("reference_vector", [ts], [ca.vertcat(*parts)])
+
+
+def _renamed(f: ca.Function, name: str) -> ca.Function:
+    """``f`` under another name (the C symbol of the generated function)."""
+    if f.is_a("SXFunction"):
+        return ca.Function(name, f.sx_in(), f.call(f.sx_in()), f.name_in(), f.name_out())
+    return ca.Function(name, f.mx_in(), f.call(f.mx_in()), f.name_in(), f.name_out())
 
 
 def _wrap_comments(text: str, width: int = 88) -> str:
@@ -244,11 +252,10 @@ def export_controller(
     upper = name.upper()
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
-    law = ca.Function(f"{name}_law", fns.step.sx_in(), fns.step.call(fns.step.sx_in()))
-    init = ca.Function(
-        f"{name}_initial", fns.initial.sx_in(), fns.initial.call(fns.initial.sx_in())
-    )
-    generate([law, init, *fns.extra_functions], folder, f"{name}_casadi")
+    named = {k: _renamed(f, f"{name}_{k}") for k, f in fns.functions.items()}
+    init = _renamed(fns.initial, f"{name}_initial")
+    generate([*named.values(), init], folder, f"{name}_casadi")
+    law = fns.step
 
     nominal_plant = controller.nominal_plant
     n_m = law.size1_in(0)
@@ -278,10 +285,10 @@ def export_controller(
         N_STATE=n_z,
         N_STATE_ALLOC=one(n_z),
         N_OUTPUT=n_u,
-        SZ_ARG=one(law.sz_arg()),
-        SZ_RES=one(law.sz_res()),
-        SZ_IW=one(law.sz_iw()),
-        SZ_W=one(law.sz_w()),
+        SZ_ARG=one(max(f.sz_arg() for f in named.values())),
+        SZ_RES=one(max(f.sz_res() for f in named.values())),
+        SZ_IW=one(max(f.sz_iw() for f in named.values())),
+        SZ_W=one(max(f.sz_w() for f in named.values())),
         SZ_ARG_INIT=one(init.sz_arg()),
         SZ_RES_INIT=one(init.sz_res()),
         SZ_IW_INIT=one(init.sz_iw()),
@@ -411,6 +418,10 @@ class ExportedController(Controller):
         size = getattr(lib, f"{self.prefix}_work_size")
         size.restype = ctypes.c_size_t
         self._work = ctypes.create_string_buffer(int(size()))
+        work_init = getattr(lib, f"{self.prefix}_work_init")
+        work_init.argtypes = [ctypes.c_void_p]
+        work_init.restype = None
+        work_init(ctypes.cast(self._work, ctypes.c_void_p))
         self._lib = lib
         self._ref_fns: dict = {}
 
@@ -468,9 +479,15 @@ class ExportedController(Controller):
             u.ctypes.data_as(dp),
         )
         elapsed = time.perf_counter() - start
+        if rc not in (0, 1):
+            raise RuntimeError(f"{self.name}: the C step failed at t = {t:g} s (code {rc})")
         ok = rc == 0
         return (
             u,
             state[: m["n_state"]].copy(),
-            StepInfo(success=ok, solve_time_s=elapsed, status="ok" if ok else f"C step {rc}"),
+            StepInfo(
+                success=ok,
+                solve_time_s=elapsed,
+                status="ok" if ok else "fallback to the shifted previous plan",
+            ),
         )

@@ -1,0 +1,93 @@
+"""The ``workbench export`` subcommand: ``export controller`` and ``export plant``."""
+
+from __future__ import annotations
+
+import json
+
+__all__ = ["add_parser"]
+
+
+def _cmd_controller(args) -> int:
+    import numpy as np
+
+    from ..scenarios import get_scenario
+    from .controller import build, export_controller
+
+    sc = get_scenario(args.scenario)
+    options = {}
+    if args.controller == "nmpc":
+        options["sample_period"] = args.period
+    ctrl = sc.controller(args.controller, **options)
+    manifest = export_controller(
+        ctrl,
+        args.out,
+        period=args.period,
+        reference=sc.reference,
+        x0=np.array(sc.x0),
+        params=sc.plant,
+        plant=sc.plant_model(),
+        replay_steps=args.replay_steps,
+        scenario=sc.name,
+    )
+    log = ""
+    if args.build:
+        log = build(args.out)
+    if args.json:
+        print(json.dumps({**manifest, "build_log": log}, indent=2))
+    else:
+        p = manifest["prefix"]
+        print(f"{args.controller} at {args.period:g} s -> {args.out}/{p}.h, {p}.c, {p}_casadi.c")
+        print(
+            f"  state {manifest['n_state']}, reference {manifest['n_reference']}, output "
+            f"{manifest['n_output']}; replay {manifest['replay_steps']} steps ({p}_replay.csv)"
+        )
+        print(f"  build and check: make -C {args.out} test")
+    return 0
+
+
+def _cmd_plant(args) -> int:
+    from .fmu import export_fmu
+
+    info = export_fmu(
+        args.fmu,
+        model=args.model,
+        modes=args.modes,
+        actuation=args.actuation,
+        damping_ratio=args.damping_ratio,
+    )
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(
+            f"{info['identifier']} -> {info['path']} (FMI 2.0 ME + CS, {info['n_states']} "
+            f"states, {info['n_inputs']} inputs)"
+        )
+    return 0
+
+
+def add_parser(sub) -> None:
+    """Add ``export controller`` and ``export plant`` to the CLI's subparsers."""
+    from ..controllers.registry import CONTROLLERS
+    from ..scenarios import scenario_names
+
+    p = sub.add_parser("export", help="controllers as embeddable C, the plant as an FMU")
+    what = p.add_subparsers(dest="what", required=True)
+
+    c = what.add_parser("controller", help="a controller's discrete step as a C99 library")
+    c.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
+    c.add_argument("--scenario", default="paper", choices=scenario_names())
+    c.add_argument("--period", type=float, required=True, help="sample period in s")
+    c.add_argument("--out", required=True, help="output directory")
+    c.add_argument("--replay-steps", type=int, default=100, help="samples in the replay CSV")
+    c.add_argument("--build", action="store_true", help="run make in the output directory")
+    c.add_argument("--json", action="store_true", help="print the manifest as JSON")
+    c.set_defaults(func=_cmd_controller)
+
+    f = what.add_parser("plant", help="the boom as an FMI 2.0 FMU (ME and CS)")
+    f.add_argument("--fmu", required=True, help="path of the .fmu to write")
+    f.add_argument("--model", default="paper", choices=["paper", "lagrange"])
+    f.add_argument("--modes", type=int, default=2, choices=[1, 2, 3, 4], help="per beam")
+    f.add_argument("--actuation", default="full", choices=["full", "cylinders"])
+    f.add_argument("--damping-ratio", type=float, default=0.0, help="modal (lagrange)")
+    f.add_argument("--json", action="store_true", help="print one JSON object")
+    f.set_defaults(func=_cmd_plant)
