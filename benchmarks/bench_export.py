@@ -1,8 +1,9 @@
 """Step times of the exported C controllers, and the full closed-loop check of the export.
 
-For each controller (backstepping, nn-backstepping, fuzzy-pid at 1 ms; the NMPC at its
-10 ms), ``workbench export controller`` writes the library on the ``paper`` scenario with a
-recorded trajectory of ``--steps`` samples; a C harness (written here, compiled with the
+For each controller (backstepping and nn-backstepping at 1 ms, fuzzy-pid at 0.5 ms, the
+NMPC at its 10 ms), ``workbench export controller`` writes the library on the ``paper``
+scenario with a recorded trajectory of ``--steps`` samples at 1 kHz (the same simulated
+time at the other periods); a C harness (written here, compiled with the
 library at -O2) replays it ``--repeats`` times and times every ``wb_<name>_step_work``
 call with ``clock_gettime``. Reported: median, p99 and worst step in microseconds over
 the steps after the first, and the first step apart (the NMPC's initializing solve, which
@@ -85,13 +86,15 @@ int main(int argc, char **argv) {
 }
 """
 
-CONTROLLERS = {"backstepping": 0.001, "nn-backstepping": 0.001, "fuzzy-pid": 0.001, "nmpc": 0.01}
+CONTROLLERS = {"backstepping": 0.001, "nn-backstepping": 0.001, "fuzzy-pid": 0.0005, "nmpc": 0.01}
+"""Periods: 1 kHz, the fuzzy PID at 2 kHz (sampled at 1 kHz its loop on the paper plant
+loses stability after about 4.5 s), the NMPC at its own 100 Hz."""
 
 
 def step_times(name: str, period: float, folder: Path, steps: int, repeats: int) -> dict:
     sc = wb.get_scenario("paper")
     ctrl = sc.controller(name)
-    n = steps if name != "nmpc" else max(1, steps // 10)
+    n = max(1, int(round(steps * 0.001 / period)))  # the same simulated time
     export_controller(
         ctrl,
         folder,
@@ -161,7 +164,7 @@ def closed_loop(name: str, period: float, folder: Path, fmu: Path, t_final: floa
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1000, help="recorded samples (NMPC: / 10)")
+    ap.add_argument("--steps", type=int, default=1000, help="recorded samples at 1 kHz")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--t-final", type=float, default=10.0, help="closed-loop run in s")
     ap.add_argument("--no-closed-loop", action="store_true")

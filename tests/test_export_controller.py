@@ -1,6 +1,7 @@
 """Exported controllers: C99 sources that compile without warnings, replay the Python
 controller's trajectory, and drive the workbench's sampled-data closed loop via ctypes."""
 
+import json
 import shutil
 import subprocess
 
@@ -132,3 +133,31 @@ def test_nmpc_export_covers_the_riccati_path_only(tmp_path):
 def test_export_rejects_bad_period(tmp_path):
     with pytest.raises(ValueError, match="period"):
         export_controller(wb.get_scenario("paper").controller("backstepping"), tmp_path, period=0)
+
+
+def test_cli_export_controller(tmp_path, capsys):
+    from workbench.cli import main
+
+    out = tmp_path / "bs"
+    args = ["export", "controller", "--controller", "backstepping", "--period", "0.002"]
+    assert main([*args, "--out", str(out), "--replay-steps", "5", "--json"]) == 0
+    manifest = json.loads(capsys.readouterr().out)
+    assert manifest["period"] == 0.002 and manifest["scenario"] == "paper"
+    assert (out / "wb_backstepping.h").exists() and (out / "Makefile").exists()
+    assert len((out / "wb_backstepping_replay.csv").read_text().splitlines()) == 6
+    assert (
+        main(
+            [
+                "export",
+                "controller",
+                "--controller",
+                "backstepping",
+                "--period",
+                "-1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
+    assert "period" in capsys.readouterr().err

@@ -198,8 +198,11 @@ def test_parameters_are_tunable_at_initialization_only(paper_fmu, open_loop):
 
 
 def test_cylinder_variant_fmu(tmp_path):
+    from workbench.cli import main
+
     path = tmp_path / "cyl.fmu"
-    export_fmu(path, model="lagrange", modes=1, actuation="cylinders", damping_ratio=0.02)
+    args = ["--model", "lagrange", "--modes", "1", "--actuation", "cylinders"]
+    assert main(["export", "plant", "--fmu", str(path), *args, "--damping-ratio", "0.02"]) == 0
     assert validate_fmu(str(path)) == []
     md = fmpy.read_model_description(str(path))
     plant = wb.FlexibleBoom(model="lagrange", modes=1, actuation="cylinders", damping_ratio=0.02)
