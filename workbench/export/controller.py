@@ -30,7 +30,6 @@ import shutil
 import subprocess
 import textwrap
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
@@ -40,9 +39,9 @@ from .._version import __version__
 from ..controllers.base import Controller, ReferenceSignals, StepInfo
 from ..io import atomic_write_text, dumps_json, loads_json
 from .csource import fill, generate, template
+from .step import StepFunctions
 
 __all__ = [
-    "StepFunctions",
     "c_name",
     "step_functions",
     "export_controller",
@@ -58,35 +57,6 @@ def c_name(controller_name: str) -> str:
     if not ident:
         raise ValueError(f"controller name {controller_name!r} gives no C identifier")
     return f"wb_{ident}"
-
-
-@dataclass
-class StepFunctions:
-    """The CasADi functions of one exported controller and their description.
-
-    Attributes
-    ----------
-    step : casadi.Function
-        ``(measurement, reference, state) -> (output, next_state)``.
-    initial : casadi.Function
-        ``(measurement) -> state``.
-    reference_layout : str
-        What the reference vector holds (for the header).
-    kind : str
-        One sentence on what the step does (for the header).
-    extra_work : dict
-        Extra arrays of the work struct (name -> size), for steps with a C driver.
-    """
-
-    step: ca.Function
-    initial: ca.Function
-    reference_layout: str
-    kind: str
-    reference_offsets: tuple = (0.0,)
-    extra_work: dict = field(default_factory=dict)
-    source: str = "controller.c.in"
-    functions: dict = field(default_factory=dict)
-    substitutions: dict = field(default_factory=dict)
 
 
 def _continuous_step(controller: Controller, period: float, n_x: int) -> StepFunctions:

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..controllers import nmpc_build
 from ..controllers.base import ReferenceSignals, coordinate_reference
-from .controller import StepFunctions
+from .step import StepFunctions
 
 __all__ = ["nmpc_step"]
 
