@@ -18,7 +18,8 @@ The step of a continuous controller is exactly what
 :meth:`~workbench.controllers.base.Controller.discrete_step` does: the law's ``u`` held
 over the period and forward Euler on the controller state. Its reference input is the
 reference and its two derivatives at the sample instant. The NMPC's step is built in
-:mod:`.nmpc`. docs/design/export.md describes the layout and the measured step times.
+:mod:`workbench.export.nmpc`. docs/design/export.md describes the layout and the
+measured step times.
 """
 
 from __future__ import annotations
