@@ -235,7 +235,9 @@ def export_controller(
     n_u = law.size1_out(0)
     one = lambda n: max(1, int(n))  # noqa: E731  (C has no zero-size arrays)
     nominal = getattr(controller, "nominal", None)
-    variant = {k: getattr(controller, k) for k in ("model", "modes", "actuation")}
+    variant = {
+        k: getattr(nominal_plant, k) for k in ("model", "modes", "actuation", "damping_ratio")
+    }
     values = dict(
         NAME=name,
         NAME_UPPER=upper,
