@@ -131,8 +131,9 @@ def test_nmpc_export_covers_the_riccati_path_only(tmp_path):
 
 
 def test_export_rejects_bad_period(tmp_path):
-    with pytest.raises(ValueError, match="period"):
+    with pytest.raises(ValueError, match="period") as err:
         export_controller(wb.get_scenario("paper").controller("backstepping"), tmp_path, period=0)
+    assert err.value.field == "period"
 
 
 def test_cli_export_controller(tmp_path, capsys):

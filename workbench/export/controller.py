@@ -40,6 +40,7 @@ from .._version import __version__
 from ..controllers.base import Controller, ReferenceSignals, StepInfo
 from ..io import atomic_write_text, dumps_json, loads_json
 from .csource import fill, generate, template
+from .errors import configuration_error
 from .step import StepFunctions
 
 __all__ = [
@@ -56,7 +57,9 @@ def c_name(controller_name: str) -> str:
     """The C prefix of an exported controller: ``"nn-backstepping" -> "wb_nn_backstepping"``."""
     ident = re.sub(r"[^0-9a-zA-Z_]", "_", controller_name).strip("_").lower()
     if not ident:
-        raise ValueError(f"controller name {controller_name!r} gives no C identifier")
+        raise configuration_error(
+            f"controller name {controller_name!r} gives no C identifier", "name", controller_name
+        )
     return f"wb_{ident}"
 
 
@@ -70,15 +73,19 @@ def _continuous_step(controller: Controller, period: float, n_x: int) -> StepFun
     u, dz = controller.law(ts, xs, zs, ref)
     u, dz = ca.vec(ca.SX(u)), ca.vec(ca.SX(dz))
     if ca.depends_on(ca.vertcat(u, dz), ts):
-        raise ValueError(
+        raise configuration_error(
             f"{type(controller).__name__}.law depends on the time explicitly; the export "
-            "needs a law of the measurement, the reference signals and its state"
+            "needs a law of the measurement, the reference signals and its state",
+            "controller",
+            type(controller).__name__,
         )
     step = ca.Function("step", [xs, rs, zs], [u, zs + period * dz])
     if type(controller).initial_state is not Controller.initial_state:
-        raise ValueError(
+        raise configuration_error(
             f"{type(controller).__name__} overrides initial_state; the export of a "
-            "continuous controller supports the default (zeros)"
+            "continuous controller supports the default (zeros)",
+            "controller",
+            type(controller).__name__,
         )
     x0 = ca.SX.sym("measurement", n_x)
     initial = ca.Function("initial", [x0], [ca.SX.zeros(controller.n_states)])
@@ -100,7 +107,9 @@ def _continuous_step(controller: Controller, period: float, n_x: int) -> StepFun
 def step_functions(controller: Controller, period: float) -> StepFunctions:
     """The CasADi functions of ``controller``'s step at ``period`` (continuous or NMPC)."""
     if not (np.isfinite(period) and period > 0):
-        raise ValueError(f"period must be finite and > 0, got {period!r}")
+        raise configuration_error(
+            f"period must be finite and > 0, got {period!r}", "period", period
+        )
     if controller.is_continuous:
         return _continuous_step(controller, float(period), controller.n_plant_states)
     from .nmpc import nmpc_step  # the NMPC's own builder
@@ -217,7 +226,9 @@ def export_controller(
         raise TypeError(f"controller must be a Controller, got {type(controller).__name__}")
     replay_steps = int(replay_steps)
     if replay_steps < 1:
-        raise ValueError(f"replay_steps must be >= 1, got {replay_steps}")
+        raise configuration_error(
+            f"replay_steps must be >= 1, got {replay_steps}", "replay_steps", replay_steps
+        )
     fns = step_functions(controller, period)
     name = c_name(controller.name)
     upper = name.upper()

@@ -36,6 +36,7 @@ from ..dopri import _DRIVER as DOPRI_DRIVER
 from ..model import FlexibleBoom
 from ..params import PARAM_NAMES, PlatformParams
 from .csource import fill, generate, template
+from .errors import configuration_error
 
 __all__ = ["export_fmu", "PLATFORM", "FMU_RTOL", "FMU_ATOL", "variable_table"]
 
@@ -288,7 +289,7 @@ def export_fmu(
     """
     path = Path(path)
     if path.suffix != ".fmu":
-        raise ValueError(f"path must end in .fmu, got {str(path)!r}")
+        raise configuration_error(f"path must end in .fmu, got {str(path)!r}", "path", str(path))
     plant = FlexibleBoom(model=model, modes=modes, actuation=actuation, damping_ratio=damping_ratio)
     params = params or PlatformParams()
     if not isinstance(params, PlatformParams):
@@ -299,10 +300,12 @@ def export_fmu(
         x0[0], x0[plant.n_coordinates + 1] = 2 * np.pi / 3, 1.0
     x0 = np.asarray(x0, dtype=float).ravel()
     if x0.shape != (nx,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0 must be {nx} finite values, got shape {x0.shape}")
+        raise configuration_error(f"x0 must be {nx} finite values, got shape {x0.shape}", "x0", x0)
     identifier = identifier or f"wb_boom_{model}_m{modes}_{actuation}"
     if not identifier.isidentifier():
-        raise ValueError(f"identifier must be a C identifier, got {identifier!r}")
+        raise configuration_error(
+            f"identifier must be a C identifier, got {identifier!r}", "identifier", identifier
+        )
 
     ts = ca.SX.sym("t")
     xs = ca.SX.sym("x", nx)

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..controllers import nmpc_build
 from ..controllers.base import ReferenceSignals, coordinate_reference
+from .errors import configuration_error
 from .step import StepFunctions
 
 __all__ = ["nmpc_step"]
@@ -50,16 +51,22 @@ def nmpc_step(ctrl, period: float) -> StepFunctions:
         the export does not cover: input limits (the DAQP path) or ``mode="ipopt"``.
     """
     if abs(period - ctrl.sample_period) > 1e-12 * ctrl.sample_period:
-        raise ValueError(
+        raise configuration_error(
             f"NMPC.sample_period is {ctrl.sample_period:g} s; export it at that period "
-            f"(got {period:g}) or build it with sample_period={period:g}"
+            f"(got {period:g}) or build it with sample_period={period:g}",
+            "period",
+            period,
         )
     if ctrl.mode == "ipopt":
-        raise ValueError("NMPC.mode 'ipopt' cannot be exported (IPOPT allocates); use 'rti'")
+        raise configuration_error(
+            "NMPC.mode 'ipopt' cannot be exported (IPOPT allocates); use 'rti'", "mode", ctrl.mode
+        )
     if ctrl.input_limits is not None:
-        raise ValueError(
+        raise configuration_error(
             "NMPC.input_limits: the export covers the Riccati path (no input limits); the "
-            "box-constrained QP (DAQP) is not exported"
+            "box-constrained QP (DAQP) is not exported",
+            "input_limits",
+            ctrl.input_limits,
         )
     plant = ctrl.nominal_plant
     N, h = ctrl.horizon, ctrl.sample_period
