@@ -10,7 +10,8 @@ loads the built library through :mod:`ctypes` as a sampled
 >>> import workbench as wb                                          # doctest: +SKIP
 >>> from workbench.export import export_controller, ExportedController
 >>> sc = wb.get_scenario("paper")                                   # doctest: +SKIP
->>> export_controller(sc.controller("backstepping"), "out/bs", period=0.001)  # doctest: +SKIP
+>>> ctrl = sc.controller("backstepping")                            # doctest: +SKIP
+>>> export_controller(ctrl, "out/bs", period=0.001)                 # doctest: +SKIP
 >>> c = ExportedController("out/bs")                                # doctest: +SKIP
 >>> sc.simulate(c, t_final=1.0, dt=0.001)                           # doctest: +SKIP
 
