@@ -749,7 +749,7 @@ def margin_report(
     --------
     >>> import workbench as wb
     >>> rep = margin_report(wb.Backstepping())                         # doctest: +SKIP
-    >>> rep.closed_loop_stable, sorted({round(p.real, 6) for p in rep.poles})
+    >>> rep.closed_loop_stable, sorted({round(p.real, 6) for p in rep.poles})  # doctest: +SKIP
     (True, [-20.0])
     """
     plant = plant or FlexibleBoom()
