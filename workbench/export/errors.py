@@ -8,7 +8,7 @@ __all__ = ["configuration_error"]
 
 
 def configuration_error(message: str, field: str, value=None) -> ConfigurationError:
-    """A :class:`~workbench.params.ConfigurationError` for bad export input (``.field``, ``.value``).
+    """A :class:`~workbench.params.ConfigurationError` for bad export input.
 
     Parameters
     ----------
