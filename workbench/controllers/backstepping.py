@@ -86,6 +86,7 @@ from .base import (
     project_state,
     solve2,
 )
+from .tunable import Tunable
 
 __all__ = [
     "Backstepping",
@@ -186,6 +187,11 @@ class Backstepping(Controller):
     output: str = "lengths"
     inversion: str = "rigid"
     name = "backstepping"
+    #: tunable gains (:mod:`.tunable`): eq. (9)'s c1 and eq. (14)'s c2
+    TUNABLES = (
+        Tunable("c1", 1.0, 100.0, log=True, description="position gain, eq. (9)"),
+        Tunable("c2", 1.0, 100.0, log=True, description="velocity-error gain, eq. (14)"),
+    )
 
     def __post_init__(self) -> None:
         if not isinstance(self.nominal, PlatformParams):

@@ -123,6 +123,7 @@ from .base import (
     solve2,
 )
 from .fuzzy_inference import FuzzyRuleBase
+from .tunable import Tunable
 
 __all__ = ["FuzzyPID", "base_gains", "cylinder_base_gains"]
 
@@ -299,6 +300,24 @@ class FuzzyPID(Controller):
     cylinders: CylinderGeometry | None = None
     output: str = "lengths"
     name = "fuzzy-pid"
+    #: tunable gains (:mod:`.tunable`): the base gains through the bandwidth, the
+    #: rule base's reach, and a factor on the membership scales
+    TUNABLES = (
+        Tunable("bandwidth", 5.0, 60.0, log=True, description="joint pole, sets K0 (rad/s)"),
+        Tunable("modal_damping", 0.0, 1.0, description="damping the modal D channels add"),
+        Tunable("output_range", 0.0, 1.0, description="largest correction, fraction of K0"),
+        Tunable(
+            "membership_scale",
+            0.1,
+            10.0,
+            log=True,
+            description="factor on the error and rate scales of the universe",
+            apply=lambda v, c: {
+                "error_scale": tuple(v * e for e in c.error_scale),
+                "rate_scale": tuple(v * r for r in c.rate_scale),
+            },
+        ),
+    )
 
     def __post_init__(self) -> None:
         own = "FuzzyPID"

@@ -117,6 +117,7 @@ from .base import (
     nominal_plant,
     project_state,
 )
+from .tunable import Tunable
 
 __all__ = [
     "NMPC",
@@ -299,6 +300,19 @@ class NMPC(Controller):
     actuation: str = "full"
     cylinders: CylinderGeometry | None = None
     name = "nmpc"
+    #: tunable parameters (:mod:`.tunable`): the horizon and the weights
+    TUNABLES = (
+        Tunable("horizon", 5, 40, integer=True, description="prediction samples N"),
+        Tunable("terminal_weight", 1.0, 100.0, log=True, description="terminal cost factor"),
+        Tunable(
+            "input_weight",
+            0.01,
+            100.0,
+            log=True,
+            description="factor on the input cost (input scales / sqrt(w))",
+            apply=lambda v, c: {"input_scales": tuple(s / math.sqrt(v) for s in c.input_scales)},
+        ),
+    )
 
     # ------------------------------------------------------------------ configuration
     def __post_init__(self) -> None:

@@ -70,6 +70,7 @@ from .base import (
     project_state,
     solve2,
 )
+from .tunable import Tunable
 
 __all__ = ["NNBackstepping", "RBFNetwork", "spread_centers"]
 
@@ -156,6 +157,18 @@ def spread_centers(n_per_axis: int = 5, width: float = 0.6) -> RBFNetwork:
     return RBFNetwork(centers=np.array(centers), widths=np.full(len(centers), width))
 
 
+def _with_widths(net: RBFNetwork, width: float) -> RBFNetwork:
+    """``net`` with every unit's width set to ``width`` (a tunable)."""
+    return RBFNetwork(centers=net.centers, widths=np.full(net.n_units, float(width)))
+
+
+def _with_spread(net: RBFNetwork, spread: float) -> RBFNetwork:
+    """``net`` with its centres' theta2 spread evenly over ``[-spread, spread]``."""
+    c = np.array(net.centers)
+    c[:, 1] = np.linspace(-spread, spread, net.n_units) if net.n_units > 1 else 0.0
+    return RBFNetwork(centers=c, widths=net.widths)
+
+
 @dataclass(frozen=True, eq=False)
 class NNBackstepping(Controller):
     """RBF-NN backstepping, eqs. (15)-(20); on the angles only with cylinders.
@@ -206,6 +219,28 @@ class NNBackstepping(Controller):
     output: str = "lengths"
     inversion: str = "rigid"
     name = "nn-backstepping"
+    #: tunable gains (:mod:`.tunable`); ``rbf_width`` and ``rbf_spread`` set the network
+    TUNABLES = (
+        Tunable("c1", 1.0, 100.0, log=True, description="position gain, eq. (9)"),
+        Tunable("c2", 1.0, 100.0, log=True, description="velocity-error gain, eq. (14)"),
+        Tunable("sigma", 1.0, 1e4, log=True, description="adaptation gain Sigma, eq. (20)"),
+        Tunable("gamma", 1e-4, 1.0, log=True, description="leakage gain, eq. (20)"),
+        Tunable(
+            "rbf_width",
+            0.1,
+            100.0,
+            log=True,
+            description="width of every RBF unit",
+            apply=lambda v, c: {"network": _with_widths(c.network, v)},
+        ),
+        Tunable(
+            "rbf_spread",
+            0.0,
+            1.5,
+            description="centres spread evenly over theta2 in [-s, s] rad",
+            apply=lambda v, c: {"network": _with_spread(c.network, v)},
+        ),
+    )
 
     def __post_init__(self) -> None:
         own = "NNBackstepping"
