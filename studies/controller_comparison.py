@@ -140,12 +140,17 @@ def run(
     workers: int | None = None,
     executor: str = "pool",
     verbose: bool = True,
+    controller_options: dict | None = None,
 ) -> dict:
-    """Run the comparison and write ``ranked.csv``, ``table.csv``, figures, ``summary.md``."""
+    """Run the comparison and write ``ranked.csv``, ``table.csv``, figures, ``summary.md``.
+
+    ``controller_options`` (controller name -> options, e.g. tuned gains) go to the study.
+    """
     out = Path(out)
     study = wb.Study(
         scenarios=tuple(scenarios or wb.SCENARIOS),
         controllers=tuple(controllers or wb.CONTROLLERS),
+        controller_options=dict(controller_options or {}),
     )
     result = study.run(out, executor=executor, workers=workers, progress=verbose)
     rt = ranked_table(result)

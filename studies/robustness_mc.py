@@ -146,8 +146,11 @@ def run(
     executor: str = "pool",
     save_trajectories: bool = False,
     verbose: bool = True,
+    controller_options: dict | None = None,
 ) -> dict:
     """Run the sweep and write ``success.csv``, ``worst_cases.csv``, figures, ``summary.md``.
+
+    ``controller_options`` (controller name -> options, e.g. tuned gains) go to the study.
 
     Returns
     -------
@@ -161,6 +164,7 @@ def run(
         controllers=tuple(controllers or wb.CONTROLLERS),
         samples=samples,
         seed=seed,
+        controller_options=dict(controller_options or {}),
     )
     t0 = time.perf_counter()
     result = study.run(

@@ -27,6 +27,7 @@ from .controllers import (
     make_controller,
     spread_centers,
 )
+from .controllers.tunable import GainError, Tunable, gain_options, tunables
 from .io import to_jsonable
 from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
 from .metrics import tracking_metrics
@@ -57,8 +58,30 @@ from .study import (
     load_results,
     run_case,
 )
+from .tuning import (
+    Objective,
+    Requirements,
+    TuneResult,
+    evaluate_gains,
+    load_gains,
+    save_gains,
+    tune,
+    tuned_options,
+)
 
 __all__ = [
+    "GainError",
+    "Objective",
+    "Requirements",
+    "Tunable",
+    "TuneResult",
+    "evaluate_gains",
+    "gain_options",
+    "load_gains",
+    "save_gains",
+    "tunables",
+    "tune",
+    "tuned_options",
     "to_jsonable",
     "BandLimitedNoise",
     "Case",

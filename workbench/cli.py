@@ -57,11 +57,14 @@ def _cmd_demo(args) -> int:
     return 0 if res.ok else 1
 
 
-def run_case(controller_name: str, scenario_name: str, variant=None, **sim_options) -> dict:
+def run_case(
+    controller_name: str, scenario_name: str, variant=None, gains=None, **sim_options
+) -> dict:
     """Run one controller on one scenario; the JSON-ready summary of the CLI.
 
     ``variant`` (a :class:`~workbench.PlantVariant`) replaces the scenario's plant
-    variant and the controller's nominal variant.
+    variant and the controller's nominal variant; ``gains`` (name -> value) are tuned
+    gains (:func:`workbench.tuning.tuned_options`).
     """
     import time
 
@@ -71,7 +74,9 @@ def run_case(controller_name: str, scenario_name: str, variant=None, **sim_optio
     if variant is not None:
         scenario = scenario.with_variant(variant)
     t0 = time.perf_counter()
-    controller = scenario.controller(controller_name)
+    controller = scenario.controller(
+        controller_name, **_gain_opts(controller_name, scenario, gains)
+    )
     construct = time.perf_counter() - t0
     res = scenario.simulate(controller, **sim_options)
     out = {
@@ -94,6 +99,28 @@ def run_case(controller_name: str, scenario_name: str, variant=None, **sim_optio
     return out
 
 
+def _gain_opts(controller: str, scenario, gains) -> dict:
+    """Controller options of tuned ``gains`` (None: none) on ``scenario``."""
+    if not gains:
+        return {}
+    from .tuning import tuned_options
+
+    return tuned_options(controller, scenario, gains)
+
+
+def _gains_file(args, controller: str | None = None) -> tuple[str | None, dict | None]:
+    """``(controller, gains)`` of ``--gains FILE`` (the file's controller if not given)."""
+    if getattr(args, "gains", None) is None:
+        return controller, None
+    from .tuning import load_gains, read_gains
+
+    owner, _ = read_gains(args.gains)
+    name = controller or owner
+    if name is None:
+        raise ValueError(f"{args.gains}: the gains file names no controller; give one")
+    return name, load_gains(args.gains, name)
+
+
 def _plant_variant(args, scenario_name: str):
     """The plant variant of ``--model/--modes/--damping-ratio/--actuation`` (None: none given)."""
     from . import PlantVariant, get_scenario
@@ -113,7 +140,10 @@ def _plant_variant(args, scenario_name: str):
 
 
 def _cmd_simulate(args) -> int:
-    out = run_case(args.controller, args.scenario, variant=_plant_variant(args, args.scenario))
+    _, gains = _gains_file(args, args.controller)
+    sim = {} if args.t_final is None else {"t_final": args.t_final}
+    variant = _plant_variant(args, args.scenario)
+    out = run_case(args.controller, args.scenario, variant=variant, gains=gains, **sim)
     if args.json:
         _print_json(out)
     else:
@@ -132,15 +162,23 @@ STUDIES = {
     "comparison": "studies.controller_comparison",
     "margins": "studies.margins_map",
     "realistic": "studies.realistic_boom",
+    "tuning": "studies.tuning",
 }
 
 
 def _cmd_study(args) -> int:
     import importlib
+    import inspect
 
     module = importlib.import_module(STUDIES[args.name])
+    kwargs = {}
+    if args.gains is not None:
+        if "controller_options" not in inspect.signature(module.run).parameters:
+            raise ValueError(f"study {args.name!r} does not take --gains")
+        name, gains = _gains_file(args)
+        kwargs["controller_options"] = {name: _gain_opts(name, "paper", gains)}
     print(f"study {args.name!r} -> {args.out}", flush=True)
-    module.run(args.out)
+    module.run(args.out, **kwargs)
     return 0
 
 
@@ -148,6 +186,11 @@ def _cmd_sweep(args) -> int:
     from studies import robustness_mc
 
     controllers = args.controllers.split(",") if args.controllers else None
+    options = {}
+    if args.gains is not None:
+        one = controllers[0] if controllers and len(controllers) == 1 else None
+        name, gains = _gains_file(args, one)
+        options[name] = _gain_opts(name, args.scenario, gains)
     summary = robustness_mc.run(
         args.out,
         samples=args.samples,
@@ -159,6 +202,7 @@ def _cmd_sweep(args) -> int:
         executor="serial" if args.workers == 1 and not args.scheduler else "pool",
         save_trajectories=args.save_trajectories,
         verbose=not args.json,
+        controller_options=options,
     )
     if args.json:
         keep = (
@@ -202,7 +246,10 @@ def _cmd_margins(args) -> int:
 
     scenario = get_scenario(args.scenario)
     # the scenario's controller (its nominal model and variant) on the scenario's plant
-    controller = scenario.controller(args.controller)
+    _, gains = _gains_file(args, args.controller)
+    controller = scenario.controller(
+        args.controller, **_gain_opts(args.controller, scenario, gains)
+    )
     rep = margin_report(
         controller,
         scenario.plant_model(),
@@ -215,6 +262,41 @@ def _cmd_margins(args) -> int:
         _print_json({"scenario": args.scenario, **rep.to_dict()})
     else:
         print(rep.table())
+    return 0
+
+
+def _cmd_tune(args) -> int:
+    from .tuning import Requirements, tune
+
+    _, start = _gains_file(args, args.controller)
+    res = tune(
+        args.controller,
+        args.scenario,
+        args.out,
+        trials=args.trials,
+        samples=args.samples,
+        seed=args.seed,
+        sampler=args.sampler,
+        multi_objective=args.multi_objective,
+        t_final=args.t_final,
+        gains=start,
+        requirements=Requirements(min_disk_margin=args.min_disk_margin),
+        workers=args.workers,
+        scheduler=args.scheduler,
+    )
+    if args.json:
+        _print_json(res.to_dict())
+        return 0
+    print(f"{res.controller} on '{res.scenario}': {res.trials_completed} trials ({res.storage})")
+    for label, ev in (("default", res.default), ("tuned", res.best)):
+        print(
+            f"  {label:<8} objective {ev.objective:.4g}  p90 platform error {ev.tracking:.4g} m"
+            f"  success {ev.success_rate:.0%}  disk margin {ev.disk_margin:.3g}"
+            f"  constraints {'met' if ev.feasible else 'violated'}"
+        )
+    for k, v in res.best_gains.items():
+        print(f"  {k:<20}{v:.6g}")
+    print(f"gains: {res.out}/best_gains.json")
     return 0
 
 
@@ -231,6 +313,9 @@ def _cmd_cache(args) -> int:
         shutil.rmtree(folder)
         print("cleared (libraries are compiled again when next needed)")
     return 0
+
+
+GAINS_HELP = "tuned gains (JSON, e.g. best_gains.json of workbench tune)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -261,12 +346,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--modes", type=int, default=None, choices=[1, 2, 3, 4], help="per beam")
     p.add_argument("--damping-ratio", type=float, default=None, help="modal (lagrange)")
     p.add_argument("--actuation", default=None, choices=["full", "cylinders"])
+    p.add_argument("--t-final", type=float, default=None, help="s (default: the scenario's)")
+    p.add_argument("--gains", default=None, help=GAINS_HELP)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("study", help="run a study and write its figures and tables")
     p.add_argument("name", choices=sorted(STUDIES))
     p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--gains", default=None, help=GAINS_HELP)
     p.set_defaults(func=_cmd_study)
 
     p = sub.add_parser("sweep", help="robustness Monte Carlo over the uncertain plant")
@@ -284,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--save-trajectories", action="store_true", help="also save every trajectory as NetCDF"
     )
     p.add_argument("--out", required=True, help="output directory (resumes if it exists)")
+    p.add_argument("--gains", default=None, help=GAINS_HELP)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_sweep)
 
@@ -305,8 +394,28 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["discrete", "static", "delay"],
         help="loop model of a sampled controller (default: exact zero-order-hold loop)",
     )
+    p.add_argument("--gains", default=None, help=GAINS_HELP)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_margins)
+
+    p = sub.add_parser("tune", help="tune a controller's gains against requirements (Optuna)")
+    p.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
+    p.add_argument("--scenario", default="paper", choices=scenario_names())
+    p.add_argument("--samples", type=int, default=8, help="Monte Carlo plants (default 8)")
+    p.add_argument("--trials", type=int, default=20, help="completed trials in total")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None, help="processes per evaluation")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, or 'local'")
+    p.add_argument("--sampler", default="tpe", choices=["tpe", "cmaes"])
+    p.add_argument(
+        "--multi-objective", action="store_true", help="Pareto front of error, effort, margin"
+    )
+    p.add_argument("--t-final", type=float, default=None, help="s (default: the scenario's)")
+    p.add_argument("--min-disk-margin", type=float, default=0.05, help="required (0.05)")
+    p.add_argument("--gains", default=None, help="starting gains (JSON); default: defaults")
+    p.add_argument("--out", required=True, help="output directory (resumes if it exists)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("cache", help="size of the compiled-code cache; --clear empties it")
     p.add_argument("--clear", action="store_true")

@@ -1,0 +1,684 @@
+"""Controller tuning: gains designed against requirements, with Optuna.
+
+:func:`tune` searches a controller's ``TUNABLES`` (:mod:`workbench.controllers.tunable`)
+for the gains that minimize an objective over a scenario and seeded Monte Carlo plants,
+subject to requirements from the linearized analysis and from simulation. The trials live
+in an Optuna SQLite storage (``out/tune.sqlite3``): a killed tune resumes with the same
+call, several processes can share one, and Optuna's own tools read it (the constraints are
+``Trial.set_constraint`` values, :data:`CONSTRAINT_NAMES`). Usage::
+
+    res = tune("nn-backstepping", "paper", "out/tune", samples=8, trials=30)
+    res.best_gains            # also in out/best_gains.json
+    opts = tuned_options("nn-backstepping", "paper", res.best_gains)
+
+Every evaluation runs through :class:`workbench.Study` (serial, process pool or Dask).
+``docs/design/tuning.md`` has the objective, the constraints and measured numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .analysis import margin_batch
+from .controllers.registry import CONTROLLERS, controller_class
+from .controllers.tunable import GainError, Tunable, gain_options, tunables
+from .io import FileFormatError, atomic_write_text, dumps_json, loads_json
+from .scenarios import Scenario, get_scenario
+from .study import SUCCESS_PLATFORM_ERROR_M, Study
+
+__all__ = [
+    "Objective",
+    "Requirements",
+    "Evaluation",
+    "TuneResult",
+    "evaluate_gains",
+    "tune",
+    "tuned_options",
+    "load_gains",
+    "read_gains",
+    "CONSTRAINT_NAMES",
+    "save_gains",
+    "FAILED_RUN_ERROR_M",
+    "SAMPLERS",
+]
+
+FAILED_RUN_ERROR_M = 1.0
+"""Platform error a run that does not finish counts as in the objective (m)."""
+
+SAMPLERS = ("tpe", "cmaes")
+GAINS_FORMAT = "workbench-gains/1"
+STUDY_NAME = "workbench-tune"
+_TWO_PI_3 = 2 * math.pi / 3
+
+
+@dataclass(frozen=True)
+class Objective:
+    """The scalar objective ``quantile(e_i, q) + effort_weight * effort``.
+
+    Parameters
+    ----------
+    quantile : float
+        Quantile ``q`` of the samples' maximum platform errors ``e_i`` (m; a run that
+        does not finish counts as :data:`FAILED_RUN_ERROR_M`). Default 0.9.
+    effort_weight : float
+        Metres of error worth one unit of effort (default 1e-3). The effort is the mean
+        over the finished runs of ``(peak|u_1| / |u_1,hold| + peak|u_2| / |u_2,hold|) / 2``,
+        the peak joint torques (or cylinder forces) over the holding input of the
+        scenario's plant at its initial configuration.
+    """
+
+    quantile: float = 0.9
+    effort_weight: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.quantile <= 1.0:
+            raise ValueError(f"Objective.quantile must lie in [0, 1], got {self.quantile!r}")
+        if not (math.isfinite(self.effort_weight) and self.effort_weight >= 0):
+            raise ValueError(
+                f"Objective.effort_weight must be finite and >= 0, got {self.effort_weight!r}"
+            )
+
+
+@dataclass(frozen=True)
+class Requirements:
+    """What a tuning must satisfy (each a constraint ``c <= 0``).
+
+    Parameters
+    ----------
+    min_disk_margin : float
+        Smallest MIMO disk margin ``alpha`` over the configurations (default 0.05), of
+        the linearized loop on the scenario's plant (:func:`workbench.margin_batch`).
+    configurations : sequence of (theta1, theta2)
+        Configurations in rad where the closed loop must be stable and the margin
+        hold (default: 2 pi/3 with theta2 = -1, 0, 1, the paper motion's range).
+    """
+
+    min_disk_margin: float = 0.05
+    configurations: tuple = ((_TWO_PI_3, -1.0), (_TWO_PI_3, 0.0), (_TWO_PI_3, 1.0))
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.min_disk_margin) and 0 <= self.min_disk_margin < 1):
+            raise ValueError(
+                f"Requirements.min_disk_margin must lie in [0, 1), got {self.min_disk_margin!r}"
+            )
+        conf = tuple((float(a), float(b)) for a, b in self.configurations)
+        if not conf or not all(math.isfinite(v) for c in conf for v in c):
+            raise ValueError(
+                "Requirements.configurations must be finite (theta1, theta2) pairs, got "
+                f"{self.configurations!r}"
+            )
+        object.__setattr__(self, "configurations", conf)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One set of gains evaluated over a scenario and its Monte Carlo plants.
+
+    Attributes
+    ----------
+    objective : float
+        ``tracking + effort_weight * effort`` (:class:`Objective`).
+    tracking : float
+        The quantile of the maximum platform errors (m).
+    effort : float
+        Mean relative peak input (see :class:`Objective`).
+    disk_margin : float
+        Smallest disk margin over the configurations (0 where the loop is unstable).
+    unstable : int
+        Configurations where the linearized closed loop is unstable.
+    unfinished : int
+        Runs that did not finish (diverged or failed).
+    success_rate : float
+        Runs that finish with a platform error below 5 cm.
+    constraints : tuple of float
+        ``(unstable, min_disk_margin - disk_margin, unfinished)``; met when all <= 0.
+    """
+
+    gains: dict
+    objective: float
+    tracking: float
+    effort: float
+    disk_margin: float
+    unstable: int
+    unfinished: int
+    runs: int
+    success_rate: float
+    platform_errors: tuple
+    constraints: tuple
+    wall_time_s: float = 0.0
+
+    @property
+    def feasible(self) -> bool:
+        return all(c <= 0 for c in self.constraints)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["feasible"] = self.feasible
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> Evaluation:
+        names = {f.name for f in dataclasses.fields(cls)}
+        kw = {k: v for k, v in d.items() if k in names}
+        kw["platform_errors"] = tuple(
+            FAILED_RUN_ERROR_M if v is None else v for v in kw["platform_errors"]
+        )
+        kw["constraints"] = tuple(kw["constraints"])
+        return cls(**kw)
+
+
+# ---------------------------------------------------------------------- gains
+def _scenario_options(scenario) -> dict:
+    """The options every controller of ``scenario`` gets (its nominal model and variant)."""
+    return {"nominal": scenario.nominal, **scenario.controller_options()}
+
+
+def tuned_options(controller: str, scenario, gains: Mapping) -> dict:
+    """Configuration options of ``controller`` on ``scenario`` for the tuned ``gains``.
+
+    ``scenario`` is a name or a :class:`~workbench.Scenario`. The options to add to the
+    scenario's (``Scenario.controller(name, **opts)``,
+    ``Study(controller_options={name: opts})``); a derived gain (e.g. the fuzzy PID's
+    ``membership_scale``) is resolved with the scenario's nominal model.
+
+    Raises
+    ------
+    GainError
+        Naming the gain the controller does not have.
+    """
+    sc = scenario if isinstance(scenario, Scenario) else get_scenario(scenario)
+    base = _scenario_options(sc)
+    full = gain_options(controller, gains, **base)
+    return {k: v for k, v in full.items() if k not in base or v is not base[k]}
+
+
+def save_gains(path, controller: str, gains: Mapping, **info) -> Path:
+    """Write ``gains`` of ``controller`` as strict JSON (``{"format", "controller",
+    "gains", ...info}``); returns the path."""
+    path = Path(path)
+    doc = {"format": GAINS_FORMAT, "controller": controller, "gains": dict(gains), **info}
+    atomic_write_text(path, dumps_json(doc) + "\n")
+    return path
+
+
+def read_gains(path) -> tuple[str | None, dict]:
+    """``(controller, gains)`` of a gains file (``controller`` None for a plain mapping).
+
+    Raises
+    ------
+    FileFormatError
+        If the file is not readable JSON of that shape.
+    """
+    path = Path(path)
+    try:
+        doc = loads_json(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise FileFormatError(f"{path}: not a readable gains file ({err})") from None
+    if not isinstance(doc, dict):
+        raise FileFormatError(f"{path}: a gains file holds a JSON object, got {type(doc).__name__}")
+    if "format" not in doc:
+        return None, doc
+    if doc["format"] != GAINS_FORMAT or not isinstance(doc.get("gains"), dict):
+        raise FileFormatError(
+            f"{path}: not a workbench gains file (format {doc['format']!r}, "
+            f"expected {GAINS_FORMAT!r} with a 'gains' object)"
+        )
+    owner = doc.get("controller")
+    return (owner if isinstance(owner, str) else None), dict(doc["gains"])
+
+
+def load_gains(path, controller: str | None = None) -> dict:
+    """The gains of a file written by :func:`save_gains` (or a plain JSON object of
+    name -> number), validated against ``controller``'s tunables and fields.
+
+    Raises
+    ------
+    FileFormatError
+        If the file is not readable JSON of that shape, or is for another controller.
+    GainError
+        Naming a gain the controller does not have.
+    """
+    owner, gains = read_gains(path)
+    if controller is not None and owner is not None and owner != controller:
+        raise FileFormatError(f"{path}: gains of controller {owner!r}, not of {controller!r}")
+    if controller is not None:
+        gain_options(controller, gains)  # names and values checked (GainError)
+    return dict(gains)
+
+
+# ---------------------------------------------------------------------- evaluation
+def _executor(workers, scheduler) -> str:
+    if scheduler is not None:
+        return "dask"
+    return "serial" if workers in (None, 1) else "pool"
+
+
+def _holding_input(scenario) -> np.ndarray:
+    """|u| of the first two inputs holding the scenario's plant at its initial angles."""
+    x0 = scenario.x0
+    eq = scenario.plant_model().equilibrium(x0[0], x0[1], scenario.plant)
+    return np.maximum(np.abs(np.asarray(eq.u, dtype=float)[:2]), 1.0)
+
+
+def _margins(controller: str, scenario, options: dict, req: Requirements) -> tuple[int, float]:
+    """(unstable configurations, smallest disk margin) of the linearized loop."""
+    conf = np.array(req.configurations)
+    try:
+        ctrl = scenario.controller(controller, **options)
+        mb = margin_batch(ctrl, scenario.plant_model(), conf[:, 0], conf[:, 1], scenario.plant)
+    except (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError):
+        return len(conf), 0.0  # no operating point or no linearization: not a tuning
+    stable = np.asarray(mb.stable, dtype=bool)
+    alpha = np.where(stable, np.nan_to_num(np.asarray(mb.disk_alpha, float), nan=0.0), 0.0)
+    return int((~stable).sum()), float(alpha.min())
+
+
+def evaluate_gains(
+    controller: str,
+    scenario: str,
+    gains: Mapping | None = None,
+    *,
+    samples: int = 8,
+    seed: int = 0,
+    t_final: float | None = None,
+    objective: Objective | None = None,
+    requirements: Requirements | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+) -> Evaluation:
+    """Objective and constraints of ``controller`` with ``gains`` on ``scenario``.
+
+    Parameters
+    ----------
+    controller, scenario : str
+        Names (:data:`workbench.CONTROLLERS`, :data:`workbench.SCENARIOS`).
+    gains : mapping, optional
+        Tuned values (default: none, the controller's defaults).
+    samples : int
+        Monte Carlo plants (``workbench.Uncertainty``; 0: the scenario's own plant).
+    seed : int
+        Seed of the samples.
+    t_final : float, optional
+        Horizon of the runs (default: the scenario's).
+    objective, requirements
+        :class:`Objective` and :class:`Requirements` (defaults).
+    workers, scheduler
+        Where the runs go (:meth:`workbench.Study.run`): serial by default, a process
+        pool with ``workers > 1``, a Dask cluster with ``scheduler``.
+    """
+    objective = objective or Objective()
+    requirements = requirements or Requirements()
+    gains = dict(gains or {})
+    sc = get_scenario(scenario)
+    options = tuned_options(controller, scenario, gains)
+    t0 = time.perf_counter()
+    study = Study(
+        scenarios=(scenario,),
+        controllers=(controller,),
+        samples=int(samples),
+        seed=int(seed),
+        controller_options={controller: options},
+        t_final=t_final,
+    )
+    res = study.run(
+        None,
+        executor=_executor(workers, scheduler),
+        workers=workers,
+        scheduler=scheduler,
+        progress=False,
+        save_trajectories=False,
+    )
+    hold = _holding_input(sc)
+    errors, efforts = [], []
+    unfinished = success = 0
+    for rec in res.records:
+        m = rec.get("metrics") or {}
+        e = m.get("max_platform_error_m")
+        ok = rec["status"] == "ok" and e is not None and math.isfinite(e)
+        if not ok:
+            unfinished += 1
+            errors.append(FAILED_RUN_ERROR_M)
+            continue
+        errors.append(float(e))
+        success += e < SUCCESS_PLATFORM_ERROR_M
+        peaks = np.array([m.get("peak_abs_Q1", np.nan), m.get("peak_abs_Q2", np.nan)])
+        efforts.append(float(np.mean(peaks / hold)))
+    tracking = float(np.quantile(errors, objective.quantile))
+    effort = float(np.mean(efforts)) if efforts else 0.0
+    unstable, alpha = _margins(controller, sc, options, requirements)
+    constraints = (float(unstable), requirements.min_disk_margin - alpha, float(unfinished))
+    return Evaluation(
+        gains=gains,
+        objective=tracking + objective.effort_weight * effort,
+        tracking=tracking,
+        effort=effort,
+        disk_margin=alpha,
+        unstable=unstable,
+        unfinished=unfinished,
+        runs=len(errors),
+        success_rate=success / len(errors) if errors else float("nan"),
+        platform_errors=tuple(errors),
+        constraints=constraints,
+        wall_time_s=time.perf_counter() - t0,
+    )
+
+
+# ---------------------------------------------------------------------- tuning
+@dataclass(frozen=True)
+class TuneResult:
+    """The outcome of :func:`tune` (also ``out/tune.json``)."""
+
+    controller: str
+    scenario: str
+    trials_completed: int
+    best_gains: dict
+    best_objective: float
+    default_objective: float
+    constraints_met: bool
+    storage: str
+    best: Evaluation
+    default: Evaluation
+    pareto: tuple = ()
+    out: Path | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "controller": self.controller,
+            "scenario": self.scenario,
+            "trials_completed": self.trials_completed,
+            "best_gains": dict(self.best_gains),
+            "best_objective": self.best_objective,
+            "default_objective": self.default_objective,
+            "constraints_met": self.constraints_met,
+            "storage": self.storage,
+            "best": self.best.to_dict(),
+            "default": self.default.to_dict(),
+            "pareto": [e.to_dict() for e in self.pareto],
+        }
+
+
+CONSTRAINT_NAMES = ("unstable_configurations", "disk_margin_shortfall", "unfinished_runs")
+"""Names of the constraints (``Trial.set_constraint``), in :attr:`Evaluation.constraints`."""
+
+
+def _penalty(ev: Evaluation) -> float:
+    """The penalty added for a sampler without constraints (CMA-ES): 1 m per unstable
+    configuration and per unfinished run, 10 m per unit of missing disk margin."""
+    c = ev.constraints
+    return 1.0 * max(c[0], 0) + 10.0 * max(c[1], 0) + 1.0 * max(c[2], 0)
+
+
+def _select(tunable: Sequence[Tunable], names) -> tuple[Tunable, ...]:
+    if names is None:
+        return tuple(tunable)
+    by = {t.name: t for t in tunable}
+    for n in names:
+        if n not in by:
+            raise GainError(f"no tunable {n!r}; choose from {sorted(by)}", str(n))
+    return tuple(by[n] for n in names)
+
+
+def _sampler(kind: str, seed: int, n_existing: int, multi: bool, space, start: dict):
+    import optuna
+
+    # a resumed tune continues the sampler's random stream, not its start
+    s = int(np.random.SeedSequence([int(seed), int(n_existing)]).generate_state(1)[0])
+    if kind == "tpe":
+        return optuna.samplers.TPESampler(seed=s, n_startup_trials=5, multivariate=True)
+    x0 = {}
+    for t in space:
+        v = start.get(t.name)
+        if v is not None:
+            x0[t.name] = t.value(min(max(float(v), t.low), t.high))
+    return optuna.samplers.CmaEsSampler(seed=s, x0=x0 or None, warn_independent_sampling=False)
+
+
+def _settings(**kw) -> dict:
+    def plain(v):
+        if dataclasses.is_dataclass(v):
+            return plain(dataclasses.asdict(v))
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        return v
+
+    return loads_json(dumps_json(plain(kw), indent=None))
+
+
+def _pareto(evals: list[Evaluation]) -> tuple[Evaluation, ...]:
+    """Feasible evaluations not dominated in (tracking, effort, -disk margin)."""
+    pts = [(e.tracking, e.effort, -e.disk_margin) for e in evals]
+    front = []
+    for i, p in enumerate(pts):
+        dominated = any(
+            all(a <= b for a, b in zip(q, p, strict=True)) and q != p
+            for j, q in enumerate(pts)
+            if j != i
+        )
+        if not dominated:
+            front.append(evals[i])
+    return tuple(sorted(front, key=lambda e: e.tracking))
+
+
+def tune(
+    controller: str,
+    scenario: str,
+    out,
+    *,
+    trials: int = 20,
+    samples: int = 8,
+    seed: int = 0,
+    sampler: str = "tpe",
+    multi_objective: bool = False,
+    t_final: float | None = None,
+    gains: Mapping | None = None,
+    names: Sequence[str] | None = None,
+    objective: Objective | None = None,
+    requirements: Requirements | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    callbacks: Sequence = (),
+) -> TuneResult:
+    """Tune ``controller`` on ``scenario``: Optuna over its ``TUNABLES``.
+
+    Parameters
+    ----------
+    controller, scenario : str
+        Names.
+    out : path
+        Folder of ``tune.sqlite3`` (the Optuna storage), ``best_gains.json``,
+        ``tune.json`` and ``trials.csv``. Calling again with the same settings resumes:
+        trials run until ``trials`` are COMPLETE in total.
+    trials : int
+        Completed trials wanted (in total, over every call and process).
+    samples, seed, t_final
+        The Monte Carlo plants and the horizon of every evaluation
+        (:func:`evaluate_gains`).
+    sampler : {"tpe", "cmaes"}
+        Optuna's TPE (which reads the constraints set on each trial) or CMA-ES (constraints
+        as a penalty, :func:`_penalty`, started from the starting gains).
+    multi_objective : bool
+        Minimize (tracking, effort) and maximize the disk margin together (TPE); the
+        Pareto front is returned. The best gains are then the feasible trial with the
+        smallest scalar objective.
+    gains : mapping, optional
+        Starting gains: the configuration the tune starts from and compares with
+        (``default_objective``), and the values of the gains not searched.
+    names : sequence of str, optional
+        The tunables to search (default: all of the controller's).
+    objective, requirements
+        :class:`Objective`, :class:`Requirements`.
+    workers, scheduler
+        Where each evaluation's runs go (:func:`evaluate_gains`).
+    callbacks : sequence
+        Optuna callbacks ``f(study, frozen_trial)``.
+
+    Returns
+    -------
+    TuneResult
+
+    Raises
+    ------
+    ValueError
+        For a bad setting, or a storage in ``out`` that holds a tune with other settings.
+    """
+    import optuna
+
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; choose from {sorted(CONTROLLERS)}")
+    get_scenario(scenario)
+    if sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+    if multi_objective and sampler != "tpe":
+        raise ValueError("multi_objective needs the 'tpe' sampler (CMA-ES has one objective)")
+    if int(trials) < 1:
+        raise ValueError(f"trials must be >= 1, got {trials!r}")
+    if int(samples) < 0:
+        raise ValueError(f"samples must be >= 0, got {samples!r}")
+    objective = objective or Objective()
+    requirements = requirements or Requirements()
+    start = dict(gains or {})
+    tuned_options(controller, scenario, start)  # names checked before any trial
+    space = _select(tunables(controller_class(controller)), names)
+    if not space:
+        raise ValueError(f"controller {controller!r} declares no TUNABLES")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = (out / "tune.sqlite3").resolve()
+    url = f"sqlite:///{path}"
+    settings = _settings(
+        controller=controller,
+        scenario=scenario,
+        samples=int(samples),
+        seed=int(seed),
+        t_final=t_final,
+        sampler=sampler,
+        multi_objective=bool(multi_objective),
+        start=start,
+        names=[t.name for t in space],
+        objective=objective,
+        requirements=requirements,
+    )
+    with warnings.catch_warnings():  # the heartbeat (stale trials of killed runs)
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        storage = optuna.storages.RDBStorage(
+            url,
+            engine_kwargs={"connect_args": {"timeout": 120}},
+            heartbeat_interval=10,
+            grace_period=60,
+        )
+    directions = ["minimize", "minimize", "maximize"] if multi_objective else ["minimize"]
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    probe = optuna.create_study(
+        storage=storage, study_name=STUDY_NAME, directions=directions, load_if_exists=True
+    )
+    old = probe.user_attrs.get("settings")
+    if old is None:
+        probe.set_user_attr("settings", settings)
+    elif old != settings:
+        diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+        raise ValueError(
+            f"{path} holds a tune with other settings ({', '.join(diff)}); use another out "
+            "folder or the same settings"
+        )
+    kwargs = dict(
+        samples=samples,
+        seed=seed,
+        t_final=t_final,
+        objective=objective,
+        requirements=requirements,
+        workers=workers,
+        scheduler=scheduler,
+    )
+    if "default" not in probe.user_attrs:
+        ev0 = evaluate_gains(controller, scenario, start, **kwargs)
+        probe.set_user_attr("default", ev0.to_dict())
+    study = optuna.create_study(
+        storage=storage,
+        study_name=STUDY_NAME,
+        directions=directions,
+        load_if_exists=True,
+        sampler=_sampler(
+            sampler, seed, len(probe.get_trials(deepcopy=False)), multi_objective, space, start
+        ),
+    )
+    complete = (optuna.trial.TrialState.COMPLETE,)
+
+    def n_complete() -> int:
+        return len(study.get_trials(deepcopy=False, states=complete))
+
+    def run_trial(trial) -> float | tuple:
+        if n_complete() >= trials:  # another process finished the budget meanwhile
+            raise optuna.TrialPruned("the requested number of trials is complete")
+        g = dict(start)
+        for t in space:
+            if t.integer:
+                g[t.name] = trial.suggest_int(t.name, int(t.low), int(t.high), log=t.log)
+            else:
+                g[t.name] = trial.suggest_float(t.name, t.low, t.high, log=t.log)
+        ev = evaluate_gains(controller, scenario, g, **kwargs)
+        trial.set_user_attr("evaluation", ev.to_dict())
+        for name, c in zip(CONSTRAINT_NAMES, ev.constraints, strict=True):
+            trial.set_constraint(name, float(c))
+        if multi_objective:
+            return ev.tracking, ev.effort, ev.disk_margin
+        return ev.objective + (_penalty(ev) if sampler == "cmaes" else 0.0)
+
+    if n_complete() < trials:
+        study.optimize(
+            run_trial,
+            n_trials=None,
+            callbacks=[optuna.study.MaxTrialsCallback(int(trials), states=complete), *callbacks],
+            gc_after_trial=False,
+        )
+    return _result(study, controller, scenario, url, out, start)
+
+
+def _result(study, controller, scenario, url, out: Path, start: dict) -> TuneResult:
+    import optuna
+
+    done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    evals = [Evaluation.from_dict(t.user_attrs["evaluation"]) for t in done]
+    default = Evaluation.from_dict(study.user_attrs["default"])
+    feasible = [e for e in evals if e.feasible]
+    pool = feasible or evals
+    best = min(pool, key=lambda e: (e.objective, sorted(e.gains.items()))) if pool else default
+    met = bool(feasible)
+    pareto = _pareto(feasible)
+    res = TuneResult(
+        controller=controller,
+        scenario=scenario,
+        trials_completed=len(done),
+        best_gains=dict(best.gains),
+        best_objective=best.objective,
+        default_objective=default.objective,
+        constraints_met=met,
+        storage=url,
+        best=best,
+        default=default,
+        pareto=pareto,
+        out=out,
+    )
+    save_gains(
+        out / "best_gains.json",
+        controller,
+        best.gains,
+        scenario=scenario,
+        objective=best.objective,
+        constraints_met=met,
+        start=start,
+    )
+    atomic_write_text(out / "tune.json", dumps_json(res.to_dict()) + "\n")
+    value = "value" if len(study.directions) == 1 else "values"
+    df = study.trials_dataframe(attrs=("number", value, "params", "state", "duration"))
+    atomic_write_text(out / "trials.csv", df.to_csv(index=False))
+    return res
