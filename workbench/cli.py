@@ -112,13 +112,16 @@ def _gains_file(args, controller: str | None = None) -> tuple[str | None, dict |
     """``(controller, gains)`` of ``--gains FILE`` (the file's controller if not given)."""
     if getattr(args, "gains", None) is None:
         return controller, None
-    from .tuning import load_gains, read_gains
+    from .tuning import gain_options, read_gains
 
-    owner, _ = read_gains(args.gains)
+    owner, gains = read_gains(args.gains)
     name = controller or owner
     if name is None:
         raise ValueError(f"{args.gains}: the gains file names no controller; give one")
-    return name, load_gains(args.gains, name)
+    if owner is not None and owner != name:
+        raise ValueError(f"{args.gains}: gains of controller {owner!r}, not of {name!r}")
+    gain_options(name, gains)  # every name checked (GainError names the gain)
+    return name, gains
 
 
 def _plant_variant(args, scenario_name: str):

@@ -47,6 +47,7 @@ __all__ = [
     "CONSTRAINT_NAMES",
     "save_gains",
     "FAILED_RUN_ERROR_M",
+    "gain_options",
     "SAMPLERS",
 ]
 
@@ -426,19 +427,14 @@ def _select(tunable: Sequence[Tunable], names) -> tuple[Tunable, ...]:
     return tuple(by[n] for n in names)
 
 
-def _sampler(kind: str, seed: int, n_existing: int, multi: bool, space, start: dict):
+def _sampler(kind: str, seed: int, n_existing: int):
     import optuna
 
     # a resumed tune continues the sampler's random stream, not its start
     s = int(np.random.SeedSequence([int(seed), int(n_existing)]).generate_state(1)[0])
     if kind == "tpe":
         return optuna.samplers.TPESampler(seed=s, n_startup_trials=5, multivariate=True)
-    x0 = {}
-    for t in space:
-        v = start.get(t.name)
-        if v is not None:
-            x0[t.name] = t.value(min(max(float(v), t.low), t.high))
-    return optuna.samplers.CmaEsSampler(seed=s, x0=x0 or None, warn_independent_sampling=False)
+    return optuna.samplers.CmaEsSampler(seed=s, warn_independent_sampling=False)
 
 
 def _settings(**kw) -> dict:
@@ -505,7 +501,7 @@ def tune(
         (:func:`evaluate_gains`).
     sampler : {"tpe", "cmaes"}
         Optuna's TPE (which reads the constraints set on each trial) or CMA-ES (constraints
-        as a penalty, :func:`_penalty`, started from the starting gains).
+        as a penalty, :func:`_penalty`).
     multi_objective : bool
         Minimize (tracking, effort) and maximize the disk margin together (TPE); the
         Pareto front is returned. The best gains are then the feasible trial with the
@@ -607,9 +603,7 @@ def tune(
         study_name=STUDY_NAME,
         directions=directions,
         load_if_exists=True,
-        sampler=_sampler(
-            sampler, seed, len(probe.get_trials(deepcopy=False)), multi_objective, space, start
-        ),
+        sampler=_sampler(sampler, seed, len(probe.get_trials(deepcopy=False))),
     )
     complete = (optuna.trial.TrialState.COMPLETE,)
 
@@ -634,12 +628,10 @@ def tune(
         return ev.objective + (_penalty(ev) if sampler == "cmaes" else 0.0)
 
     if n_complete() < trials:
-        study.optimize(
-            run_trial,
-            n_trials=None,
-            callbacks=[optuna.study.MaxTrialsCallback(int(trials), states=complete), *callbacks],
-            gc_after_trial=False,
-        )
+        stop = optuna.study.MaxTrialsCallback(int(trials), states=complete)
+        with warnings.catch_warnings():  # CMA-ES: the constraints are the penalty
+            warnings.filterwarnings("ignore", "Constraints have been set, but CmaEsSampler")
+            study.optimize(run_trial, n_trials=None, callbacks=[stop, *callbacks])
     return _result(study, controller, scenario, url, out, start)
 
 

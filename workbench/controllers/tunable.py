@@ -167,15 +167,12 @@ def gain_options(controller, gains: Mapping, **options) -> dict:
                 str(name),
             )
     out = {**options, **direct}
-    if derived:
-        base = cls(**out)
-        for name, v in derived.items():
-            extra = declared[name].apply(v, base)
-            clash = set(extra) & set(direct)
-            if clash:
-                raise GainError(
-                    f"{cls.name}: gain {name!r} sets {sorted(clash)}, which are also given",
-                    name,
-                )
-            out.update(extra)
+    for name, v in derived.items():  # each on the controller built with the previous ones
+        extra = declared[name].apply(v, cls(**out))
+        clash = set(extra) & set(direct)
+        if clash:
+            raise GainError(
+                f"{cls.name}: gain {name!r} sets {sorted(clash)}, which are also given", name
+            )
+        out.update(extra)
     return out
