@@ -92,7 +92,8 @@ def test_derived_gains_act_on_the_resolved_configuration():
     np.testing.assert_allclose(tuned.error_scale, 2 * np.array(base.error_scale))
     np.testing.assert_allclose(tuned.rate_scale, 2 * np.array(base.rate_scale))
     assert tuned.kp0 == base.kp0  # the base gains follow the bandwidth only
-    net = wb.gain_options("nn-backstepping", {"rbf_width": 3.0, "rbf_spread": 0.5})["network"]
+    opts = wb.gain_options("nn-backstepping", {"rbf_width": 3.0, "rbf_spread": 0.5})
+    net = wb.NNBackstepping(**opts).network
     np.testing.assert_allclose(net.widths, 3.0)
     np.testing.assert_allclose(net.centers[:, 1], np.linspace(-0.5, 0.5, 10))
     assert np.all(net.centers[:, [0, *range(2, 12)]] == 0)

@@ -157,16 +157,21 @@ def spread_centers(n_per_axis: int = 5, width: float = 0.6) -> RBFNetwork:
     return RBFNetwork(centers=np.array(centers), widths=np.full(len(centers), width))
 
 
-def _with_widths(net: RBFNetwork, width: float) -> RBFNetwork:
-    """``net`` with every unit's width set to ``width`` (a tunable)."""
-    return RBFNetwork(centers=net.centers, widths=np.full(net.n_units, float(width)))
+def _with_widths(net: RBFNetwork, width: float) -> tuple:
+    """``(centers, widths)`` of ``net`` with every width set to ``width`` (a tunable)."""
+    return _as_tuples(net.centers, np.full(net.n_units, float(width)))
 
 
-def _with_spread(net: RBFNetwork, spread: float) -> RBFNetwork:
-    """``net`` with its centres' theta2 spread evenly over ``[-spread, spread]``."""
+def _with_spread(net: RBFNetwork, spread: float) -> tuple:
+    """``(centers, widths)`` of ``net`` with the centres' theta2 spread over ``[-s, s]``."""
     c = np.array(net.centers)
     c[:, 1] = np.linspace(-spread, spread, net.n_units) if net.n_units > 1 else 0.0
-    return RBFNetwork(centers=c, widths=net.widths)
+    return _as_tuples(c, net.widths)
+
+
+def _as_tuples(centers, widths) -> tuple:
+    """A network as plain nested tuples (hashable, JSON-able configuration)."""
+    return tuple(tuple(float(v) for v in row) for row in centers), tuple(float(w) for w in widths)
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,7 +183,7 @@ class NNBackstepping(Controller):
     nominal : PlatformParams
         The controller's nominal model; only its mass matrix ``Hbar`` is used (eq. 18)
         (with cylinders: ``S`` and ``B_s``, see the module docstring).
-    network : RBFNetwork, optional
+    network : RBFNetwork or (centers, widths), optional
         The RBF layer (default: the paper's 12-10-6, centers 0, widths 50, on the
         nominal plant's ``n_states`` inputs, :meth:`RBFNetwork.paper`).
     c1, c2 : float
@@ -257,6 +262,8 @@ class NNBackstepping(Controller):
         )
         if self.network is None:
             object.__setattr__(self, "network", RBFNetwork.paper(plant.n_states))
+        if isinstance(self.network, tuple) and len(self.network) == 2:  # (centers, widths)
+            object.__setattr__(self, "network", RBFNetwork(*self.network))
         if not isinstance(self.network, RBFNetwork):
             raise TypeError(f"{own}.network must be an RBFNetwork, got {self.network!r}")
         if self.network.n_inputs != plant.n_states:
