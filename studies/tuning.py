@@ -62,6 +62,7 @@ def _sweep_summary(result: wb.StudyResult) -> pd.DataFrame:
         )
         finished = np.isfinite(err)
         err = np.where(finished, err, wb.tuning.FAILED_RUN_ERROR_M)  # as in the objective
+        q2 = [r["metrics"]["peak_abs_Q2"] for r, ok in zip(recs, finished, strict=True) if ok]
         rows.append(
             {
                 "controller": c,
@@ -70,6 +71,7 @@ def _sweep_summary(result: wb.StudyResult) -> pd.DataFrame:
                 "success_rate": float(np.mean(err < wb.SUCCESS_PLATFORM_ERROR_M)),
                 # a run that does not finish counts as 1 m (FAILED_RUN_ERROR_M)
                 "p90_platform_error_m": float(np.quantile(err, 0.9)),
+                "median_peak_Q2": float(np.median(q2)) if q2 else float("nan"),
             }
         )
     return pd.DataFrame(rows).set_index("controller")
@@ -105,6 +107,7 @@ def before_after(tunes: dict, sweeps: dict, margins: dict) -> pd.DataFrame:
                     "success_rate": s["success_rate"],
                     "p90_platform_error_m": s["p90_platform_error_m"],
                     "finished": f"{int(s['finished'])}/{int(s['samples'])}",
+                    "median_peak_Q2": s["median_peak_Q2"],
                     "disk_margin": m["disk_margin"],
                     "disk_margin_min_grid": m["disk_margin_min_grid"],
                     "tune_objective": res.best_objective
@@ -235,14 +238,15 @@ def run(
         "theta2 = -1, 0, 1 rad).",
         "",
         "| controller | gains | adopted | success rate | p90 platform error (m) | "
-        "finished | disk margin | min over grid |",
-        "|---|---|---|---|---|---|---|---|",
+        "finished | median peak Q2 (N m) | disk margin | min over grid |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for _, r in table.iterrows():
         lines.append(
             f"| {r.controller} | {r.gains} | {'yes' if r.adopted else 'no'} | "
             f"{r.success_rate:.0%} | {f(r.p90_platform_error_m, '.3g')} | {r.finished} | "
-            f"{f(r.disk_margin, '.3g')} | {f(r.disk_margin_min_grid, '.3g')} |"
+            f"{f(r.median_peak_Q2, '.3g')} | {f(r.disk_margin, '.3g')} | "
+            f"{f(r.disk_margin_min_grid, '.3g')} |"
         )
     lines += ["", "Tuned gains:", ""]
     for c, r in tunes.items():
