@@ -20,6 +20,7 @@ from workbench import (
     ReferenceSignals,
     get_scenario,
     make_controller,
+    run_scenario,
     tracking_metrics,
 )
 from workbench.controllers.fuzzy_inference import (
@@ -28,13 +29,16 @@ from workbench.controllers.fuzzy_inference import (
     FuzzyRuleBase,
     parse_rule_table,
 )
-from workbench.controllers.fuzzy_pid import FuzzyPID, base_gains
+from workbench.controllers.fuzzy_pid import FuzzyPID, base_gains, surface_grid
+from workbench.params import ConfigurationError
 
 OUTPUTS = ("dkp", "dki", "dkd")
 
-# grid interpolation error of the fast form (241 x 241 bilinear) on the [-3, 3] output
-# universe; measured max 0.0103 over 4000 random points, first order in the grid step
-FAST_TOL = 0.02
+# grid interpolation error of the fast form (bilinear on surface_grid(3, 241): 289 points
+# per axis, the step halved near the label peaks) on the [-3, 3] output universe: measured
+# max 0.0138 (dKd) over all cell centres, first order in the grid step; the uniform
+# 241 x 241 grid reaches 0.0276 there
+FAST_TOL = 0.015
 # discretization of scikit-fuzzy's sampled output universe (601 points): measured 1.9e-5
 SKFUZZY_TOL = 5e-5
 
@@ -50,7 +54,7 @@ def paper_runs():
     out = {}
     for name in ("paper", "paper-exact"):
         sc = get_scenario(name)
-        res = sc.simulate(make_controller("fuzzy-pid", sc.nominal))
+        res = run_scenario(sc, make_controller("fuzzy-pid", sc.nominal))
         out[name] = res
     return out
 
@@ -108,7 +112,7 @@ def test_gains_are_tuned_within_their_ranges(paper_runs):
 def test_fixed_gain_limit_is_a_plain_pid():
     sc = get_scenario("paper-exact")
     c = make_controller("fuzzy-pid", sc.nominal, output_range=0.0)
-    res = sc.simulate(c, t_final=1.0)
+    res = run_scenario(sc, c, t_final=1.0)
     assert res.ok, res.message
     for name, k0 in (("Kp", c.kp0), ("Ki", c.ki0), ("Kd", c.kd0)):
         np.testing.assert_allclose(res.signals[name], np.tile(k0, (len(res.t), 1)), rtol=1e-12)
@@ -117,8 +121,8 @@ def test_fixed_gain_limit_is_a_plain_pid():
 def test_sampled_data_matches_continuous():
     sc = get_scenario("paper-exact")
     c = make_controller("fuzzy-pid", sc.nominal)
-    cont = sc.simulate(c, t_final=1.0)
-    samp = sc.simulate(c, t_final=1.0, sample_period=1e-3)
+    cont = run_scenario(sc, c, t_final=1.0)
+    samp = run_scenario(sc, c, t_final=1.0, sample_period=1e-3)
     assert cont.ok and samp.ok, (cont.message, samp.message)
     e_c = tracking_metrics(cont)["max_abs_error_theta2_rad"]
     e_s = tracking_metrics(samp)["max_abs_error_theta2_rad"]
@@ -134,7 +138,7 @@ def test_anti_windup_keeps_the_boom_on_the_reference():
     errs = {}
     for aw in (True, False):
         c = make_controller("fuzzy-pid", sc.nominal, input_limits=lim if aw else None)
-        res = sc.simulate(c, input_limits=lim)
+        res = run_scenario(sc, c, input_limits=lim)
         assert res.ok, res.message
         assert np.all(np.abs(res.u[:, 1]) <= lim[1] * (1 + 1e-12))
         errs[aw] = tracking_metrics(res)["max_abs_error_theta2_rad"]
@@ -146,7 +150,7 @@ def test_anti_windup_keeps_the_boom_on_the_reference():
 def test_no_feedforward_runs_on_the_integrators():
     sc = get_scenario("paper")
     c = make_controller("fuzzy-pid", sc.nominal, feedforward="none")
-    res = sc.simulate(c, t_final=3.0)
+    res = run_scenario(sc, c, t_final=3.0)
     assert res.ok, res.message
     assert tracking_metrics(res)["max_abs_error_theta2_rad"] < 5e-3  # measured 1.7e-3
 
@@ -269,6 +273,57 @@ def test_fast_form_is_exact_at_the_grid_nodes(rules):
         np.testing.assert_allclose(fast, values[name][i, j], atol=1e-12)
 
 
+def _centre_errors(rules, grid, surfaces):
+    """Largest |interpolant - exact inference| over all cell centres, per output."""
+    m = 0.5 * (grid[1:] + grid[:-1])
+    E, EC = np.meshgrid(m, m, indexing="ij")
+    out = {}
+    for name in OUTPUTS:
+        exact = np.concatenate(
+            [
+                rules.infer(E[a : a + 32], EC[a : a + 32], (name,))[name]
+                for a in range(0, m.size, 32)
+            ]
+        )
+        f = surfaces[name].map(E.size)
+        fast = np.asarray(f(E.ravel()[None, :], EC.ravel()[None, :])).reshape(E.shape)
+        out[name] = float(np.max(np.abs(fast - exact)))
+    return out
+
+
+def test_fast_form_error_is_bounded_at_every_cell_centre(rules):
+    """The stated bound against the exact inference, at the centre of every grid cell.
+
+    The nodes are exact, so the centres (farthest from the nodes) are where a bilinear
+    interpolant errs most; the uniform 241-point grid breaks the bound near the corners.
+    """
+    c = FuzzyPID()
+    grid = surface_grid(rules.universe, c.grid_points)
+    uniform = np.linspace(-3, 3, c.grid_points)
+    assert np.all(np.min(np.abs(grid[:, None] - uniform[None, :]), axis=0) < 1e-12)
+    assert grid[0] == -3 and grid[-1] == 3 and np.all(np.diff(grid) > 0)
+    step = np.diff(grid)
+    mid = 0.5 * (grid[1:] + grid[:-1])
+    near_peak = np.abs(mid - np.round(mid)) < 0.1
+    assert np.allclose(step[near_peak], 0.0125) and np.allclose(step[~near_peak], 0.025)
+    err = _centre_errors(rules, grid, c._surfaces)
+    assert max(err.values()) < FAST_TOL, err
+    assert err["dkd"] > 0.5 * FAST_TOL  # first order: the bound is not loose
+    coarse = _centre_errors(rules, uniform, rules.casadi_surfaces(c.grid_points))
+    assert coarse["dkd"] > 0.02, coarse
+
+
+def test_fast_form_is_exact_at_the_controller_grid_nodes(rules):
+    c = FuzzyPID()
+    grid = surface_grid(rules.universe, c.grid_points)
+    rng = np.random.default_rng(1)
+    i, j = rng.integers(0, grid.size, 300), rng.integers(0, grid.size, 300)
+    exact = rules.infer(grid[i], grid[j])
+    for name in OUTPUTS:
+        fast = np.asarray(c._surfaces[name].map(300)(grid[i][None, :], grid[j][None, :])).ravel()
+        np.testing.assert_allclose(fast, exact[name], atol=1e-12)
+
+
 def test_single_rule_outputs_are_centroids_of_the_labels(rules):
     # at a peak of both inputs exactly one rule fires with strength 1
     c = rules.centers()
@@ -384,17 +439,21 @@ def test_bad_rule_base_names_the_field(kwargs, field):
     ],
 )
 def test_bad_controller_configuration_names_the_field(kwargs, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ConfigurationError, match=field) as err:
         FuzzyPID(**kwargs)
+    assert err.value.field == field
 
 
-def test_wrong_types_raise_type_error():
-    with pytest.raises(TypeError, match="nominal"):
+def test_wrong_types_name_the_field():
+    with pytest.raises(ConfigurationError, match="nominal") as err:
         FuzzyPID(nominal={"load_mass": 200.0})
-    with pytest.raises(TypeError, match="rules"):
+    assert err.value.field == "nominal" and err.value.value == {"load_mass": 200.0}
+    with pytest.raises(ConfigurationError, match="rules") as err:
         FuzzyPID(rules=DEFAULT_RULES)
-    with pytest.raises(TypeError):
+    assert err.value.field == "rules"
+    with pytest.raises(ConfigurationError, match="gain") as err:
         make_controller("fuzzy-pid", get_scenario("paper").nominal, gain=3.0)
+    assert err.value.field == "gain" and err.value.value == 3.0
 
 
 def test_parse_rule_table_reads_the_notes_format():

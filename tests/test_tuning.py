@@ -75,7 +75,7 @@ def test_tunable_validation():
         wb.Tunable("k", 0.0, 1.0, log=True)
     with pytest.raises(ValueError, match="low < high"):
         wb.Tunable("k", 2.0, 1.0)
-    with pytest.raises(wb.GainError, match="'c3'") as err:
+    with pytest.raises(wb.ConfigurationError, match="'c3'") as err:
         wb.gain_options("backstepping", {"c3": 1.0})
     assert err.value.field == "c3"
     with pytest.raises(wb.GainError, match="'c1' must be a number"):
@@ -106,8 +106,8 @@ def test_objective_matches_a_direct_simulation(tuned):
     _, res = tuned
     sc = wb.get_scenario("paper")
     ctrl = wb.Backstepping(nominal=sc.nominal, **res.best_gains)
-    m = wb.tracking_metrics(sc.simulate(ctrl, t_final=T_FINAL))
-    eq = sc.plant_model().equilibrium(sc.x0[0], sc.x0[1], sc.plant)
+    m = wb.tracking_metrics(wb.run_scenario(sc, ctrl, t_final=T_FINAL))
+    eq = sc.plant_model().equilibrium(sc.x0[0], sc.x0[1], sc.params)
     effort = np.mean([m["peak_abs_Q1"] / abs(eq.u[0]), m["peak_abs_Q2"] / abs(eq.u[1])])
     assert res.best.tracking == pytest.approx(m["max_platform_error_m"], rel=1e-9)
     assert res.best.effort == pytest.approx(effort, rel=1e-9)

@@ -1,4 +1,9 @@
-"""The ``workbench`` command-line interface."""
+"""The ``workbench`` command-line interface.
+
+Bad input (a :class:`~workbench.params.ConfigurationError`, a study file that is not a
+workbench file, a file system error) is reported in one line, ``workbench: error: ...``,
+with exit code 2; anything else is a bug and keeps its traceback.
+"""
 
 from __future__ import annotations
 
@@ -38,7 +43,8 @@ def _cmd_modal(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from . import FlexibleBoom, linear, simulate
+    from . import FlexibleBoom, simulate
+    from .analysis import linear
 
     boom = FlexibleBoom()
     print(f"Model: {boom!r}\n")
@@ -57,10 +63,10 @@ def _cmd_demo(args) -> int:
     return 0 if res.ok else 1
 
 
-def run_case(
+def _simulate_case_json(
     controller_name: str, scenario_name: str, variant=None, gains=None, **sim_options
 ) -> dict:
-    """Run one controller on one scenario; the JSON-ready summary of the CLI.
+    """Run one controller on one scenario: the JSON-ready summary ``simulate`` prints.
 
     ``variant`` (a :class:`~workbench.PlantVariant`) replaces the scenario's plant
     variant and the controller's nominal variant; ``gains`` (name -> value) are tuned
@@ -68,17 +74,17 @@ def run_case(
     """
     import time
 
-    from . import get_scenario, tracking_metrics
+    from . import get_scenario, run_scenario, scenario_controller, tracking_metrics
 
     scenario = get_scenario(scenario_name)
     if variant is not None:
         scenario = scenario.with_variant(variant)
     t0 = time.perf_counter()
-    controller = scenario.controller(
-        controller_name, **_gain_opts(controller_name, scenario, gains)
+    controller = scenario_controller(
+        scenario, controller_name, **_gain_opts(controller_name, scenario, gains)
     )
     construct = time.perf_counter() - t0
-    res = scenario.simulate(controller, **sim_options)
+    res = run_scenario(scenario, controller, **sim_options)
     out = {
         "controller": controller_name,
         "scenario": scenario_name,
@@ -112,14 +118,23 @@ def _gains_file(args, controller: str | None = None) -> tuple[str | None, dict |
     """``(controller, gains)`` of ``--gains FILE`` (the file's controller if not given)."""
     if getattr(args, "gains", None) is None:
         return controller, None
+    from .io import FileFormatError
+    from .params import ConfigurationError
     from .tuning import gain_options, read_gains
 
-    owner, gains = read_gains(args.gains)
+    try:
+        owner, gains = read_gains(args.gains)
+    except FileFormatError as err:
+        raise ConfigurationError(str(err), "gains", args.gains) from None
     name = controller or owner
     if name is None:
-        raise ValueError(f"{args.gains}: the gains file names no controller; give one")
+        raise ConfigurationError(
+            f"{args.gains}: the gains file names no controller; give one", "gains", args.gains
+        )
     if owner is not None and owner != name:
-        raise ValueError(f"{args.gains}: gains of controller {owner!r}, not of {name!r}")
+        raise ConfigurationError(
+            f"{args.gains}: gains of controller {owner!r}, not of {name!r}", "gains", args.gains
+        )
     gain_options(name, gains)  # every name checked (GainError names the gain)
     return name, gains
 
@@ -146,7 +161,7 @@ def _cmd_simulate(args) -> int:
     _, gains = _gains_file(args, args.controller)
     sim = {} if args.t_final is None else {"t_final": args.t_final}
     variant = _plant_variant(args, args.scenario)
-    out = run_case(args.controller, args.scenario, variant=variant, gains=gains, **sim)
+    out = _simulate_case_json(args.controller, args.scenario, variant=variant, gains=gains, **sim)
     if args.json:
         _print_json(out)
     else:
@@ -161,11 +176,11 @@ def _cmd_simulate(args) -> int:
 
 
 STUDIES = {
-    "paper": "studies.paper_reproduction",
-    "comparison": "studies.controller_comparison",
-    "margins": "studies.margins_map",
-    "realistic": "studies.realistic_boom",
-    "tuning": "studies.tuning",
+    "paper": "workbench.studies.paper_reproduction",
+    "comparison": "workbench.studies.controller_comparison",
+    "margins": "workbench.studies.margins_map",
+    "realistic": "workbench.studies.realistic_boom",
+    "tuning": "workbench.studies.tuning",
 }
 
 
@@ -173,11 +188,15 @@ def _cmd_study(args) -> int:
     import importlib
     import inspect
 
+    from .params import ConfigurationError
+
     module = importlib.import_module(STUDIES[args.name])
     kwargs = {}
     if args.gains is not None:
         if "controller_options" not in inspect.signature(module.run).parameters:
-            raise ValueError(f"study {args.name!r} does not take --gains")
+            raise ConfigurationError(
+                f"study {args.name!r} does not take --gains", "gains", args.gains
+            )
         name, gains = _gains_file(args)
         kwargs["controller_options"] = {name: _gain_opts(name, "paper", gains)}
     print(f"study {args.name!r} -> {args.out}", flush=True)
@@ -186,7 +205,7 @@ def _cmd_study(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from studies import robustness_mc
+    from .studies import robustness_mc
 
     controllers = args.controllers.split(",") if args.controllers else None
     options = {}
@@ -244,21 +263,21 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_margins(args) -> int:
-    """Stability margins of a controller at one configuration (issue 6)."""
-    from . import get_scenario, margin_report
+    """Stability margins of a controller at one configuration."""
+    from . import get_scenario, margin_report, scenario_controller
 
     scenario = get_scenario(args.scenario)
     # the scenario's controller (its nominal model and variant) on the scenario's plant
     _, gains = _gains_file(args, args.controller)
-    controller = scenario.controller(
-        args.controller, **_gain_opts(args.controller, scenario, gains)
+    controller = scenario_controller(
+        scenario, args.controller, **_gain_opts(args.controller, scenario, gains)
     )
     rep = margin_report(
         controller,
         scenario.plant_model(),
         args.theta1,
         args.theta2,
-        params=scenario.plant,
+        params=scenario.params,
         sampled=args.sampled,
     )
     if args.json:
@@ -306,7 +325,7 @@ def _cmd_tune(args) -> int:
 def _cmd_cache(args) -> int:
     import shutil
 
-    from .codegen import cache_dir
+    from .integrators.cache import cache_dir
 
     folder = cache_dir()
     files = [p for p in folder.rglob("*") if p.is_file()]
@@ -429,11 +448,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); return the exit code.
+
+    Exit codes: 0 success, 1 a failed simulation or notebook, 2 bad input (argparse's
+    usage errors, a :class:`~workbench.params.ConfigurationError`, a
+    :class:`~workbench.study.StudyFileError` or an ``OSError``: one line on stderr).
+    """
+    from .params import ConfigurationError
+    from .study import StudyFileError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError) as err:
-        print(f"workbench: error: {err}", file=sys.stderr)
+    except (ConfigurationError, StudyFileError, OSError) as err:
+        print(f"workbench: error: {_one_line(err)}", file=sys.stderr)
         return 2

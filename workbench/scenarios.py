@@ -3,9 +3,10 @@
 A :class:`Scenario` bundles the true plant (its parameters and its model variant), the
 controller's nominal model (parameters and variant), the reference, the initial state
 and the horizon. :func:`get_scenario` returns the named scenarios of the library;
-:meth:`Scenario.controller` builds a named controller with the scenario's nominal model.
+a scenario is data: :func:`workbench.run_scenario` runs a controller on it and
+:func:`workbench.scenario_controller` builds a named controller on its nominal model.
 
-**Plant variants.** A :class:`PlantVariant` names the structure of a
+**Plant variants.** A :class:`~workbench.model.PlantVariant` names the structure of a
 :class:`~workbench.model.FlexibleBoom` (model, modes, damping, actuation, cylinders);
 the parameters stay a separate, symbolic input. ``Scenario.variant`` is the true
 plant's (default: the paper's model, fully actuated), ``Scenario.nominal_variant`` the
@@ -33,8 +34,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .model.boom import FlexibleBoom
 from .model.cylinders import CylinderGeometry
-from .params import PlatformParams
+from .model.variant import PlantVariant
+from .params import ConfigurationError, PlatformParams
 from .reference import PaperReference, PointToPointReference, Reference
 
 __all__ = [
@@ -62,104 +65,6 @@ def paper_initial_state(modes: int = 2) -> np.ndarray:
     return x0
 
 
-_PLANTS: dict = {}
-
-
-@dataclass(frozen=True)
-class PlantVariant:
-    """The structure of a boom model, parameters aside (see :class:`~workbench.FlexibleBoom`).
-
-    Parameters
-    ----------
-    model : {"paper", "lagrange"}
-        Equations (1)-(5) of the paper, or the energy-consistent model.
-    modes : int
-        Sine modes per beam (1-4; the paper model has 2).
-    damping_ratio : float
-        Modal damping ratio (``"lagrange"`` only).
-    actuation : {"full", "cylinders"}
-        Every generalized force an input (the paper), or the two cylinder forces.
-    cylinders : CylinderGeometry, optional
-        Cylinder geometry and force limits (``actuation="cylinders"``; default
-        ``CylinderGeometry()``).
-
-    Examples
-    --------
-    >>> v = PlantVariant(model="lagrange", damping_ratio=0.02, actuation="cylinders")
-    >>> v.plant().input_names, v.n_states
-    (('F1', 'F2'), 12)
-    """
-
-    model: str = "paper"
-    modes: int = 2
-    damping_ratio: float = 0.0
-    actuation: str = "full"
-    cylinders: CylinderGeometry | None = None
-
-    def __post_init__(self) -> None:
-        if self.actuation == "cylinders" and self.cylinders is None:
-            object.__setattr__(self, "cylinders", CylinderGeometry())
-        try:
-            self.plant()  # validates (FlexibleBoom's checks) and caches the plant
-        except (ValueError, TypeError) as err:
-            raise type(err)(f"PlantVariant: {err}") from None
-        object.__setattr__(self, "modes", int(self.modes))
-        object.__setattr__(self, "damping_ratio", float(self.damping_ratio))
-
-    @property
-    def n_coordinates(self) -> int:
-        return 2 + 2 * int(self.modes)
-
-    @property
-    def n_states(self) -> int:
-        return 2 * self.n_coordinates
-
-    @property
-    def n_inputs(self) -> int:
-        return self.n_coordinates if self.actuation == "full" else 2
-
-    @property
-    def is_paper(self) -> bool:
-        """True for the paper's plant (the default variant)."""
-        return (self.model, self.modes, self.damping_ratio, self.actuation) == (
-            "paper",
-            2,
-            0.0,
-            "full",
-        )
-
-    def options(self) -> dict:
-        """The variant as the configuration fields of a controller (:mod:`.controllers`)."""
-        return {
-            "model": self.model,
-            "modes": int(self.modes),
-            "damping_ratio": float(self.damping_ratio),
-            "actuation": self.actuation,
-            "cylinders": self.cylinders,
-        }
-
-    def plant(self):
-        """The :class:`~workbench.FlexibleBoom` of this variant, one per process.
-
-        Its functions take the parameters as input, so one object serves every
-        parameter set; the paper's variant is :func:`_default_plant`'s object.
-        """
-        if self.is_paper and self.cylinders is None:
-            return _default_plant()
-        key = (self.model, self.modes, self.damping_ratio, self.actuation, self.cylinders)
-        if key not in _PLANTS:
-            from .model.boom import FlexibleBoom
-
-            _PLANTS[key] = FlexibleBoom(
-                model=self.model,
-                modes=self.modes,
-                damping_ratio=self.damping_ratio,
-                actuation=self.actuation,
-                cylinders=self.cylinders,
-            )
-        return _PLANTS[key]
-
-
 @dataclass(frozen=True)
 class Scenario:
     """One simulation case.
@@ -169,8 +74,8 @@ class Scenario:
     name : str
     description : str
         What the plant does and what the controller knows.
-    plant : PlatformParams
-        The true plant.
+    params : PlatformParams
+        The true plant's parameters.
     nominal : PlatformParams
         The controller's model of the plant.
     reference : Reference
@@ -204,7 +109,7 @@ class Scenario:
 
     name: str
     description: str
-    plant: PlatformParams = field(default_factory=PlatformParams)
+    params: PlatformParams = field(default_factory=PlatformParams)
     nominal: PlatformParams = field(default_factory=PlatformParams)
     reference: Reference = field(default_factory=PaperReference)
     x0: tuple | None = None
@@ -221,29 +126,39 @@ class Scenario:
         for name in ("variant", "nominal_variant"):
             v = getattr(self, name)
             if not (isinstance(v, PlantVariant) or (v is None and name == "nominal_variant")):
-                raise TypeError(f"Scenario.{name} must be a PlantVariant, got {v!r}")
+                raise ConfigurationError(
+                    f"Scenario.{name} must be a PlantVariant, got {v!r}", name, v
+                )
         plant_v, nom_v = self.variant, self.controller_variant
         if nom_v.actuation != plant_v.actuation:
-            raise ValueError(
+            raise ConfigurationError(
                 f"Scenario.nominal_variant: the controllers' actuation ({nom_v.actuation!r}) "
-                f"must be the plant's ({plant_v.actuation!r})"
+                f"must be the plant's ({plant_v.actuation!r})",
+                "nominal_variant",
+                nom_v,
             )
         if nom_v.n_inputs != plant_v.n_inputs:
-            raise ValueError(
+            raise ConfigurationError(
                 f"Scenario.nominal_variant: with full actuation the controllers' modes "
-                f"({nom_v.modes}) must be the plant's ({plant_v.modes}): one input per coordinate"
+                f"({nom_v.modes}) must be the plant's ({plant_v.modes}): one input per coordinate",
+                "nominal_variant",
+                nom_v,
             )
         n = plant_v.n_states
         if self.x0 is None:
             object.__setattr__(self, "x0", tuple(paper_initial_state(plant_v.modes)))
         x0 = np.asarray(self.x0, dtype=float)
         if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise ValueError(f"Scenario.x0 must be {n} finite numbers, got {self.x0!r}")
+            raise ConfigurationError(
+                f"Scenario.x0 must be {n} finite numbers, got {self.x0!r}", "x0", self.x0
+            )
         object.__setattr__(self, "x0", tuple(float(v) for v in x0))
         for name in ("t_final", "dt"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"Scenario.{name} must be finite and > 0, got {v!r}")
+                raise ConfigurationError(
+                    f"Scenario.{name} must be finite and > 0, got {v!r}", name, v
+                )
 
     def __repr__(self) -> str:
         parts = []
@@ -263,23 +178,13 @@ class Scenario:
 
     def plant_model(self):
         """The true plant's :class:`~workbench.FlexibleBoom` (one per variant and process)."""
-        return self.variant.plant()
+        return FlexibleBoom.from_variant(self.variant)
 
     def controller_options(self) -> dict:
-        """The nominal variant as controller configuration (empty for the paper's plant,
-        so that the paper's controllers are built exactly as before)."""
+        """The nominal variant as controller configuration, ``{"variant": ...}`` (empty for
+        the paper's plant, the controllers' default)."""
         v = self.controller_variant
-        return {} if v == PlantVariant() else v.options()
-
-    def controller(self, name: str, **options):
-        """The controller called ``name`` with this scenario's nominal model and variant.
-
-        ``options`` are the controller's own configuration fields (they override the
-        variant's).
-        """
-        from .controllers.registry import make_controller
-
-        return make_controller(name, self.nominal, **{**self.controller_options(), **options})
+        return {} if v == PlantVariant() else {"variant": v}
 
     def with_variant(
         self, variant: PlantVariant, nominal_variant: PlantVariant | None = None
@@ -303,45 +208,9 @@ class Scenario:
             input_limits=limits,
         )
 
-    def simulate(self, controller=None, **kwargs):
-        """Run ``controller`` on this scenario (see :func:`workbench.simulate`).
-
-        The plant is the scenario variant's :class:`~workbench.FlexibleBoom` (one per
-        variant and process) unless ``plant=`` is given.
-        """
-        from .simulate import simulate
-
-        plant = kwargs.pop("plant", None) or self.plant_model()
-        opts = dict(
-            t_final=self.t_final,
-            dt=self.dt,
-            x0=np.array(self.x0),
-            reference=self.reference,
-            params=self.plant,
-            input_limits=self.input_limits,
-            disturbance=self.disturbance,
-            measurement_noise=self.measurement_noise,
-            param_change=self.param_change,
-        )
-        opts.update(kwargs)
-        return simulate(plant, controller, **opts)
-
-    def with_plant(self, **changes: float) -> Scenario:
+    def with_params(self, **changes: float) -> Scenario:
         """A copy whose true plant has some parameters changed (a Monte Carlo sample)."""
-        return dataclasses.replace(self, plant=self.plant.replace(**changes))
-
-
-_PLANT = None
-
-
-def _default_plant():
-    """One paper-model plant per process: its functions take the parameters as input."""
-    global _PLANT
-    if _PLANT is None:
-        from .model.boom import FlexibleBoom
-
-        _PLANT = FlexibleBoom()
-    return _PLANT
+        return dataclasses.replace(self, params=self.params.replace(**changes))
 
 
 @dataclass(frozen=True)
@@ -440,7 +309,7 @@ SCENARIOS: dict[str, Scenario] = {
             "state, 10 s. The plant carries a 200 kg load that the controller's model does "
             "not know (nominal 0 kg)."
         ),
-        plant=PlatformParams(load_mass=200.0),
+        params=PlatformParams(load_mass=200.0),
         nominal=PlatformParams(load_mass=0.0),
     ),
     "paper-exact": Scenario(
@@ -448,7 +317,7 @@ SCENARIOS: dict[str, Scenario] = {
         description=(
             "As 'paper', but the controller's model equals the plant (200 kg load known)."
         ),
-        plant=PlatformParams(load_mass=200.0),
+        params=PlatformParams(load_mass=200.0),
         nominal=PlatformParams(load_mass=200.0),
     ),
     "mismatch-corner": Scenario(
@@ -458,7 +327,7 @@ SCENARIOS: dict[str, Scenario] = {
             "softer (EI x 0.7) and 10 % heavier than the controller's model (Table 1, 0 kg "
             "load). Paper reference and initial state."
         ),
-        plant=_TABLE1.replace(
+        params=_TABLE1.replace(
             load_mass=300.0,
             beam1_EI=0.7 * 6e8,
             beam2_EI=0.7 * 5e8,
@@ -473,7 +342,7 @@ SCENARIOS: dict[str, Scenario] = {
             "As 'paper', plus a horizontal 1 kN (1 - cos) gust on the platform from 4 s to "
             "6 s. The controller does not know the gust (nor the 200 kg load)."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         disturbance=PlatformGust(),
     ),
@@ -484,7 +353,7 @@ SCENARIOS: dict[str, Scenario] = {
             "(1-50 Hz; RMS 1 mrad on the angles, 10 mrad/s on their rates, 1 um on the "
             "deflections, 1 mm/s on their rates). The plant is unaffected."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         measurement_noise=BandLimitedNoise(),
     ),
@@ -495,7 +364,7 @@ SCENARIOS: dict[str, Scenario] = {
             "needs about 45 and 50 kN m) and |Q3..Q6| <= 5 kN. The "
             "controller's output is clipped; it knows the limits only if it says so."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         input_limits=SATURATION_LIMITS,
     ),
@@ -505,7 +374,7 @@ SCENARIOS: dict[str, Scenario] = {
             "As 'paper', but at t = 5 s half the 200 kg payload leaves the platform (the "
             "plant's load drops to 100 kg). The controller's model has 0 kg throughout."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         param_change=(5.0, _TABLE1.replace(load_mass=100.0)),
     ),
@@ -516,7 +385,7 @@ SCENARIOS: dict[str, Scenario] = {
             "(pi/2, 0.6) rad in 4 s with a minimum-jerk profile starting at 1 s; initial "
             "state at rest at the start. 200 kg load unknown to the controller."
         ),
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         reference=PointToPointReference(),
         x0=tuple(np.r_[2 * math.pi / 3, 0.0, np.zeros(10)]),
@@ -543,7 +412,7 @@ REALISTIC_SCENARIOS: dict[str, Scenario] = {
         description=_REALISTIC_DESCRIPTION
         + "The 200 kg load is unknown to the controllers (nominal 0 kg); their model has the "
         "plant's structure.",
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         variant=REALISTIC,
         input_limits=CYLINDER_LIMITS,
@@ -551,7 +420,7 @@ REALISTIC_SCENARIOS: dict[str, Scenario] = {
     "realistic-exact": Scenario(
         name="realistic-exact",
         description=_REALISTIC_DESCRIPTION + "The controllers' model equals the plant.",
-        plant=_TABLE1,
+        params=_TABLE1,
         nominal=_TABLE1,
         variant=REALISTIC,
         input_limits=CYLINDER_LIMITS,
@@ -562,7 +431,7 @@ REALISTIC_SCENARIOS: dict[str, Scenario] = {
         + "The plant has a third mode per beam that the controllers do not model, half "
         "their modal damping (1 %), a 300 kg load, 30 % softer and 10 % heavier beams; the "
         "controllers' model is the 2-mode, 2 % damped boom of Table 1 with no load.",
-        plant=_TABLE1.replace(
+        params=_TABLE1.replace(
             load_mass=300.0,
             beam1_EI=0.7 * 6e8,
             beam2_EI=0.7 * 5e8,

@@ -31,8 +31,9 @@ from .analysis import margin_batch
 from .controllers.registry import CONTROLLERS, controller_class
 from .controllers.tunable import GainError, Tunable, gain_options, tunables
 from .io import FileFormatError, atomic_write_text, dumps_json, loads_json
+from .params import ConfigurationError
 from .scenarios import Scenario, get_scenario
-from .study import SUCCESS_PLATFORM_ERROR_M, Study
+from .study import SUCCESS_PLATFORM_ERROR_M, Study, scenario_controller
 
 __all__ = [
     "Objective",
@@ -47,7 +48,6 @@ __all__ = [
     "CONSTRAINT_NAMES",
     "save_gains",
     "FAILED_RUN_ERROR_M",
-    "gain_options",
     "SAMPLERS",
 ]
 
@@ -81,10 +81,16 @@ class Objective:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.quantile <= 1.0:
-            raise ValueError(f"Objective.quantile must lie in [0, 1], got {self.quantile!r}")
+            raise ConfigurationError(
+                f"Objective.quantile must lie in [0, 1], got {self.quantile!r}",
+                "quantile",
+                self.quantile,
+            )
         if not (math.isfinite(self.effort_weight) and self.effort_weight >= 0):
-            raise ValueError(
-                f"Objective.effort_weight must be finite and >= 0, got {self.effort_weight!r}"
+            raise ConfigurationError(
+                f"Objective.effort_weight must be finite and >= 0, got {self.effort_weight!r}",
+                "effort_weight",
+                self.effort_weight,
             )
 
 
@@ -107,14 +113,18 @@ class Requirements:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.min_disk_margin) and 0 <= self.min_disk_margin < 1):
-            raise ValueError(
-                f"Requirements.min_disk_margin must lie in [0, 1), got {self.min_disk_margin!r}"
+            raise ConfigurationError(
+                f"Requirements.min_disk_margin must lie in [0, 1), got {self.min_disk_margin!r}",
+                "min_disk_margin",
+                self.min_disk_margin,
             )
         conf = tuple((float(a), float(b)) for a, b in self.configurations)
         if not conf or not all(math.isfinite(v) for c in conf for v in c):
-            raise ValueError(
+            raise ConfigurationError(
                 "Requirements.configurations must be finite (theta1, theta2) pairs, got "
-                f"{self.configurations!r}"
+                f"{self.configurations!r}",
+                "configurations",
+                self.configurations,
             )
         object.__setattr__(self, "configurations", conf)
 
@@ -186,7 +196,7 @@ def tuned_options(controller: str, scenario, gains: Mapping) -> dict:
     """Configuration options of ``controller`` on ``scenario`` for the tuned ``gains``.
 
     ``scenario`` is a name or a :class:`~workbench.Scenario`. The options to add to the
-    scenario's (``Scenario.controller(name, **opts)``,
+    scenario's (``scenario_controller(scenario, name, **opts)``,
     ``Study(controller_options={name: opts})``); a derived gain (e.g. the fuzzy PID's
     ``membership_scale``) is resolved with the scenario's nominal model.
 
@@ -265,7 +275,7 @@ def _executor(workers, scheduler) -> str:
 def _holding_input(scenario) -> np.ndarray:
     """|u| of the first two inputs holding the scenario's plant at its initial angles."""
     x0 = scenario.x0
-    eq = scenario.plant_model().equilibrium(x0[0], x0[1], scenario.plant)
+    eq = scenario.plant_model().equilibrium(x0[0], x0[1], scenario.params)
     return np.maximum(np.abs(np.asarray(eq.u, dtype=float)[:2]), 1.0)
 
 
@@ -273,8 +283,8 @@ def _margins(controller: str, scenario, options: dict, req: Requirements) -> tup
     """(unstable configurations, smallest disk margin) of the linearized loop."""
     conf = np.array(req.configurations)
     try:
-        ctrl = scenario.controller(controller, **options)
-        mb = margin_batch(ctrl, scenario.plant_model(), conf[:, 0], conf[:, 1], scenario.plant)
+        ctrl = scenario_controller(scenario, controller, **options)
+        mb = margin_batch(ctrl, scenario.plant_model(), conf[:, 0], conf[:, 1], scenario.params)
     except (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError):
         return len(conf), 0.0  # no operating point or no linearization: not a tuning
     stable = np.asarray(mb.stable, dtype=bool)
@@ -524,29 +534,41 @@ def tune(
 
     Raises
     ------
-    ValueError
+    ConfigurationError
         For a bad setting, or a storage in ``out`` that holds a tune with other settings.
     """
     import optuna
 
     if controller not in CONTROLLERS:
-        raise ValueError(f"unknown controller {controller!r}; choose from {sorted(CONTROLLERS)}")
+        raise ConfigurationError(
+            f"unknown controller {controller!r}; choose from {sorted(CONTROLLERS)}",
+            "controller",
+            controller,
+        )
     get_scenario(scenario)
     if sampler not in SAMPLERS:
-        raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+        raise ConfigurationError(
+            f"sampler must be one of {SAMPLERS}, got {sampler!r}", "sampler", sampler
+        )
     if multi_objective and sampler != "tpe":
-        raise ValueError("multi_objective needs the 'tpe' sampler (CMA-ES has one objective)")
+        raise ConfigurationError(
+            "multi_objective needs the 'tpe' sampler (CMA-ES has one objective)",
+            "multi_objective",
+            multi_objective,
+        )
     if int(trials) < 1:
-        raise ValueError(f"trials must be >= 1, got {trials!r}")
+        raise ConfigurationError(f"trials must be >= 1, got {trials!r}", "trials", trials)
     if int(samples) < 0:
-        raise ValueError(f"samples must be >= 0, got {samples!r}")
+        raise ConfigurationError(f"samples must be >= 0, got {samples!r}", "samples", samples)
     objective = objective or Objective()
     requirements = requirements or Requirements()
     start = dict(gains or {})
     tuned_options(controller, scenario, start)  # names checked before any trial
     space = _select(tunables(controller_class(controller)), names)
     if not space:
-        raise ValueError(f"controller {controller!r} declares no TUNABLES")
+        raise ConfigurationError(
+            f"controller {controller!r} declares no TUNABLES", "controller", controller
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = (out / "tune.sqlite3").resolve()
@@ -582,9 +604,11 @@ def tune(
         probe.set_user_attr("settings", settings)
     elif old != settings:
         diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-        raise ValueError(
+        raise ConfigurationError(
             f"{path} holds a tune with other settings ({', '.join(diff)}); use another out "
-            "folder or the same settings"
+            "folder or the same settings",
+            diff[0],
+            settings.get(diff[0]),
         )
     kwargs = dict(
         samples=samples,

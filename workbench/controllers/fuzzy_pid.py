@@ -93,12 +93,13 @@ lengths track to 2.3 mrad with the unknown load. The error scale of the lengths 
 cylinders' force limits by default, with the back-calculation anti-windup below.
 
 **Fast and reference inference.** The closed-loop ODE evaluates the three surfaces as
-CasADi interpolants (bilinear on a 241 x 241 grid of the normalized universe, from
-the exact NumPy inference of :class:`.fuzzy_inference.FuzzyRuleBase`); they accept SX
-symbols, so the law joins the simulator's SX closed loop. Against scikit-fuzzy the
-grid interpolation error is below 0.02 on the [-3, 3] output universe (median 1e-4;
-the error is of first order in the grid step, from the kinks of ``min`` along
-diagonals of the cells; tests/test_fuzzy_pid.py). Sampled-data operation is the base
+CasADi interpolants (bilinear on :func:`surface_grid`, 289 points per axis: step
+0.025, halved within 0.1 of each label peak, from the exact NumPy inference of
+:class:`.fuzzy_inference.FuzzyRuleBase`); they accept SX symbols, so the law joins the
+simulator's SX closed loop. Against the exact inference the interpolation error is
+below 0.015 on the [-3, 3] output universe at every cell centre (median 7e-5; first
+order in the grid step, largest near the label peaks; tests/test_fuzzy_pid.py,
+docs/design/paper_reproduction.md). Sampled-data operation is the base
 class's :meth:`Controller.discrete_step` (zero-order hold on Q, forward Euler on z).
 """
 
@@ -106,26 +107,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
 from ..model.boom import FlexibleBoom
-from ..model.cylinders import CylinderGeometry
-from ..params import PlatformParams
+from ..model.linalg import solve2
+from ..model.saturation import saturate
+from ..model.variant import PlantVariant
+from ..params import ConfigurationError, PlatformParams
 from .base import (
     CYLINDER_OUTPUTS,
     CollocatedModel,
     Controller,
+    build_nominal_boom,
     coordinate_reference,
-    nominal_plant,
     project_state,
-    solve2,
 )
 from .fuzzy_inference import FuzzyRuleBase
 from .tunable import Tunable
 
-__all__ = ["FuzzyPID", "base_gains", "cylinder_base_gains"]
+__all__ = [
+    "FuzzyPID",
+    "base_gains",
+    "cylinder_base_gains",
+    "surface_grid",
+    "surface_interpolants",
+]
 
 
 def _is_number(v) -> bool:
@@ -134,12 +143,14 @@ def _is_number(v) -> bool:
 
 def _positive(owner: str, name: str, value, *, allow_zero: bool = False) -> float:
     if not _is_number(value):
-        raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
+        raise ConfigurationError(f"{owner}.{name} must be a number, got {value!r}", name, value)
     v = float(value)
     ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
     if not ok:
         bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{owner}.{name} must be finite and {bound}, got {value!r}")
+        raise ConfigurationError(
+            f"{owner}.{name} must be finite and {bound}, got {value!r}", name, value
+        )
     return v
 
 
@@ -148,35 +159,87 @@ def _vector(owner: str, name: str, value, size: int, *, allow_zero: bool) -> tup
     try:
         arr = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
     except (TypeError, ValueError):
-        raise ValueError(f"{owner}.{name} must be {size} numbers, got {value!r}") from None
+        raise ConfigurationError(
+            f"{owner}.{name} must be {size} numbers, got {value!r}", name, value
+        ) from None
     if arr.size == 1:
         arr = np.full(size, arr[0])
     bound = ">= 0" if allow_zero else "> 0"
     if arr.shape != (size,):
-        raise ValueError(f"{owner}.{name} must have {size} entries, got {arr.size}")
+        raise ConfigurationError(
+            f"{owner}.{name} must have {size} entries, got {arr.size}", name, value
+        )
     ok = np.isfinite(arr) & ((arr >= 0) if allow_zero else (arr > 0))
     if not ok.all():
         k = int(np.flatnonzero(~ok)[0])
-        raise ValueError(f"{owner}.{name} must be finite and {bound}, got {name}[{k}] = {arr[k]!r}")
+        raise ConfigurationError(
+            f"{owner}.{name} must be finite and {bound}, got {name}[{k}] = {arr[k]!r}",
+            name,
+            value,
+        )
     return tuple(float(v) for v in arr)
+
+
+def surface_grid(universe: float, grid_points: int) -> np.ndarray:
+    """Axis grid of the tabulated fuzzy surfaces (both inputs), non-uniform.
+
+    ``grid_points`` uniform points on ``[-universe, universe]``, with the step halved
+    within a tenth of the label spacing (``universe / 3``) around each of the seven label
+    peaks, where the surfaces bend most (docs/design/paper_reproduction.md, "Fuzzy
+    surfaces").
+    """
+    step = 2.0 * universe / (grid_points - 1)
+    uniform = np.linspace(-universe, universe, grid_points)
+    n = max(1, int(math.ceil(0.1 * (universe / 3.0) / (0.5 * step))))
+    near = np.concatenate(
+        [c + 0.5 * step * np.arange(-n, n + 1) for c in np.linspace(-universe, universe, 7)]
+    )
+    grid = np.unique(np.concatenate([uniform, near]).round(12))
+    return grid[(grid >= -universe) & (grid <= universe)]
+
+
+@lru_cache(maxsize=8)
+def _tabulated(dkp, dki, dkd, universe: float, grid_points: int):
+    """Exact Mamdani surfaces on :func:`surface_grid`, cached (controllers are built often)."""
+    rules = FuzzyRuleBase(dkp=dkp, dki=dki, dkd=dkd, universe=universe)
+    grid = surface_grid(universe, grid_points)
+    E, EC = np.meshgrid(grid, grid, indexing="ij")
+    values = {k: np.empty(E.shape) for k in ("dkp", "dki", "dkd")}
+    for a in range(0, grid.size, 32):  # in blocks of rows: the inference is memory-bound
+        block = rules.infer(E[a : a + 32], EC[a : a + 32])
+        for k, v in values.items():
+            v[a : a + 32] = block[k]
+    return grid, values
+
+
+def surface_interpolants(rules: FuzzyRuleBase, grid_points: int, method: str = "linear"):
+    """The three surfaces as CasADi interpolants ``f(e, ec)`` on :func:`surface_grid`.
+
+    ``method`` is ``"linear"`` (bilinear, exact at the nodes) or ``"bspline"``; the
+    inputs must be clipped to the universe by the caller.
+    """
+    grid, values = _tabulated(rules.dkp, rules.dki, rules.dkd, rules.universe, grid_points)
+    out = {}
+    for name, v in values.items():
+        f = ca.interpolant(f"fuzzy_{name}", method, [grid, grid], v.ravel(order="F"))
+        e, ec = ca.SX.sym("e"), ca.SX.sym("ec")
+        out[name] = ca.Function(name, [e, ec], [f(ca.vertcat(e, ec))], ["e", "ec"], [name])
+    return out
 
 
 def base_gains(
     nominal: PlatformParams,
     bandwidth: float = 20.0,
     modal_damping: float = 0.2,
-    model: str = "paper",
-    *,
-    modes: int = 2,
-    damping_ratio: float = 0.0,
+    variant: PlantVariant | None = None,
 ) -> dict[str, np.ndarray]:
     """Base gains ``K0`` of the ``2 + 2 modes`` channels from the nominal model.
 
     Joint channels: triple closed-loop pole at ``-bandwidth`` on ``J s^2`` with ``J`` the
     diagonal entry of the nominal mass matrix; modal channels: velocity feedback giving
     damping ratio ``modal_damping`` at the mode's frequency ``sqrt(C_ii / H_ii)``. See the
-    module docstring. The nominal plant is fully actuated (``model``, ``modes``,
-    ``damping_ratio`` its variant).
+    module docstring. The nominal plant is ``variant`` (default the paper's), fully
+    actuated.
 
     Returns
     -------
@@ -184,7 +247,14 @@ def base_gains(
         ``kp0``, ``ki0``, ``kd0`` (one per coordinate), and the ``inertia`` (J or H) and
         ``frequency`` (the bandwidth, or the modal frequency in rad/s) used.
     """
-    plant = FlexibleBoom(nominal, model=model, modes=modes, damping_ratio=damping_ratio)
+    variant = PlantVariant() if variant is None else variant
+    if variant.actuation != "full":
+        raise ConfigurationError(
+            f"base_gains needs a fully actuated variant, got actuation={variant.actuation!r}",
+            "actuation",
+            variant.actuation,
+        )
+    plant = FlexibleBoom.from_variant(variant, nominal)
     n = plant.n_coordinates
     eq = plant.equilibrium(2 * np.pi / 3, 0.0, nominal)
     inertia = np.diag(plant.mass(eq.x, nominal)).copy()
@@ -257,7 +327,8 @@ class FuzzyPID(Controller):
     rules : FuzzyRuleBase
         Rule base and universe (default: MODEL_NOTES.md's tables on [-3, 3]).
     grid_points : int
-        Points per axis of the tabulated surfaces (default 241, step 0.025).
+        Uniform points per axis of the tabulated surfaces (default 241, step 0.025),
+        refined near the label peaks (:func:`surface_grid`).
     interpolation : {"linear", "bspline"}
         CasADi interpolant of the surfaces.
     feedforward : {"gravity", "none"}
@@ -265,8 +336,8 @@ class FuzzyPID(Controller):
     input_limits : float or array_like (n_inputs,), optional
         Saturation of the controller's output, with back-calculation anti-windup. With
         cylinders the default is the nominal cylinders' force limits.
-    model, modes, damping_ratio, actuation, cylinders
-        The nominal plant variant (defaults: the paper's plant, :mod:`.base`). With full
+    variant : PlantVariant
+        The nominal plant variant (default the paper's plant, :mod:`.base`). With full
         actuation there is one channel per coordinate (``2 + 2 modes``).
     output : {"lengths", "angles"}
         With cylinders: the two channels' measured output (module docstring).
@@ -293,11 +364,7 @@ class FuzzyPID(Controller):
     interpolation: str = "linear"
     feedforward: str = "gravity"
     input_limits: object = None
-    model: str = "paper"
-    modes: int = 2
-    damping_ratio: float = 0.0
-    actuation: str = "full"
-    cylinders: CylinderGeometry | None = None
+    variant: PlantVariant = field(default_factory=PlantVariant)
     output: str = "lengths"
     name = "fuzzy-pid"
     #: tunable gains (:mod:`.tunable`): the base gains through the bandwidth, the
@@ -321,10 +388,11 @@ class FuzzyPID(Controller):
 
     def __post_init__(self) -> None:
         own = "FuzzyPID"
-        if not isinstance(self.nominal, PlatformParams):
-            raise TypeError(f"{own}.nominal must be PlatformParams, got {self.nominal!r}")
+        plant = build_nominal_boom(own, self.nominal, self.variant)
         if not isinstance(self.rules, FuzzyRuleBase):
-            raise TypeError(f"{own}.rules must be a FuzzyRuleBase, got {self.rules!r}")
+            raise ConfigurationError(
+                f"{own}.rules must be a FuzzyRuleBase, got {self.rules!r}", "rules", self.rules
+            )
         set_ = object.__setattr__
         set_(self, "bandwidth", _positive(own, "bandwidth", self.bandwidth))
         set_(
@@ -334,46 +402,42 @@ class FuzzyPID(Controller):
         )
         r = _vector(own, "output_range", self.output_range, 3, allow_zero=True)
         if max(r) > 1.0:
-            raise ValueError(
+            raise ConfigurationError(
                 f"{own}.output_range must lie in [0, 1] (fractions of K0, so that K0 + dK "
-                f"stays positive), got {self.output_range!r}"
+                f"stays positive), got {self.output_range!r}",
+                "output_range",
+                self.output_range,
             )
         set_(self, "output_range", r)
         g = self.grid_points
         if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 7:
-            raise ValueError(f"{own}.grid_points must be an integer >= 7, got {g!r}")
+            raise ConfigurationError(
+                f"{own}.grid_points must be an integer >= 7, got {g!r}", "grid_points", g
+            )
         if self.interpolation not in ("linear", "bspline"):
-            raise ValueError(
-                f"{own}.interpolation must be 'linear' or 'bspline', got {self.interpolation!r}"
+            raise ConfigurationError(
+                f"{own}.interpolation must be 'linear' or 'bspline', got {self.interpolation!r}",
+                "interpolation",
+                self.interpolation,
             )
         if self.feedforward not in ("gravity", "none"):
-            raise ValueError(
-                f"{own}.feedforward must be 'gravity' or 'none', got {self.feedforward!r}"
+            raise ConfigurationError(
+                f"{own}.feedforward must be 'gravity' or 'none', got {self.feedforward!r}",
+                "feedforward",
+                self.feedforward,
             )
-        plant = nominal_plant(
-            own,
-            self.nominal,
-            self.model,
-            self.modes,
-            self.damping_ratio,
-            self.actuation,
-            self.cylinders,
-        )
         set_(self, "_plant", plant)
         if self.output not in CYLINDER_OUTPUTS:
-            raise ValueError(f"{own}.output must be one of {CYLINDER_OUTPUTS}, got {self.output!r}")
+            raise ConfigurationError(
+                f"{own}.output must be one of {CYLINDER_OUTPUTS}, got {self.output!r}",
+                "output",
+                self.output,
+            )
         if plant.actuation == "full":
             n = plant.n_coordinates
             set_(self, "_channels", plant.coordinate_names)
             set_(self, "_collocated", None)
-            derived = base_gains(
-                self.nominal,
-                self.bandwidth,
-                self.modal_damping,
-                self.model,
-                modes=plant.modes,
-                damping_ratio=plant.damping_ratio,
-            )
+            derived = base_gains(self.nominal, self.bandwidth, self.modal_damping, self.variant)
         else:
             n = 2
             model = CollocatedModel(plant, self.output, "rigid")
@@ -414,7 +478,7 @@ class FuzzyPID(Controller):
                 "input_limits",
                 _vector(own, "input_limits", limits, plant.n_inputs, allow_zero=False),
             )
-        set_(self, "_surfaces", self.rules.casadi_surfaces(int(g), self.interpolation))
+        set_(self, "_surfaces", surface_interpolants(self.rules, int(g), self.interpolation))
         set_(self, "_integrating", tuple(i for i in range(n) if self.ki0[i] > 0))
 
     # ------------------------------------------------------------------ state
@@ -519,8 +583,7 @@ class FuzzyPID(Controller):
             dz = (Ki * e)[idx] / ki0  # dI/dt = Ki e with I = Ki0 z
         if self.input_limits is None:
             return u_raw, dz
-        lim = ca.DM(self.input_limits)
-        u = ca.fmin(ca.fmax(u_raw, -lim), lim)
+        u = saturate(u_raw, self.input_limits)
         if idx:
             # back-calculation dI/dt += (w_raw - w_sat) / T_t, T_t = sqrt(Kd0 / Ki0)
             tt = ca.DM([math.sqrt(self.kd0[i] / self.ki0[i]) for i in idx])

@@ -19,21 +19,14 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
+from ..params import ConfigurationError
+
 __all__ = ["Tunable", "GainError", "tunables", "gain_options", "default_gains"]
 
 
-class GainError(ValueError):
-    """A tuned gain that the controller does not have, or a value it cannot take.
-
-    Attributes
-    ----------
-    field : str
-        The gain's name.
-    """
-
-    def __init__(self, message: str, field: str) -> None:
-        super().__init__(message)
-        self.field = field
+class GainError(ConfigurationError):
+    """A tuned gain that the controller does not have, or a value it cannot take
+    (``field``: the gain's name)."""
 
 
 @dataclass(frozen=True)
