@@ -31,6 +31,7 @@ from . import (
     result,
     scenarios,
     study,
+    tuning,
 )
 from ._version import __version__
 from .analysis import *
@@ -44,8 +45,9 @@ from .result import *
 from .scenarios import *
 from .simulate import SolverOptions, simulate
 from .study import *
+from .tuning import *
 
-_FROM_MODULES = (params, model, reference, controllers, result, metrics, scenarios, study)
+_FROM_MODULES = (params, model, reference, controllers, result, metrics, scenarios, study, tuning)
 __all__ = sorted(
     {name for m in _FROM_MODULES for name in m.__all__}
     | set(analysis.__all__)

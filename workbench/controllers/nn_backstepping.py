@@ -35,6 +35,7 @@ from ..model.variant import PlantVariant
 from ..params import ConfigurationError, PlatformParams
 from .backstepping import _check_gain, backstepping_acceleration, collocated_model
 from .base import Controller, build_nominal_boom, coordinate_reference, project_state
+from .tunable import Tunable
 
 __all__ = ["NNBackstepping", "RBFNetwork", "spread_centers"]
 
@@ -127,6 +128,23 @@ def spread_centers(n_per_axis: int = 5, width: float = 0.6) -> RBFNetwork:
     return RBFNetwork(centers=np.array(centers), widths=np.full(len(centers), width))
 
 
+def _with_widths(net: RBFNetwork, width: float) -> tuple:
+    """``(centers, widths)`` of ``net`` with every width set to ``width`` (a tunable)."""
+    return _as_tuples(net.centers, np.full(net.n_units, float(width)))
+
+
+def _with_spread(net: RBFNetwork, spread: float) -> tuple:
+    """``(centers, widths)`` of ``net`` with the centres' theta2 spread over ``[-s, s]``."""
+    c = np.array(net.centers)
+    c[:, 1] = np.linspace(-spread, spread, net.n_units) if net.n_units > 1 else 0.0
+    return _as_tuples(c, net.widths)
+
+
+def _as_tuples(centers, widths) -> tuple:
+    """A network as plain nested tuples (hashable, JSON-able configuration)."""
+    return tuple(tuple(float(v) for v in row) for row in centers), tuple(float(w) for w in widths)
+
+
 @dataclass(frozen=True, eq=False)
 class NNBackstepping(Controller):
     """RBF-NN backstepping, eqs. (15)-(20); on the angles only with cylinders.
@@ -136,7 +154,7 @@ class NNBackstepping(Controller):
     nominal : PlatformParams
         The controller's nominal model; only its mass matrix ``Hbar`` is used (eq. 18)
         (with cylinders: ``S`` and ``B_s``, docs/design/controllers.md).
-    network : RBFNetwork, optional
+    network : RBFNetwork or (centers, widths), optional
         The RBF layer (default: the paper's 12-10-6, centers 0, widths 50, on the
         nominal plant's ``n_states`` inputs, :meth:`RBFNetwork.paper`).
     c1, c2 : float
@@ -173,12 +191,36 @@ class NNBackstepping(Controller):
     output: str = "lengths"
     inversion: str = "rigid"
     name = "nn-backstepping"
+    #: tunable gains (:mod:`.tunable`); ``rbf_width`` and ``rbf_spread`` set the network
+    TUNABLES = (
+        Tunable("c1", 1.0, 100.0, log=True, description="position gain, eq. (9)"),
+        Tunable("c2", 1.0, 100.0, log=True, description="velocity-error gain, eq. (14)"),
+        Tunable("sigma", 1.0, 1e4, log=True, description="adaptation gain Sigma, eq. (20)"),
+        Tunable("gamma", 1e-4, 1.0, log=True, description="leakage gain, eq. (20)"),
+        Tunable(
+            "rbf_width",
+            0.1,
+            100.0,
+            log=True,
+            description="width of every RBF unit",
+            apply=lambda v, c: {"network": _with_widths(c.network, v)},
+        ),
+        Tunable(
+            "rbf_spread",
+            0.0,
+            1.5,
+            description="centres spread evenly over theta2 in [-s, s] rad",
+            apply=lambda v, c: {"network": _with_spread(c.network, v)},
+        ),
+    )
 
     def __post_init__(self) -> None:
         own = "NNBackstepping"
         plant = build_nominal_boom(own, self.nominal, self.variant)
         if self.network is None:
             object.__setattr__(self, "network", RBFNetwork.paper(plant.n_states))
+        if isinstance(self.network, tuple) and len(self.network) == 2:  # (centers, widths)
+            object.__setattr__(self, "network", RBFNetwork(*self.network))
         if not isinstance(self.network, RBFNetwork):
             raise ConfigurationError(
                 f"{own}.network must be an RBFNetwork, got {self.network!r}",
