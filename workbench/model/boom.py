@@ -14,6 +14,9 @@ Plant variants (the default is the paper's model, fully actuated, 12 states, 6 i
   has ``2 (2 + 2 modes)`` entries.
 * ``actuation="cylinders"``: two inputs, the hydraulic cylinder forces ``F1, F2``, mapped
   into all generalized forces by ``Q = J_c(q)^T F`` (:mod:`workbench.model.cylinders`).
+* ``actuation="hydraulic"``: two inputs, the spool commands ``u1, u2`` of the valves that
+  feed the cylinders; chamber pressures, spools and energy quadratures are states after
+  the mechanical ones (:mod:`workbench.model.hydraulics`).
 """
 
 from __future__ import annotations
@@ -25,6 +28,15 @@ import numpy as np
 
 from ..params import PARAM_NAMES, ConfigurationError, PlatformParams
 from .cylinders import CylinderGeometry, cylinder_forces, cylinder_lengths
+from .hydraulics import (
+    ENERGY_SCALE,
+    ENERGY_STATE_NAMES,
+    HYDRAULIC_STATE_NAMES,
+    PRESSURE_SCALE,
+    SPOOL_INPUT_NAMES,
+    HydraulicParams,
+    cylinder_hydraulics,
+)
 from .lagrange import energy_terms, lagrange_terms
 from .linalg import block_solve
 from .paper import paper_terms
@@ -201,6 +213,7 @@ class FlexibleBoom:
         damping_ratio: float = 0.0,
         actuation: str = "full",
         cylinders: CylinderGeometry | None = None,
+        hydraulics: HydraulicParams | None = None,
     ) -> None:
         if params is None:
             params = PlatformParams()
@@ -210,7 +223,7 @@ class FlexibleBoom:
                 "params",
                 params,
             )
-        variant = PlantVariant(model, modes, damping_ratio, actuation, cylinders)
+        variant = PlantVariant(model, modes, damping_ratio, actuation, cylinders, hydraulics)
         if variant.cylinders is not None:
             variant.cylinders.check_beams(params.beam1_length, params.beam2_length)
         model, modes, zeta = variant.model, variant.modes, variant.damping_ratio
@@ -222,13 +235,18 @@ class FlexibleBoom:
         self.damping_ratio = zeta
         self.actuation = actuation
         self.cylinders = cylinders
+        self.hydraulics = variant.hydraulics
         self.n_coordinates = 2 + 2 * modes
-        self.n_states = 2 * self.n_coordinates
+        self.n_states = variant.n_states
         self.n_inputs = self.n_coordinates if actuation == "full" else 2
         self.coordinate_names = coordinate_names(modes)
         self.state_names = self.coordinate_names + tuple("d" + n for n in self.coordinate_names)
+        if actuation == "hydraulic":
+            self.state_names += HYDRAULIC_STATE_NAMES + ENERGY_STATE_NAMES
         if actuation == "full":
             self.input_names = tuple(f"Q{i}" for i in range(1, self.n_coordinates + 1))
+        elif actuation == "hydraulic":
+            self.input_names = SPOOL_INPUT_NAMES
         else:
             self.input_names = CYLINDER_INPUT_NAMES
         self._build()
@@ -257,11 +275,15 @@ class FlexibleBoom:
             damping_ratio=variant.damping_ratio,
             actuation=variant.actuation,
             cylinders=variant.cylinders,
+            hydraulics=variant.hydraulics,
         )
 
     @property
     def input_limits(self) -> np.ndarray | None:
-        """Input bounds ``|u_i| <= limit_i``: the cylinders' force limits, or None."""
+        """Input bounds ``|u_i| <= limit_i``: the cylinders' force limits, the spool
+        commands' 1 (hydraulic), or None."""
+        if self.actuation == "hydraulic":
+            return np.ones(2)
         if self.cylinders is None:
             return None
         return np.array(self.cylinders.force_limits, dtype=float)
@@ -272,24 +294,30 @@ class FlexibleBoom:
         x = ca.SX.sym("x", self.n_states)
         u = ca.SX.sym("u", self.n_inputs)
         p = ca.SX.sym("p", self.n_params)
-        x1, x2 = x[:nc], x[nc:]
+        x1, x2 = x[:nc], x[nc : 2 * nc]
         if self.model == "paper":
             Hbar, bias = paper_terms(x1, x2, p)
         else:
             Hbar, bias = lagrange_terms(x1, x2, p, self.modes, self.damping_ratio)
         self.cylinder_lengths = None
+        extra_rates = ca.SX.zeros(0)
         if self.actuation == "full":
             Q = u
             B = ca.SX.eye(nc)
+        elif self.actuation == "hydraulic":
+            F, extra_rates = self._hydraulic_terms(x, u, p)
+            Q, J = cylinder_forces(x1, F, p, self.modes, self.cylinders)
+            B = J.T
         else:
             Q, J = cylinder_forces(x1, u, p, self.modes, self.cylinders)
             B = J.T
+        if self.actuation != "full":
             lengths = cylinder_lengths(x1, p, self.modes, self.cylinders)
             self.cylinder_lengths = ca.Function(
                 "cylinder_lengths", [x, p], [lengths], ["x", "p"], ["L"]
             )
         accel = block_solve(Hbar, Q - bias)
-        dx = ca.vertcat(x2, accel)
+        dx = ca.vertcat(x2, accel, extra_rates)
         d1, d2 = p[0], p[1]
         platform = ca.vertcat(
             d1 * ca.cos(x1[0]) + d2 * ca.cos(x1[1]), d1 * ca.sin(x1[0]) + d2 * ca.sin(x1[1])
@@ -311,11 +339,11 @@ class FlexibleBoom:
             ["x", "u", "p"],
             ["A", "B"],
         )
-        if self.actuation == "cylinders":
+        if self.actuation != "full":
             # static balance bias(q) = J_c(q)^T F in the unknowns [modal coordinates; F]
             z = ca.SX.sym("z", nc - 2 + 2)
             th = ca.SX.sym("th", 2)
-            xs = ca.vertcat(th, z[: nc - 2], ca.SX.zeros(nc))
+            xs = ca.vertcat(th, z[: nc - 2], ca.SX.zeros(self.n_states - nc))
             res = self.bias(xs, p) - ca.mtimes(self.input_matrix(xs, p), z[nc - 2 :])
             self._static = ca.Function("static", [z, th, p], [res, ca.jacobian(res, z)])
 
@@ -414,6 +442,8 @@ class FlexibleBoom:
         x[0], x[1] = float(theta1), float(theta2)
         if self.actuation == "cylinders":
             return self._cylinder_equilibrium(x, p)
+        if self.actuation == "hydraulic":
+            return self._hydraulic_equilibrium(x, p)
         for _ in range(20):
             r = np.asarray(self.bias(x, p)).ravel()[2:]
             J = self.bias_jacobians(x, p)[0][2:, 2:]
@@ -446,6 +476,80 @@ class FlexibleBoom:
         x[2:nc] = z[: nc - 2]
         return Equilibrium(x=x, u=z[nc - 2 :].copy())
 
+    # ------------------------------------------------------------------ hydraulic
+    def _hydraulic_terms(self, x, u, p):
+        """Cylinder forces and the rates of the hydraulic and energy states (symbolic)."""
+        nc, hp = self.n_coordinates, self.hydraulics
+        x1, x2 = x[:nc], x[nc : 2 * nc]
+        lengths = cylinder_lengths(x1, p, self.modes, self.cylinders)
+        dlengths = ca.mtimes(ca.jacobian(lengths, x1), x2)
+        h = x[2 * nc :]
+        pr, xv, vv = PRESSURE_SCALE * h[:4], h[4:6], h[6:8]
+        drives = [
+            cylinder_hydraulics(hp, i, pr[2 * i], pr[2 * i + 1], xv[i], lengths[i], dlengths[i])
+            for i in range(2)
+        ]
+        wv = 2 * np.pi * hp.valve_bandwidth
+        dvv = wv**2 * (u - xv) - 2 * hp.valve_damping * wv * vv
+        keys = ("supply", "tank", "mech", "valve", "leak", "relief", "transport")
+        rates = [(drives[0][k] + drives[1][k]) / ENERGY_SCALE for k in keys]
+        dp = [d[k] / PRESSURE_SCALE for d in drives for k in ("dpa", "dpb")]
+        F = ca.vertcat(drives[0]["force"], drives[1]["force"])
+        stored = drives[0]["store"] + drives[1]["store"]
+        self.stored_energy = ca.Function("stored_energy", [x, p], [stored], ["x", "p"], ["E"])
+        self.cylinder_force = ca.Function("cylinder_force", [x, p], [F], ["x", "p"], ["F"])
+        # static valve balance of drive i: net chamber flows zero, force F_i, at rest
+        zs = ca.SX.sym("z", 3)  # [pA (MPa), pB (MPa), xv]
+        Ls, Fs = ca.SX.sym("L"), ca.SX.sym("F")
+        self._valve_static = []
+        for i in range(2):
+            d = cylinder_hydraulics(
+                hp, i, PRESSURE_SCALE * zs[0], PRESSURE_SCALE * zs[1], zs[2], Ls, 0
+            )
+            va, vb = hp.chamber_volumes(i, Ls)
+            scale = hp.flow_gain * np.sqrt(PRESSURE_SCALE)
+            res = ca.vertcat(
+                d["dpa"] * va / hp.bulk_modulus / scale,
+                d["dpb"] * vb / hp.bulk_modulus / scale,
+                (d["force"] - Fs) / (hp.piston_area[i] * PRESSURE_SCALE),
+            )
+            self._valve_static.append(
+                ca.Function(f"valve_static{i}", [zs, Ls, Fs], [res, ca.jacobian(res, zs)])
+            )
+        return F, ca.vertcat(*dp, vv, dvv, *rates)
+
+    def _hydraulic_equilibrium(self, x, p) -> Equilibrium:
+        """Rest with the cylinder equilibrium's forces held by the valves' pressures.
+
+        The spool of each valve sits where its chambers' net flows vanish (centre
+        leakage balanced) with ``A_A pA - A_B pB = F``: Newton's method on
+        ``(pA, pB, xv)``; the spool command equals the spool position.
+        """
+        nc, hp = self.n_coordinates, self.hydraulics
+        eq = self._cylinder_equilibrium(x, p)
+        xe = eq.x
+        lengths = np.asarray(self.cylinder_lengths(xe, p)).ravel()
+        h = np.zeros(8)
+        for i in range(2):
+            pb = 0.5 * (hp.supply_pressure + hp.tank_pressure)
+            pa = (eq.u[i] + hp.annulus_area[i] * pb) / hp.piston_area[i]
+            z = np.array([pa / PRESSURE_SCALE, pb / PRESSURE_SCALE, 0.0])
+            for _ in range(100):
+                res, jac = self._valve_static[i](z, lengths[i], eq.u[i])
+                step = np.linalg.solve(np.asarray(jac), np.asarray(res).ravel())
+                scale = min(1.0, 0.2 / max(abs(step[2]), 1e-300), 2.0 / np.max(np.abs(step[:2])))
+                z -= scale * step
+                if np.max(np.abs(step)) <= 1e-13 * (1 + np.max(np.abs(z))):
+                    break
+            else:
+                raise ValueError(
+                    f"the valve of cylinder {i + 1} cannot hold F = {eq.u[i]:g} N at rest "
+                    f"(no static pressures found; residual {np.asarray(res).ravel()})"
+                )
+            h[2 * i], h[2 * i + 1], h[4 + i] = z
+        xh = np.concatenate([xe[: 2 * nc], h, np.zeros(len(ENERGY_STATE_NAMES))])
+        return Equilibrium(x=xh, u=h[4:6].copy())
+
     def __repr__(self) -> str:
         extra = ""
         if self.modes != 2 or self.model != "paper":
@@ -454,4 +558,6 @@ class FlexibleBoom:
             extra += f", damping_ratio={self.damping_ratio:g}"
         if self.actuation != "full":
             extra += f", actuation={self.actuation!r}, cylinders={self.cylinders!r}"
+        if self.hydraulics is not None:
+            extra += f", hydraulics={self.hydraulics!r}"
         return f"FlexibleBoom(model={self.model!r}{extra}, params={self.params!r})"

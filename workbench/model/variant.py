@@ -21,6 +21,7 @@ import numpy as np
 
 from ..params import ConfigurationError
 from .cylinders import CylinderGeometry
+from .hydraulics import ENERGY_STATE_NAMES, HYDRAULIC_STATE_NAMES, HydraulicParams
 from .lagrange import MAX_MODES
 
 __all__ = ["PlantVariant", "MODELS", "ACTUATIONS"]
@@ -28,8 +29,9 @@ __all__ = ["PlantVariant", "MODELS", "ACTUATIONS"]
 MODELS = ("paper", "lagrange")
 """``"paper"``: eqs. (1)-(5) with two errata fixed; ``"lagrange"``: the energy model."""
 
-ACTUATIONS = ("full", "cylinders")
-"""``"full"``: every generalized force is an input (the paper); ``"cylinders"``: two forces."""
+ACTUATIONS = ("full", "cylinders", "hydraulic")
+"""``"full"``: every generalized force is an input (the paper); ``"cylinders"``: two forces;
+``"hydraulic"``: two spool commands of the valves feeding the cylinders."""
 
 
 def _fail(field: str, value, text: str):
@@ -51,12 +53,17 @@ class PlantVariant:
         Sine modes per beam (1-4; the paper model has 2).
     damping_ratio : float
         Modal damping ratio (``"lagrange"`` only; finite and >= 0).
-    actuation : {"full", "cylinders"}
-        Every generalized force an input (the paper), or the two cylinder forces.
+    actuation : {"full", "cylinders", "hydraulic"}
+        Every generalized force an input (the paper), the two cylinder forces, or the
+        two valves' spool commands (pressures and spools become states).
     cylinders : CylinderGeometry, optional
-        Cylinder geometry and force limits (``actuation="cylinders"`` only; default
-        ``CylinderGeometry()``). Its pins are checked against the beam lengths when a
-        plant is built (they depend on the parameters).
+        Cylinder geometry and force limits (``actuation="cylinders"`` or
+        ``"hydraulic"``; default ``CylinderGeometry()``). Its pins are checked against
+        the beam lengths when a plant is built (they depend on the parameters).
+    hydraulics : HydraulicParams, optional
+        Valves, cylinders and fluid (``actuation="hydraulic"`` only, which needs
+        ``model="lagrange"``; default ``HydraulicParams()``,
+        :mod:`workbench.model.hydraulics`).
 
     Raises
     ------
@@ -69,6 +76,7 @@ class PlantVariant:
     damping_ratio: float = 0.0
     actuation: str = "full"
     cylinders: CylinderGeometry | None = None
+    hydraulics: HydraulicParams | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -96,7 +104,16 @@ class PlantVariant:
             )
         if not isinstance(self.actuation, str) or self.actuation not in ACTUATIONS:
             _fail("actuation", self.actuation, f"must be one of {ACTUATIONS}")
-        if self.actuation == "cylinders":
+        if self.actuation == "hydraulic":
+            if self.model != "lagrange":
+                _fail("model", self.model, "must be 'lagrange' with actuation='hydraulic'")
+            if self.hydraulics is None:
+                set_(self, "hydraulics", HydraulicParams())
+            elif not isinstance(self.hydraulics, HydraulicParams):
+                _fail("hydraulics", self.hydraulics, "must be a HydraulicParams")
+        elif self.hydraulics is not None:
+            _fail("hydraulics", self.hydraulics, "is only used with actuation='hydraulic'")
+        if self.actuation in ("cylinders", "hydraulic"):
             if self.cylinders is None:
                 set_(self, "cylinders", CylinderGeometry())
             elif not isinstance(self.cylinders, CylinderGeometry):
@@ -105,13 +122,22 @@ class PlantVariant:
             _fail("cylinders", self.cylinders, "is only used with actuation='cylinders'")
 
     @property
+    def force_variant(self) -> PlantVariant:
+        """The cylinder-force variant under a hydraulic one (itself otherwise): the
+        mechanical boom that the cylinder forces drive."""
+        if self.actuation != "hydraulic":
+            return self
+        return PlantVariant(self.model, self.modes, self.damping_ratio, "cylinders", self.cylinders)
+
+    @property
     def n_coordinates(self) -> int:
         """``2 + 2 modes``: the two angles and the modal coordinates."""
         return 2 + 2 * self.modes
 
     @property
     def n_states(self) -> int:
-        return 2 * self.n_coordinates
+        extra = len(HYDRAULIC_STATE_NAMES) + len(ENERGY_STATE_NAMES)
+        return 2 * self.n_coordinates + (extra if self.actuation == "hydraulic" else 0)
 
     @property
     def n_inputs(self) -> int:
