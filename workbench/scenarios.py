@@ -38,7 +38,7 @@ from .model.boom import FlexibleBoom
 from .model.cylinders import CylinderGeometry
 from .model.variant import PlantVariant
 from .params import ConfigurationError, PlatformParams
-from .reference import PaperReference, PointToPointReference, Reference
+from .reference import ConstantReference, PaperReference, PointToPointReference, Reference
 
 __all__ = [
     "Scenario",
@@ -46,6 +46,9 @@ __all__ = [
     "SCENARIOS",
     "REALISTIC_SCENARIOS",
     "REALISTIC",
+    "HYDRAULIC",
+    "HYDRAULIC_SCENARIO_NAMES",
+    "hydraulic_scenarios",
     "scenario_names",
     "paper_initial_state",
     "PlantVariant",
@@ -451,13 +454,100 @@ robustness studies run over, whose tables they would otherwise change);
 :func:`get_scenario` finds both."""
 
 
+HYDRAULIC = PlantVariant(model="lagrange", modes=2, damping_ratio=0.02, actuation="hydraulic")
+"""The realistic plant with its valves: the cylinders fed by proportional valves."""
+
+HYDRAULIC_SCENARIO_NAMES = (
+    "hydraulic-point-to-point",
+    "hydraulic-payload-change",
+    "hydraulic-emergency-stop",
+)
+"""Duty cycles of the hydraulic boom (:func:`hydraulic_scenarios`)."""
+
+HYDRAULIC_MOVE = PointToPointReference(
+    start=(2 * math.pi / 3, 0.0), goal=(2 * math.pi / 3 - 0.05, 0.2), t_start=1.0, duration=9.0
+)
+"""A 1.87 m platform move in 9 s: peak speed 0.39 m/s, peak acceleration 0.14 m/s^2
+(MEWP drives stay well below 1 m/s; docs/design/hydraulics.md)."""
+
+_HYDRAULIC_CACHE: dict = {}
+
+
+def hydraulic_scenarios() -> dict[str, Scenario]:
+    """The hydraulic duty cycles (built on first use: the initial state is the plant's
+    equilibrium, valves holding the load at rest).
+
+    * ``hydraulic-point-to-point``: :data:`HYDRAULIC_MOVE`, then 2 s at rest.
+    * ``hydraulic-payload-change``: holding at (2 pi/3, 0) while the load goes from
+      200 kg to 300 kg at 2 s (a person stepping in).
+    * ``hydraulic-emergency-stop``: the move, with an emergency stop at 5 s (mid-move,
+      near peak speed): the valve drivers drop the spools to centre.
+
+    The controllers' model has no load (nominal 0 kg, the plant 200 kg) and the plant's
+    structure; the spool commands are limited to [-1, 1].
+    """
+    if _HYDRAULIC_CACHE:
+        return _HYDRAULIC_CACHE
+    from .model.hydraulics import HydraulicParams
+
+    boom = FlexibleBoom.from_variant(HYDRAULIC)
+    x_start = boom.equilibrium(2 * math.pi / 3, 0.0, _TABLE1).x
+    stop = dataclasses.replace(HYDRAULIC, hydraulics=HydraulicParams(emergency_stop=5.0))
+    base = (
+        "The realistic boom (energy model, 2 modes per beam, 2 % damping) with its two "
+        "cylinders fed by proportional valves (21 MPa supply; pressures and spools are "
+        "states; inputs are the spool commands in [-1, 1]); each controller's force law "
+        "is delivered by the shared inner force loop. The 200 kg load is unknown to the "
+        "controllers (nominal 0 kg). Starts at rest, valves holding the load. "
+    )
+    common = dict(params=_TABLE1, nominal=_UNKNOWN_LOAD, input_limits=(1.0, 1.0))
+    _HYDRAULIC_CACHE.update(
+        {
+            "hydraulic-point-to-point": Scenario(
+                name="hydraulic-point-to-point",
+                description=base + "A 1.87 m platform move in 9 s (peak 0.39 m/s).",
+                reference=HYDRAULIC_MOVE,
+                x0=tuple(x_start),
+                t_final=12.0,
+                variant=HYDRAULIC,
+                **common,
+            ),
+            "hydraulic-payload-change": Scenario(
+                name="hydraulic-payload-change",
+                description=base + "Holding at (2 pi/3, 0) while the load steps from 200 kg "
+                "to 300 kg at 2 s.",
+                reference=ConstantReference(),
+                x0=tuple(x_start),
+                t_final=8.0,
+                param_change=(2.0, _TABLE1.replace(load_mass=300.0)),
+                variant=HYDRAULIC,
+                **common,
+            ),
+            "hydraulic-emergency-stop": Scenario(
+                name="hydraulic-emergency-stop",
+                description=base + "The move, with an emergency stop at 5 s: spool commands "
+                "zero from then on.",
+                reference=HYDRAULIC_MOVE,
+                x0=tuple(x_start),
+                t_final=8.0,
+                variant=stop,
+                **common,
+            ),
+        }
+    )
+    return _HYDRAULIC_CACHE
+
+
 def scenario_names() -> tuple[str, ...]:
     """Every scenario name :func:`get_scenario` knows, sorted."""
-    return tuple(sorted({**SCENARIOS, **REALISTIC_SCENARIOS}))
+    return tuple(sorted({*SCENARIOS, *REALISTIC_SCENARIOS, *HYDRAULIC_SCENARIO_NAMES}))
 
 
 def get_scenario(name: str) -> Scenario:
-    """A scenario of the library (:data:`SCENARIOS`, :data:`REALISTIC_SCENARIOS`) by name."""
+    """A scenario of the library (:data:`SCENARIOS`, :data:`REALISTIC_SCENARIOS`,
+    :func:`hydraulic_scenarios`) by name."""
+    if name in HYDRAULIC_SCENARIO_NAMES:
+        return hydraulic_scenarios()[name]
     found = SCENARIOS.get(name, REALISTIC_SCENARIOS.get(name))
     if found is None:
         raise ValueError(f"unknown scenario {name!r}; choose from {list(scenario_names())}")

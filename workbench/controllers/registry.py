@@ -66,4 +66,10 @@ def make_controller(name: str, nominal: PlatformParams | None = None, **options)
             )
     if nominal is not None:
         options["nominal"] = nominal
+    variant = options.get("variant")
+    if getattr(variant, "actuation", None) == "hydraulic":  # the force law + inner loop
+        from .hydraulic_inner import HydraulicInnerLoop
+
+        inner = cls(**{**options, "variant": variant.force_variant})
+        return HydraulicInnerLoop(inner=inner, variant=variant)
     return cls(**options)

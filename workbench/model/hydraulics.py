@@ -141,6 +141,10 @@ class HydraulicParams:
         Flow gain ``G`` of the relief and check valves above cracking, m^3/(s Pa).
     valve_smoothing : float
         Width ``w`` of their smooth opening in Pa (0.05 MPa).
+    emergency_stop : float or None
+        Time in s at which an emergency stop de-energizes the valve drivers: from then on
+        the spool commands are zero (applied by the valve drivers of the inner loop,
+        :mod:`workbench.controllers.hydraulic_inner`; default None, no stop).
 
     Raises
     ------
@@ -180,10 +184,13 @@ class HydraulicParams:
     check_pressure: float = 0.05e6
     valve_conductance: float = 1.0e-9
     valve_smoothing: float = 0.05e6
+    emergency_stop: float | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "emergency_stop" and value is None:
+                continue
             if f.name in _PAIRS:
                 try:
                     pair = tuple(float(v) for v in value)
@@ -206,7 +213,9 @@ class HydraulicParams:
                     value,
                 )
             value = float(value)
-            low_ok = value >= 0 if f.name in ("tank_pressure", "leakage_coefficient") else value > 0
+            low_ok = value > 0
+            if f.name in ("tank_pressure", "leakage_coefficient", "emergency_stop"):
+                low_ok = value >= 0
             if not (math.isfinite(value) and low_ok):
                 raise ConfigurationError(
                     f"HydraulicParams.{f.name} must be finite and > 0, got {value!r}",
