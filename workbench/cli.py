@@ -99,6 +99,10 @@ def _simulate_case_json(
             out[key] = res.stats[key]
     if "failed_steps" in res.stats:
         out["failed_solves"] = res.stats["failed_steps"]
+    if scenario.variant.actuation == "hydraulic" and len(res.t):
+        from .model.hydraulics import energy_balance
+
+        out["hydraulics"] = energy_balance(scenario.plant_model(), res.x)
     return out
 
 
@@ -141,6 +145,7 @@ STUDIES = {
     "comparison": "workbench.studies.controller_comparison",
     "margins": "workbench.studies.margins_map",
     "realistic": "workbench.studies.realistic_boom",
+    "hydraulic": "workbench.studies.hydraulic",
 }
 
 

@@ -17,8 +17,9 @@ follows ``F' = w_F (F_cmd - F)``, a first-order loop of bandwidth ``w_F``
 (``force_bandwidth`` in Hz). The same inner loop serves every controller;
 :func:`workbench.controllers.make_controller` wraps a controller in it when its
 variant is hydraulic. An emergency stop (``HydraulicParams.emergency_stop``) zeroes the
-spool commands from its time on (the valve drivers lose power). A sampled controller (NMPC) keeps its own period for ``F_cmd``
-(held between its samples) while the inner loop runs ``inner_steps`` times faster.
+spool commands from its time on (the valve drivers lose power). A sampled controller
+(NMPC) keeps its own period for ``F_cmd`` (held between its samples) while the inner
+loop runs ``inner_steps`` times faster.
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ class HydraulicInnerLoop(Controller):
             )
         if not isinstance(self.variant, PlantVariant) or self.variant.actuation != "hydraulic":
             raise ConfigurationError(
-                f"HydraulicInnerLoop.variant must be a hydraulic PlantVariant, got {self.variant!r}",
+                "HydraulicInnerLoop.variant must be a hydraulic PlantVariant, got "
+                f"{self.variant!r}",
                 "variant",
                 self.variant,
             )
@@ -147,7 +149,9 @@ class HydraulicInnerLoop(Controller):
         q, dq = xm[:nc], xm[nc:]
         xs = ca.SX.sym("x", boom.n_states)
         lengths_fn = ca.Function(
-            "lengths", [xs], [boom.cylinder_lengths(xs, p), ca.jacobian(boom.cylinder_lengths(xs, p), xs)]
+            "lengths",
+            [xs],
+            [boom.cylinder_lengths(xs, p), ca.jacobian(boom.cylinder_lengths(xs, p), xs)],
         )
         lengths, jac = lengths_fn(ca.vertcat(q, dq))
         dlengths = ca.mtimes(jac[:, :nc], dq)
@@ -166,9 +170,13 @@ class HydraulicInnerLoop(Controller):
                 aa * dlengths[i] / (kv * smooth_orifice(dpa, hp.pressure_smoothing)),
                 ab * dlengths[i] / (kv * smooth_orifice(dpb, hp.pressure_smoothing)),
             )
-            gain = beta * kv * (
-                aa * smooth_orifice(dpa, hp.pressure_smoothing) / va
-                + ab * smooth_orifice(ca.fmax(pb - pt, floor), hp.pressure_smoothing) / vb
+            gain = (
+                beta
+                * kv
+                * (
+                    aa * smooth_orifice(dpa, hp.pressure_smoothing) / va
+                    + ab * smooth_orifice(ca.fmax(pb - pt, floor), hp.pressure_smoothing) / vb
+                )
             )
             force = aa * pa - ab * pb
             wf = 2 * np.pi * self.force_bandwidth

@@ -11,12 +11,15 @@ from .boom import (
     coordinate_names,
 )
 from .cylinders import CylinderGeometry
+from .hydraulics import HydraulicParams, energy_balance
 from .variant import PlantVariant
 
 __all__ = [
     "FlexibleBoom",
     "Equilibrium",
     "CylinderGeometry",
+    "HydraulicParams",
+    "energy_balance",
     "PlantVariant",
     "STATE_NAMES",
     "INPUT_NAMES",

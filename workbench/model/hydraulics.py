@@ -412,13 +412,7 @@ def energy_balance(boom, x) -> dict:
         "compressibility_transport_J": e["E_transport"],
     }
     imbalance = (
-        e["E_supply"]
-        - e["E_tank"]
-        - e["W_mech"]
-        - e["E_valve"]
-        - e["E_leak"]
-        - e["E_relief"]
-        - d_c
+        e["E_supply"] - e["E_tank"] - e["W_mech"] - e["E_valve"] - e["E_leak"] - e["E_relief"] - d_c
     )
     scale = max(abs(e["E_supply"]), 1e-300)
     out["energy_balance_residual"] = float(abs(imbalance) / scale)

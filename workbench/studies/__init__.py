@@ -12,6 +12,7 @@ module                     question
 ``margins_map``            modal and stability-margin maps over the workspace
 ``robustness_mc``          seeded Monte Carlo over the uncertain plant
 ``realistic_boom``         the paper's conclusions on the cylinder-driven boom
+``hydraulic``              the controllers on the valve-driven boom: energy, pressures
 =========================  ====================================================
 """
 
@@ -25,6 +26,7 @@ STUDY_MODULES = (
     "margins_map",
     "robustness_mc",
     "realistic_boom",
+    "hydraulic",
 )
 
 __all__ = list(STUDY_MODULES)
