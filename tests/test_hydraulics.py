@@ -174,3 +174,67 @@ def test_energy_balance_closes_over_ten_seconds(boom):
         va, vb = hp.chamber_volumes(i, L[i])
         stored += (va * pr[2 * i] ** 2 + vb * pr[2 * i + 1] ** 2) / (2 * hp.bulk_modulus)
     assert float(boom.stored_energy(res.x[-1], boom.param_vector())) == pytest.approx(stored)
+
+
+class _ConstantForce(wb.Controller):
+    """Commands fixed cylinder forces (to test the inner loop alone)."""
+
+    name = "constant-force"
+
+    def __init__(self, force, variant):
+        self.force = np.asarray(force, dtype=float)
+        self.nominal = wb.PlatformParams()
+        self._plant = wb.FlexibleBoom.from_variant(variant.force_variant)
+
+    def law(self, t, x, z, ref):
+        return ca.DM(self.force), ca.SX.zeros(0)
+
+
+def test_inner_loop_delivers_the_commanded_force_at_its_bandwidth(boom):
+    from workbench.controllers.hydraulic_inner import HydraulicInnerLoop
+
+    eq = boom.equilibrium(2 * np.pi / 3, 0.0)
+    p = boom.param_vector()
+    F0 = np.asarray(boom.cylinder_force(eq.x, p)).ravel()
+    step = np.array([0.0, 2000.0])  # +2 kN on the knuckle cylinder
+    loop = HydraulicInnerLoop(inner=_ConstantForce(F0 + step, HYD), variant=HYD)
+    res = wb.simulate(boom, loop, x0=eq.x, t_final=0.6, dt=0.002, reference=wb.ConstantReference())
+    assert res.ok
+    F = np.array([np.asarray(boom.cylinder_force(x, p)).ravel() for x in res.x])
+    rise = (F[:, 1] - F0[1]) / step[1]
+    # the force settles on the command (a proportional loop: the centre leakage that the
+    # law neglects leaves a few per cent of the step); first-order at 6 Hz plus the
+    # 20 Hz spool lag: 63 % between 0.8/w_F and 1/w_F + 2 zeta/w_v (the spool's delay)
+    assert abs(rise[-1] - 1) < 0.1
+    t63 = res.t[np.argmax(rise >= 1 - np.exp(-1))]
+    w_f, w_v = 2 * np.pi * 6.0, 2 * np.pi * 20.0
+    assert 0.8 / w_f <= t63 <= 1 / w_f + 2 * 0.7 / w_v + 0.01
+
+
+def test_every_controller_is_wrapped_on_a_hydraulic_scenario():
+    scenario = wb.get_scenario("hydraulic-payload-change")
+    for name in wb.CONTROLLERS:
+        c = wb.scenario_controller(scenario, name)
+        assert c.name == name and c.nominal_boom.actuation == "hydraulic"
+        assert c.inner.variant == scenario.variant.force_variant
+
+
+def test_cli_simulate_reports_the_hydraulic_energy(capsys):
+    import json
+
+    from workbench.cli import main
+
+    argv = ["simulate", "--controller", "fuzzy-pid", "--scenario", "hydraulic-payload-change"]
+    assert main([*argv, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    h = out["hydraulics"]
+    for key in (
+        "energy_supply_J",
+        "mechanical_work_J",
+        "valve_loss_J",
+        "compression_energy_change_J",
+        "energy_balance_residual",
+    ):
+        assert np.isfinite(h[key])
+    assert h["energy_balance_residual"] <= 1e-6
+    assert out["metrics"]["max_platform_error_m"] < 0.1

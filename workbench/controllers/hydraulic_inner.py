@@ -5,16 +5,20 @@ wrapped law still computes the cylinder forces ``F_cmd`` from the mechanical sta
 and the inner loop turns them into spool commands from the measured chamber pressures
 and the cylinder rates (:mod:`workbench.model.hydraulics`). Per cylinder::
 
-    F    = A_A pA - A_B pB                                   (measured force)
-    G    = beta K_v (A_A phi(p_s - pA)/V_A + A_B phi(pB - p_t)/V_B)   (dF/dt per spool)
-    u_ff = A_A L'/(K_v phi(p_s - pA))   if L' >= 0,   A_B L'/(K_v phi(p_s - pB)) else
-    u    = sat(u_ff + w_F (F_cmd - F) / G, 1)
+    F   = A_A pA - A_B pB                                        (measured force)
+    F'  = G_+ xv - K_h L'  (xv > 0),   G_- xv - K_h L'  (xv < 0)
+    G_+ = beta K_v (A_A phi(p_s - pA)/V_A + A_B phi(pB - p_t)/V_B)
+    G_- = beta K_v (A_A phi(pA - p_t)/V_A + A_B phi(p_s - pB)/V_B)
+    K_h = beta (A_A^2/V_A + A_B^2/V_B)
+    r   = K_h L' + w_F (F_cmd - F),    u = sat(r / G_(sign r), 1)
 
-The feedforward supplies the flow the cylinder's motion takes (the flow a rigid,
-incompressible drive would need); the feedback gain is scheduled with the force gain
-``G`` of the valve at the measured pressures, so that without spool lag the force
-follows ``F' = w_F (F_cmd - F)``, a first-order loop of bandwidth ``w_F``
-(``force_bandwidth`` in Hz). The same inner loop serves every controller;
+``F' = G xv - K_h L'`` is the force rate of the pressure equations with the spool at
+``xv`` (leakage and the centre underlap neglected): the term ``K_h L'`` is the flow
+feed-forward (the flow the cylinder's motion takes, weighted by the chambers'
+stiffness), ``w_F (F_cmd - F)`` the force feedback, and dividing by the valve's force
+gain at the measured pressures makes the force follow ``F' = w_F (F_cmd - F)``, a
+first-order loop of bandwidth ``w_F`` (``force_bandwidth`` in Hz), up to the spool's
+lag and the neglected leakage. The same inner loop serves every controller;
 :func:`workbench.controllers.make_controller` wraps a controller in it when its
 variant is hydraulic. An emergency stop (``HydraulicParams.emergency_stop``) zeroes the
 spool commands from its time on (the valve drivers lose power). A sampled controller
@@ -157,30 +161,23 @@ class HydraulicInnerLoop(Controller):
         dlengths = ca.mtimes(jac[:, :nc], dq)
         ps, pt, kv, beta = hp.supply_pressure, hp.tank_pressure, hp.flow_gain, hp.bulk_modulus
         floor = 0.05 * ps
+        wf = 2 * np.pi * self.force_bandwidth
         u = []
         for i in range(2):
             pa, pb = PRESSURE_SCALE * h[2 * i], PRESSURE_SCALE * h[2 * i + 1]
             aa, ab = hp.piston_area[i], hp.annulus_area[i]
             va, vb = hp.chamber_volumes(i, lengths[i])
             va, vb = ca.fmax(va, 0.05 * hp.dead_volume[i]), ca.fmax(vb, 0.05 * hp.dead_volume[i])
-            dpa = ca.fmax(ps - pa, floor)
-            dpb = ca.fmax(ps - pb, floor)
-            ff = ca.if_else(
-                dlengths[i] >= 0,
-                aa * dlengths[i] / (kv * smooth_orifice(dpa, hp.pressure_smoothing)),
-                ab * dlengths[i] / (kv * smooth_orifice(dpb, hp.pressure_smoothing)),
-            )
-            gain = (
-                beta
-                * kv
-                * (
-                    aa * smooth_orifice(dpa, hp.pressure_smoothing) / va
-                    + ab * smooth_orifice(ca.fmax(pb - pt, floor), hp.pressure_smoothing) / vb
-                )
-            )
+
+            def phi(dp):
+                return smooth_orifice(ca.fmax(dp, floor), hp.pressure_smoothing)
+
+            gain_out = beta * kv * (aa * phi(ps - pa) / va + ab * phi(pb - pt) / vb)
+            gain_in = beta * kv * (aa * phi(pa - pt) / va + ab * phi(ps - pb) / vb)
+            stiffness = beta * (aa**2 / va + ab**2 / vb)
             force = aa * pa - ab * pb
-            wf = 2 * np.pi * self.force_bandwidth
-            u.append(ff + wf * (F_cmd[i] - force) / gain)
+            rate = stiffness * dlengths[i] + wf * (F_cmd[i] - force)
+            u.append(ca.if_else(rate >= 0, rate / gain_out, rate / gain_in))
         return saturate(ca.vertcat(*u), np.ones(2))
 
     def law(self, t, x, z, ref):

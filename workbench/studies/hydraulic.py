@@ -54,6 +54,9 @@ SCENARIOS = wb.HYDRAULIC_SCENARIO_NAMES
 FORCE_TWINS = ("hydraulic-point-to-point", "hydraulic-payload-change")
 """Duty cycles also run on the force-driven boom."""
 
+EVENT_TIMES = {"point-to-point": 1.0, "payload-change": 2.0, "emergency-stop": 5.0}
+"""Start of the move, the payload step, the stop (s): errors are also taken from there."""
+
 
 def force_driven(scenario):
     """The same duty cycle on the cylinder-force boom (ideal forces, |F| <= 500 kN)."""
@@ -91,6 +94,11 @@ def case_metrics(scenario, res) -> dict:
     row["max_platform_error_m"] = float(np.max(err))
     row["rms_platform_error_m"] = float(np.sqrt(np.mean(err**2)))
     row["vibration_m"] = _vibration(res.t, e)
+    event = next((v for k, v in EVENT_TIMES.items() if scenario.name.endswith(k)), 0.0)
+    after = res.t >= event
+    if np.any(after):
+        row["max_error_after_event_m"] = float(np.max(err[after]))
+        row["vibration_after_event_m"] = _vibration(res.t[after], e[after])
     row["max_abs_delta21_m"] = float(np.max(np.abs(res.state("delta21"))))
     plant = scenario.plant_model()
     if plant.actuation == "hydraulic":
@@ -208,9 +216,9 @@ def _markdown(df) -> str:
     return "\n".join([head, rule, *body])
 
 
-def _ordering(table, scenario: str) -> list[str]:
+def _ordering(table, scenario: str, metric: str = "max_platform_error_m") -> list[str]:
     rows = table[table["scenario"] == scenario].copy()
-    rows["key"] = np.where(rows["status"] == "ok", rows["max_platform_error_m"], np.inf)
+    rows["key"] = np.where(rows["status"] == "ok", rows[metric], np.inf)
     return list(rows.sort_values("key")["controller"])
 
 
@@ -232,6 +240,8 @@ def run(out, *, quick: bool | None = None, verbose: bool = True) -> dict:
             "max_platform_error_m",
             "rms_platform_error_m",
             "vibration_m",
+            "max_error_after_event_m",
+            "vibration_after_event_m",
             "max_pressure_MPa",
             "min_pressure_MPa",
             "energy_supply_J",
@@ -260,12 +270,13 @@ def run(out, *, quick: bool | None = None, verbose: bool = True) -> dict:
         force = hyd.replace("hydraulic", "force")
         if force not in set(table["scenario"]):
             continue
-        a, b = _ordering(table, hyd), _ordering(table, force)
-        orderings[hyd] = {"hydraulic": a, "force": b, "changed": a != b}
-        lines.append(
-            f"- {hyd}: hydraulic {' < '.join(a)}; force-driven {' < '.join(b)}: "
-            f"{'the ordering changes' if a != b else 'the same ordering'}."
-        )
+        for metric in ("max_platform_error_m", "max_error_after_event_m"):
+            a, b = _ordering(table, hyd, metric), _ordering(table, force, metric)
+            orderings[f"{hyd} {metric}"] = {"hydraulic": a, "force": b, "changed": a != b}
+            lines.append(
+                f"- {hyd}, {metric}: hydraulic {' < '.join(a)}; force-driven "
+                f"{' < '.join(b)}: {'the ordering changes' if a != b else 'the same ordering'}."
+            )
     text = "\n".join(lines) + "\n"
     wb.io.atomic_write_text(out / "summary.md", text)
     return {"table": table, "figures": figures, "orderings": orderings, "summary": text}
