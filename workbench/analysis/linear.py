@@ -217,6 +217,10 @@ def modal_analysis(
     eq = plant.equilibrium(theta1, theta2, p)
     sys = linearize(plant, eq.x, eq.u, p)
     A = sys.A
+    n_dyn = getattr(plant, "n_dynamic_states", plant.n_states)
+    if n_dyn < A.shape[0]:  # a hydraulic boom's energy quadratures carry no dynamics
+        A = A[:n_dyn, :n_dyn]
+        sys = control.ss(A, np.zeros((n_dyn, 1)), np.eye(n_dyn), 0)
     n = plant.n_coordinates
     keep = list(range(n))
     if constrain_rigid:
@@ -264,7 +268,7 @@ def modal_analysis(
             used[partner] = True
         v = evecs[:nk, k]
         if np.linalg.norm(v) < 1e-14:
-            v = evecs[nk:, k]
+            v = evecs[nk : 2 * nk, k]
         energy = np.abs(np.conj(v) * (Hbar @ v))
         share = energy / energy.sum() if energy.sum() > 0 else np.full(nk, 1.0 / nk)
         dom = names[int(np.argmax(share))]

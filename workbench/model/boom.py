@@ -238,6 +238,10 @@ class FlexibleBoom:
         self.hydraulics = variant.hydraulics
         self.n_coordinates = 2 + 2 * modes
         self.n_states = variant.n_states
+        # states with dynamics: all but a hydraulic boom's energy quadratures
+        self.n_dynamic_states = self.n_states - (
+            len(ENERGY_STATE_NAMES) if actuation == "hydraulic" else 0
+        )
         self.n_inputs = self.n_coordinates if actuation == "full" else 2
         self.coordinate_names = coordinate_names(modes)
         self.state_names = self.coordinate_names + tuple("d" + n for n in self.coordinate_names)

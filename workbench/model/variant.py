@@ -14,6 +14,7 @@ one for the controllers' nominal model, every controller carries one (``variant`
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -120,6 +121,16 @@ class PlantVariant:
                 _fail("cylinders", self.cylinders, "must be a CylinderGeometry")
         elif self.cylinders is not None:
             _fail("cylinders", self.cylinders, "is only used with actuation='cylinders'")
+
+    def __repr__(self) -> str:
+        # ``hydraulics`` only when set, so the other variants keep their repr (it keys
+        # the study caches)
+        shown = [
+            f"{f.name}={getattr(self, f.name)!r}"
+            for f in dataclasses.fields(self)
+            if not (f.name == "hydraulics" and self.hydraulics is None)
+        ]
+        return f"PlantVariant({', '.join(shown)})"
 
     @property
     def force_variant(self) -> PlantVariant:

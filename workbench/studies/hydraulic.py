@@ -106,6 +106,7 @@ def case_metrics(scenario, res) -> dict:
         row["max_pressure_MPa"] = float(np.max(p))
         row["min_pressure_MPa"] = float(np.min(p))
         row["max_abs_spool"] = float(np.max(np.abs(res.u)))
+        row["spool_saturated_fraction"] = float(np.mean(np.max(np.abs(res.u), axis=1) >= 0.999))
         row.update(wb.energy_balance(plant, res.x))
         supply = row["energy_supply_J"] - row["energy_tank_J"]
         row["efficiency"] = row["mechanical_work_J"] / supply if supply > 0 else float("nan")
@@ -244,6 +245,7 @@ def run(out, *, quick: bool | None = None, verbose: bool = True) -> dict:
             "vibration_after_event_m",
             "max_pressure_MPa",
             "min_pressure_MPa",
+            "spool_saturated_fraction",
             "energy_supply_J",
             "mechanical_work_J",
             "valve_loss_J",
