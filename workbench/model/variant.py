@@ -107,7 +107,12 @@ class PlantVariant:
             _fail("actuation", self.actuation, f"must be one of {ACTUATIONS}")
         if self.actuation == "hydraulic":
             if self.model != "lagrange":
-                _fail("model", self.model, "must be 'lagrange' with actuation='hydraulic'")
+                raise ConfigurationError(
+                    "PlantVariant.actuation 'hydraulic' needs model='lagrange' (the energy "
+                    f"model), got model={self.model!r}",
+                    "actuation",
+                    self.actuation,
+                )
             if self.hydraulics is None:
                 set_(self, "hydraulics", HydraulicParams())
             elif not isinstance(self.hydraulics, HydraulicParams):
