@@ -59,7 +59,7 @@ EVENT_TIMES = {"point-to-point": 1.0, "payload-change": 2.0, "emergency-stop": 5
 
 
 def force_driven(scenario):
-    """The same duty cycle on the cylinder-force boom (ideal forces, |F| <= 500 kN)."""
+    """The same duty cycle on the cylinder-force boom (ideal forces, ``|F| <= 500 kN``)."""
     variant = scenario.variant.force_variant
     n = variant.n_states
     return dataclasses.replace(
