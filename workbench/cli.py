@@ -102,7 +102,7 @@ def _simulate_case_json(
     if scenario.variant.actuation == "hydraulic" and len(res.t):
         from .model.hydraulics import energy_balance
 
-        out["hydraulics"] = energy_balance(scenario.plant_model(), res.x)
+        out["hydraulics"] = energy_balance(scenario.plant_model(), res.x, scenario.params)
     return out
 
 

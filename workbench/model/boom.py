@@ -132,13 +132,19 @@ class FlexibleBoom:
     damping_ratio : float
         Modal damping ratio of every mode, ``c = 2 zeta omega_k m_k`` (``"lagrange"`` only;
         default 0, undamped as in the paper).
-    actuation : {"full", "cylinders"}
+    actuation : {"full", "cylinders", "hydraulic"}
         ``"full"``: the inputs are the ``2 + 2 modes`` generalized forces (the paper).
         ``"cylinders"``: the inputs are the two cylinder forces ``F1, F2`` in N, entering
         as ``Q = J_c(q)^T F`` (:mod:`workbench.model.cylinders`).
+        ``"hydraulic"``: the inputs are the spool commands ``u1, u2`` of the valves; the
+        cylinder forces come from the chamber pressures, which are states with the
+        spools and the energy quadratures (:mod:`workbench.model.hydraulics`).
     cylinders : CylinderGeometry, optional
-        Cylinder geometry and force limits (``actuation="cylinders"``; default
-        ``CylinderGeometry()``).
+        Cylinder geometry and force limits (``actuation="cylinders"`` or
+        ``"hydraulic"``; default ``CylinderGeometry()``).
+    hydraulics : HydraulicParams, optional
+        Valves, cylinders and fluid (``actuation="hydraulic"``; default
+        ``HydraulicParams()``).
 
     Attributes
     ----------
@@ -163,6 +169,11 @@ class FlexibleBoom:
         of beam 2: ``(d1 cos th1 + d2 cos th2, d1 sin th1 + d2 sin th2)``.
     cylinder_lengths : casadi.Function or None
         ``cylinder_lengths(x, p) -> [L1, L2]`` with cylinders.
+    cylinder_force, stored_energy : casadi.Function
+        Hydraulic only: ``(x, p) -> [F1, F2]`` from the pressures, and
+        ``(x, p) -> sum V p^2/(2 beta)`` in J.
+    n_dynamic_states : int
+        States with dynamics: all but a hydraulic boom's seven energy quadratures.
     n_coordinates, n_states, n_inputs : int
         ``2 + 2 modes``, twice that, and ``n_coordinates`` or 2.
     coordinate_names, state_names, input_names : tuple of str

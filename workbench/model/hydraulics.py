@@ -363,7 +363,7 @@ def cylinder_hydraulics(hp: HydraulicParams, i: int, pa, pb, xv, length, dlength
     }
 
 
-def energy_balance(boom, x) -> dict:
+def energy_balance(boom, x, params=None) -> dict:
     """The energy balance of a hydraulic run from its state trajectory.
 
     ``E_supply - E_tank = W_mech + E_valve + E_leak + E_relief + dE_c`` with the
@@ -379,6 +379,9 @@ def energy_balance(boom, x) -> dict:
         A plant with ``actuation="hydraulic"``.
     x : array_like
         States ``(n_times, n_states)`` (e.g. ``SimResult.x``).
+    params : PlatformParams, optional
+        The run's plant parameters (default the boom's); the stored energy depends on
+        them through the cylinder lengths.
 
     Returns
     -------
@@ -397,7 +400,7 @@ def energy_balance(boom, x) -> dict:
     idx = {n: boom.state_names.index(n) for n in ENERGY_STATE_NAMES}
     e = {n: ENERGY_SCALE * (x[-1, k] - x[0, k]) for n, k in idx.items()}
     stored = boom.stored_energy
-    p = boom.param_vector()
+    p = boom.param_vector(params)
     d_stored = float(stored(x[-1], p)) - float(stored(x[0], p))
     d_c = d_stored - e["E_transport"]
     out = {

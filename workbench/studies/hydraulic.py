@@ -107,7 +107,7 @@ def case_metrics(scenario, res) -> dict:
         row["min_pressure_MPa"] = float(np.min(p))
         row["max_abs_spool"] = float(np.max(np.abs(res.u)))
         row["spool_saturated_fraction"] = float(np.mean(np.max(np.abs(res.u), axis=1) >= 0.999))
-        row.update(wb.energy_balance(plant, res.x))
+        row.update(wb.energy_balance(plant, res.x, scenario.params))
         supply = row["energy_supply_J"] - row["energy_tank_J"]
         row["efficiency"] = row["mechanical_work_J"] / supply if supply > 0 else float("nan")
         stop = plant.hydraulics.emergency_stop
