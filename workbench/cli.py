@@ -102,6 +102,10 @@ def _simulate_case_json(
             out[key] = res.stats[key]
     if "failed_steps" in res.stats:
         out["failed_solves"] = res.stats["failed_steps"]
+    if scenario.variant.actuation == "hydraulic" and len(res.t):
+        from .model.hydraulics import energy_balance
+
+        out["hydraulics"] = energy_balance(scenario.plant_model(), res.x, scenario.params)
     return out
 
 
@@ -181,6 +185,7 @@ STUDIES = {
     "margins": "workbench.studies.margins_map",
     "realistic": "workbench.studies.realistic_boom",
     "tuning": "workbench.studies.tuning",
+    "hydraulic": "workbench.studies.hydraulic",
 }
 
 

@@ -13,6 +13,7 @@ module                     question
 ``robustness_mc``          seeded Monte Carlo over the uncertain plant
 ``realistic_boom``         the paper's conclusions on the cylinder-driven boom
 ``tuning``                 gains tuned against requirements, checked out of sample
+``hydraulic``              the controllers on the valve-driven boom: energy, pressures
 =========================  ====================================================
 """
 
@@ -27,6 +28,7 @@ STUDY_MODULES = (
     "robustness_mc",
     "realistic_boom",
     "tuning",
+    "hydraulic",
 )
 
 __all__ = list(STUDY_MODULES)
