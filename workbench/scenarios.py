@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -44,6 +44,7 @@ __all__ = [
     "Scenario",
     "get_scenario",
     "SCENARIOS",
+    "PAPER_SCENARIO_NAMES",
     "REALISTIC_SCENARIOS",
     "REALISTIC",
     "HYDRAULIC",
@@ -304,7 +305,7 @@ SATURATION_LIMITS = (80e3, 60e3, 5e3, 5e3, 5e3, 5e3)
 """Actuator limits of the saturation scenario: joint torques in N m, modal forces in N."""
 
 
-SCENARIOS: dict[str, Scenario] = {
+_PAPER_LIBRARY: dict[str, Scenario] = {
     "paper": Scenario(
         name="paper",
         description=(
@@ -538,6 +539,42 @@ def hydraulic_scenarios() -> dict[str, Scenario]:
     return _HYDRAULIC_CACHE
 
 
+class _ScenarioLibrary(Mapping):
+    """The scenario library as a read-only mapping; the hydraulic duty cycles are built on
+    first access (their initial state is the plant's equilibrium)."""
+
+    def __init__(self, eager: dict, lazy_names: tuple, build) -> None:
+        self._eager, self._lazy, self._build = eager, lazy_names, build
+
+    def __getitem__(self, name: str) -> Scenario:
+        if name in self._eager:
+            return self._eager[name]
+        if name in self._lazy:
+            return self._build()[name]
+        raise KeyError(name)
+
+    def __iter__(self):
+        yield from self._eager
+        yield from self._lazy
+
+    def __len__(self) -> int:
+        return len(self._eager) + len(self._lazy)
+
+    def __repr__(self) -> str:
+        return f"ScenarioLibrary({list(self)})"
+
+
+PAPER_SCENARIO_NAMES: tuple[str, ...] = tuple(_PAPER_LIBRARY)
+"""The paper-variant scenarios (the comparison and robustness studies' default set)."""
+
+SCENARIOS = _ScenarioLibrary(
+    _PAPER_LIBRARY, HYDRAULIC_SCENARIO_NAMES, lambda: hydraulic_scenarios()
+)
+"""The scenario library by name: the paper variants (:data:`PAPER_SCENARIO_NAMES`) and the
+hydraulic duty cycles (names starting ``hydraulic``); the cylinder-boom scenarios are in
+:data:`REALISTIC_SCENARIOS`."""
+
+
 def scenario_names() -> tuple[str, ...]:
     """Every scenario name :func:`get_scenario` knows, sorted."""
     return tuple(sorted({*SCENARIOS, *REALISTIC_SCENARIOS, *HYDRAULIC_SCENARIO_NAMES}))
@@ -548,7 +585,7 @@ def get_scenario(name: str) -> Scenario:
     :func:`hydraulic_scenarios`) by name."""
     if name in HYDRAULIC_SCENARIO_NAMES:
         return hydraulic_scenarios()[name]
-    found = SCENARIOS.get(name, REALISTIC_SCENARIOS.get(name))
+    found = _PAPER_LIBRARY.get(name, REALISTIC_SCENARIOS.get(name))
     if found is None:
         raise ValueError(f"unknown scenario {name!r}; choose from {list(scenario_names())}")
     return found

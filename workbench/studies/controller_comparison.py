@@ -1,6 +1,7 @@
 """Controller comparison: every controller over the scenario library.
 
-Runs each controller of the installation on each scenario of :data:`workbench.SCENARIOS`
+Runs each controller of the installation on each paper-variant scenario
+(:data:`workbench.PAPER_SCENARIO_NAMES`)
 (model mismatch, wind gust, sensor noise, actuator saturation, payload change, a
 point-to-point move, and the paper's own cases), then writes a ranked table and figures.
 Finished cases are cached in ``OUT/cases`` so an interrupted run resumes.
@@ -148,7 +149,7 @@ def run(
     """
     out = Path(out)
     study = wb.Study(
-        scenarios=tuple(scenarios or wb.SCENARIOS),
+        scenarios=tuple(scenarios or wb.PAPER_SCENARIO_NAMES),
         controllers=tuple(controllers or wb.CONTROLLERS),
         controller_options=dict(controller_options or {}),
     )
