@@ -395,8 +395,9 @@ against 0.84 ms median per sample) and compiles in 3-7 s instead of 2-4 s, once.
 
 def default_cache_dir() -> Path:
     """Where compiled NMPC functions are kept: ``nmpc/`` in the workbench's cache folder
-    (:func:`workbench.codegen.cache_dir`: ``$WORKBENCH_CACHE`` or ``~/.cache/workbench``)."""
-    return codegen.cache_dir() / "nmpc"
+    (:func:`workbench.integrators.cache.cache_path`: ``$WORKBENCH_CACHE`` or
+    ``~/.cache/workbench``)."""
+    return codegen.cache_path() / "nmpc"
 
 
 def compile_functions(functions, name: str, cache_dir=None, flags=FLAGS):
@@ -405,7 +406,7 @@ def compile_functions(functions, name: str, cache_dir=None, flags=FLAGS):
     The shared library is named by a hash of the generated source, the CasADi version,
     the compiler and its flags, so a changed model or horizon compiles anew and an
     unchanged one loads in milliseconds. The compiler is the workbench's
-    (:func:`workbench.codegen.compiler`); ``WORKBENCH_COMPILE=0`` disables compiling.
+    (:func:`workbench.integrators.cache.compiler`); ``WORKBENCH_COMPILE=0`` disables compiling.
 
     Returns
     -------
@@ -428,7 +429,11 @@ def compile_functions(functions, name: str, cache_dir=None, flags=FLAGS):
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in functions:
         gen.add(f)
-    lib = codegen.compile_library(gen.dump(), name, flags=flags, folder=folder)
-    if lib is None:
-        return None
-    return [ca.external(f.name(), str(lib)) for f in functions]
+    names = [f.name() for f in functions]
+    return codegen.load_library(
+        gen.dump(),
+        name,
+        lambda path: [ca.external(n, path) for n in names],
+        flags=flags,
+        folder=folder,
+    )

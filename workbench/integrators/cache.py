@@ -1,36 +1,78 @@
-"""The on-disk cache of compiled C libraries.
+"""The on-disk cache of compiled C libraries, verified before every load.
 
-:func:`compile_library` compiles C source (CasADi-generated code plus a driver) once into
-``<cache>/<name>_<hash>.so`` and returns its path; later calls with the same source load it
-from the cache. The folder is ``$WORKBENCH_CACHE`` or ``~/.cache/workbench``;
-``WORKBENCH_COMPILE=0`` disables compiling (callers then run uncompiled, same results).
+:func:`load_library` compiles C source (CasADi-generated code plus a driver) once into
+``<cache>/<name>_<hash>.so``, records the library's SHA-256 in a JSON sidecar
+``<name>_<hash>.json`` and loads it; later calls with the same source check the file
+against its record and load it from the cache. The folder is ``$WORKBENCH_CACHE`` or
+``~/.cache/workbench``; ``WORKBENCH_COMPILE=0`` disables compiling (callers then run
+uncompiled, same results).
+
+Nothing unverified is loaded (loading a shared object runs its code, and a corrupt one can
+crash the process): a library without a matching record, a truncated, edited or swapped
+file, a file or folder that other users can write to, or a library that fails to load is
+compiled again, once, with a warning naming the file; if that fails too the caller runs
+uncompiled. See docs/design/reliability.md.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
+import json
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["compile_library", "cache_dir", "compiler", "FLAGS"]
+__all__ = [
+    "compile_library",
+    "load_library",
+    "verify_library",
+    "cache_dir",
+    "cache_path",
+    "compiler",
+    "FLAGS",
+    "RECORD_FORMAT",
+]
 
 FLAGS = ("-O1",)
 """Compiler flags (-O1: see docs/design/integrators.md)."""
 
+RECORD_FORMAT = "workbench-library/1"
+"""The ``format`` field of a library's JSON record."""
+
 _warned: set[str] = set()
+_private: Path | None = None
+
+
+def cache_path() -> Path:
+    """The cache folder's path (``$WORKBENCH_CACHE`` or ``~/.cache/workbench``), not created."""
+    return Path(os.environ.get("WORKBENCH_CACHE", "~/.cache/workbench")).expanduser()
 
 
 def cache_dir() -> Path:
-    """Folder of the compiled libraries."""
-    path = Path(os.environ.get("WORKBENCH_CACHE", "~/.cache/workbench")).expanduser()
-    path.mkdir(parents=True, exist_ok=True)
+    """Folder of the compiled libraries, created private (mode 0700) if missing.
+
+    Raises
+    ------
+    OSError
+        The folder cannot be created (a file in its place, a read-only file system).
+    """
+    path = cache_path()
+    _make_private(path)
     return path
+
+
+def _make_private(path: Path) -> None:
+    if not path.is_dir():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.mkdir(mode=0o700, exist_ok=True)
 
 
 def compiler() -> str | None:
@@ -44,16 +86,140 @@ def compiler() -> str | None:
 def _warn(key: str, text: str) -> None:
     if key not in _warned:
         _warned.add(key)
-        warnings.warn(text, RuntimeWarning, stacklevel=3)
+        warnings.warn(text, RuntimeWarning, stacklevel=4)
+
+
+def _unsafe_dir(path: Path) -> str | None:
+    """Why a folder (or one of its parents) lets another user replace its files, or None."""
+    uid = os.geteuid()
+    path = path.absolute()
+    for k, folder in enumerate([path, *path.parents]):
+        try:
+            st = os.lstat(folder)
+        except OSError as err:
+            return f"cannot be inspected ({err.strerror})"
+        if k == 0 and stat.S_ISLNK(st.st_mode):
+            st = os.stat(folder)  # a link to a private folder is fine; its target is checked
+        owner_ok = st.st_uid == uid if k == 0 else st.st_uid in (uid, 0)
+        if not owner_ok:
+            return f"{folder} is owned by another user (uid {st.st_uid})"
+        if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
+            return f"{folder} is writable by other users (mode {stat.filemode(st.st_mode)})"
+    return None
+
+
+def _private_folder() -> Path:
+    """A folder of this process only (0700, removed at exit): the fallback cache."""
+    global _private
+    if _private is None:
+        _private = Path(tempfile.mkdtemp(prefix="workbench-cache-"))
+        atexit.register(shutil.rmtree, _private, ignore_errors=True)
+    return _private
+
+
+def _record_path(so: Path) -> Path:
+    return so.with_suffix(".json")
+
+
+def verify_library(so: str | os.PathLike, key: str | None = None) -> str | None:
+    """Why the cached library ``so`` must not be loaded, or None if it checks out.
+
+    The file must be a regular file of this user that no other user can write to, and
+    its size and SHA-256 must match its JSON record (and the record's ``key`` the
+    expected one). Nothing is loaded or executed.
+    """
+    so = Path(so)
+    try:
+        st = os.lstat(so)
+    except OSError as err:
+        return f"cannot be read ({err.strerror})"
+    if not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    if st.st_uid != os.geteuid():
+        return f"is owned by another user (uid {st.st_uid})"
+    if st.st_mode & 0o022:
+        return f"is writable by other users (mode {stat.filemode(st.st_mode)})"
+    try:
+        rec = json.loads(
+            _record_path(so).read_text(encoding="utf-8"), parse_constant=_refuse_constant
+        )
+    except FileNotFoundError:
+        return "has no build record (a foreign or older file)"
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        return f"has an unreadable build record ({err})"
+    if not isinstance(rec, dict) or rec.get("format") != RECORD_FORMAT:
+        return "has a build record of another format"
+    if key is not None and rec.get("key") != key:
+        return "has the build record of another library"
+    if rec.get("size") != st.st_size:
+        size = rec.get("size")
+        return f"has {st.st_size} bytes where its record says {size!r} (truncated or replaced)"
+    if rec.get("sha256") != _sha256(so):
+        return "does not match the SHA-256 of its build record (changed since it was built)"
+    return None
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"non-finite number {name} is not strict JSON")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _remove(*paths: Path) -> None:
+    for p in paths:
+        try:
+            p.unlink()
+        except OSError:
+            pass
+
+
+def _usable_folder(folder: Path | None) -> Path | None:
+    """The folder to compile into: the cache if it is private, else a private temporary one."""
+    try:
+        folder = cache_dir() if folder is None else Path(folder)
+        _make_private(folder)
+    except OSError as err:
+        _warn(
+            "cachefail",
+            f"the compile cache folder {err.filename or folder} is not usable "
+            f"({err.strerror or err}; set $WORKBENCH_CACHE): running uncompiled CasADi "
+            "functions instead (slower, same results).",
+        )
+        return None
+    why = _unsafe_dir(folder)
+    if why is None:
+        return folder
+    _warn(
+        f"unsafe:{folder}",
+        f"not loading compiled libraries from {folder}: {why}. Compiling into a private "
+        "temporary folder for this run instead (make the cache folder private, e.g. "
+        f"chmod 700 {folder}).",
+    )
+    try:
+        return _private_folder()
+    except OSError:
+        return None
+
+
+def _key(src: str, cc: str, flags) -> str:
+    return hashlib.sha256("|".join([src, ca.__version__, cc, *flags]).encode()).hexdigest()[:20]
 
 
 def compile_library(src: str, name: str, flags=FLAGS, folder=None) -> Path | None:
-    """Compile C source into a shared library in the cache; its path, or None.
+    """Compile C source into a verified shared library in the cache; its path, or None.
 
     The library is ``<cache>/<name>_<hash>.so`` with the hash over the source, the CasADi
     version, the compiler and the flags, so an unchanged source is compiled once and then
-    loaded from the cache. The file appears atomically (parallel workers never see a
-    partial library). ``folder`` defaults to :func:`cache_dir`. Returns None, with one
+    taken from the cache after :func:`verify_library` accepts it (a rejected file is
+    compiled again, with one warning naming it). The library and then its record appear
+    atomically, and the build is reproducible, so parallel workers never see a partial
+    or mismatched pair. ``folder`` defaults to :func:`cache_dir`. Returns None, with one
     warning, when no compiler is found, compilation fails, or ``WORKBENCH_COMPILE=0``.
     """
     if os.environ.get("WORKBENCH_COMPILE", "1") == "0":
@@ -66,32 +232,56 @@ def compile_library(src: str, name: str, flags=FLAGS, folder=None) -> Path | Non
             "functions instead, which is slower but gives the same results.",
         )
         return None
-    key = hashlib.sha256("|".join([src, ca.__version__, cc, *flags]).encode()).hexdigest()[:20]
-    try:
-        folder = cache_dir() if folder is None else Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        so = folder / f"{name}_{key}.so"
-        if so.exists():
+    key = _key(src, cc, flags)
+    folder = _usable_folder(folder)
+    if folder is None:
+        return None
+    so = folder / f"{name}_{key}.so"
+    if os.path.lexists(so):
+        why = verify_library(so, key)
+        if why is None:
             return so
-        fd, c_file = tempfile.mkstemp(suffix=".c", dir=folder)
-        os.close(fd)
+        _warn(f"bad:{so}", f"compiled library {so} {why}: compiling it again.")
+        _remove(so, _record_path(so))
+    return _build(src, so, key, cc, flags)
+
+
+def _build(src: str, so: Path, key: str, cc: str, flags) -> Path | None:
+    try:
+        work = Path(tempfile.mkdtemp(prefix=".build-", dir=so.parent))
     except OSError as err:
         _warn(
             "cachefail",
-            f"the compile cache folder is not usable ({err}; set $WORKBENCH_CACHE): running "
-            "uncompiled CasADi functions instead (slower, same results).",
+            f"the compile cache folder {so.parent} is not usable ({err.strerror or err}; "
+            "set $WORKBENCH_CACHE): running uncompiled CasADi functions instead (slower, "
+            "same results).",
         )
         return None
-    tmp_so = c_file[:-2] + ".so"
     try:
-        Path(c_file).write_text(src)
+        # fixed file names in a private folder: the same source gives the same bytes
+        (work / f"{so.stem}.c").write_text(src)
         subprocess.run(
-            [cc, *flags, "-fPIC", "-shared", c_file, "-o", tmp_so, "-lm"],
+            [cc, *flags, "-fPIC", "-shared", f"{so.stem}.c", "-o", so.name, "-lm"],
             check=True,
             capture_output=True,
             text=True,
+            cwd=work,
         )
-        os.replace(tmp_so, so)  # atomic: parallel workers never see a partial file
+        built = work / so.name
+        os.chmod(built, 0o700)
+        record = {
+            "format": RECORD_FORMAT,
+            "key": key,
+            "name": so.name,
+            "size": built.stat().st_size,
+            "sha256": _sha256(built),
+            "casadi": ca.__version__,
+            "compiler": cc,
+            "flags": list(flags),
+        }
+        (work / "record.json").write_text(json.dumps(record, indent=1, sort_keys=True))
+        os.replace(built, so)  # atomic: parallel workers never see a partial file
+        os.replace(work / "record.json", _record_path(so))  # the record last
     except (OSError, subprocess.CalledProcessError) as err:
         detail = getattr(err, "stderr", None) or str(err)
         _warn(
@@ -101,7 +291,32 @@ def compile_library(src: str, name: str, flags=FLAGS, folder=None) -> Path | Non
         )
         return None
     finally:
-        for path in (c_file, tmp_so):
-            if os.path.exists(path):
-                os.remove(path)
+        shutil.rmtree(work, ignore_errors=True)
     return so
+
+
+def load_library(src: str, name: str, load: Callable[[str], object], flags=FLAGS, folder=None):
+    """Compile (or take from the cache) and load a library: ``load(path)``, or None.
+
+    ``load`` (``ctypes.CDLL``, ``casadi.external`` ...) only ever sees a library that
+    :func:`verify_library` accepted. A library that fails to load is removed and compiled
+    once more; if it fails again the result is None (the caller runs uncompiled), with one
+    warning naming the file.
+    """
+    for attempt in (1, 2):
+        so = compile_library(src, name, flags=flags, folder=folder)
+        if so is None:
+            return None
+        try:
+            return load(str(so))
+        except Exception as err:  # ctypes raises OSError, casadi RuntimeError
+            detail = " ".join(str(err).split())[:300]
+            if attempt == 1:
+                what = "compiling it again"
+            else:
+                what = "running uncompiled CasADi functions instead (slower, same results)"
+            _warn(
+                f"load{attempt}:{so}", f"compiled library {so} failed to load ({detail}): {what}."
+            )
+            _remove(so, _record_path(so))
+    return None

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from .base import Integration, IntegrationStatus, OdeProblem
-from .cache import compile_library
+from .cache import load_library, verify_library
 from .options import SolverOptions
 from .sundials import SundialsIntegrator
 
@@ -196,6 +196,9 @@ class CompiledDopri:
 
     def __init__(self, path: str, nx: int, np_: int) -> None:
         self.path, self.nx, self.np = str(path), int(nx), int(np_)
+        why = verify_library(self.path)
+        if why is not None:  # never load an unverified library (its code would run)
+            raise OSError(f"compiled library {self.path} {why}")
         lib = ctypes.CDLL(self.path)
         fn = lib.wb_dopri5
         dp = ctypes.POINTER(ctypes.c_double)
@@ -284,8 +287,8 @@ def compile_dopri(t, x, p, ode, *, name: str = "dopri") -> CompiledDopri | None:
     f = ca.Function("wb_rhs", [t, x, p], [ode])
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     gen.add(f)
-    so = compile_library(gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER, name)
-    return None if so is None else CompiledDopri(str(so), x.numel(), p.numel())
+    src = gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER
+    return load_library(src, name, lambda path: CompiledDopri(path, x.numel(), p.numel()))
 
 
 class DopriIntegrator:

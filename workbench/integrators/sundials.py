@@ -11,7 +11,7 @@ import casadi as ca
 import numpy as np
 
 from .base import Integration, IntegrationStatus, OdeProblem
-from .cache import compile_library
+from .cache import load_library
 from .options import SolverOptions
 
 __all__ = [
@@ -96,10 +96,8 @@ def compiled_ode(t, x, p, ode, *, name: str = "ode", compile: bool = True):
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in (dae, dae_f, jac_f):
         gen.add(f)
-    so = compile_library(gen.dump(), name)
-    if so is None:
-        return dae
-    return ca.external("dae", str(so))
+    lib = load_library(gen.dump(), name, lambda path: ca.external("dae", path))
+    return dae if lib is None else lib
 
 
 class SundialsIntegrator:
