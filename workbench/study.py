@@ -38,12 +38,13 @@ from .io import (
     atomic_write,
     atomic_write_text,
     dumps_json,
+    file_sha256,
     loads_json,
     read_netcdf,
     result_to_xarray,
 )
 from .metrics import tracking_metrics
-from .params import PlatformParams
+from .params import ConfigurationError, PlatformParams
 from .scenarios import Scenario, get_scenario
 
 __all__ = [
@@ -68,6 +69,13 @@ class StudyFileError(FileFormatError):
 
 
 # ---------------------------------------------------------------------- uncertainty
+def _is_real(value) -> bool:
+    """A real number: int or float (NumPy too), not a bool, a complex or a string."""
+    return not isinstance(value, (bool, np.bool_)) and isinstance(
+        value, (int, float, np.integer, np.floating)
+    )
+
+
 @dataclass(frozen=True)
 class Uncertainty:
     """Uniform ranges of the plant's uncertain parameters for Monte Carlo sampling.
@@ -88,12 +96,19 @@ class Uncertainty:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            lo, hi = getattr(self, f.name)
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
-                raise ValueError(
-                    f"Uncertainty.{f.name} must be a range 0 <= lo <= hi, got "
-                    f"{getattr(self, f.name)!r}"
-                )
+            value = getattr(self, f.name)
+            # masses may be zero (no load); stiffness and mass factors must stay positive
+            low = "0 <= lo" if f.name == "load_mass" else "0 < lo"
+            msg = f"Uncertainty.{f.name} must be a range (lo, hi) of real numbers {low} <= hi"
+            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+                raise ConfigurationError(f"{msg}, got {value!r}", f.name, value)
+            if len(value) != 2 or not all(_is_real(v) for v in value):
+                raise ConfigurationError(f"{msg}, got {value!r}", f.name, value)
+            lo, hi = (float(v) for v in value)
+            ok_low = lo >= 0 if f.name == "load_mass" else lo > 0
+            if not (math.isfinite(lo) and math.isfinite(hi) and ok_low and lo <= hi):
+                raise ConfigurationError(f"{msg}, got {value!r}", f.name, value)
+            object.__setattr__(self, f.name, (lo, hi))
 
     def sample(self, base: PlatformParams, seed: int, index: int) -> dict[str, float]:
         """The plant parameters of sample ``index`` (independent of run order)."""
@@ -223,19 +238,49 @@ def _case_paths(out: Path, case: Case) -> tuple[Path, Path]:
     return folder / f"{key}.json", folder / f"{key}.nc"
 
 
+def _checksum(record: dict) -> str:
+    """SHA-256 of a record's strict JSON without its ``checksum`` field."""
+    body = {k: v for k, v in record.items() if k != "checksum"}
+    return hashlib.sha256(dumps_json(body, indent=None).encode()).hexdigest()
+
+
 def _save_case(out: Path, case: Case, record: dict, res) -> None:
+    """Write a case: its trajectory (NetCDF), then its record (JSON, the finished mark).
+
+    The record on disk carries the trajectory's SHA-256 and a checksum of itself, so a
+    truncated, edited or swapped file is recognised on resume and when loaded.
+    """
     js, nc = _case_paths(out, case)
+    record = dict(record)
     if res is not None:
         attrs = {"format": FORMAT, "record": dumps_json(record, indent=None)}
         ds = result_to_xarray(res, attrs)
-        atomic_write(nc, lambda p: ds.to_netcdf(p, engine="scipy"))
+        digest = []
+
+        def write(tmp):
+            ds.to_netcdf(tmp, engine="scipy")
+            digest.append(file_sha256(tmp))
+
+        atomic_write(nc, write)
+        record["trajectory_sha256"] = digest[0]
+    record["checksum"] = _checksum(record)
     # the JSON is written last: it marks the case as finished
     atomic_write_text(js, dumps_json(record))
 
 
-def _read_record(path: Path) -> dict:
+def _read_record(path: Path, case: Case | None = None) -> dict:
+    """Read a case record with the strict parser and check it against its name and case.
+
+    Raises
+    ------
+    StudyFileError
+        Unreadable, not a workbench record, a checksum that does not match (an edited
+        or truncated file), a key that is not its file name (a swapped file) or, with
+        ``case``, not the record of ``case``.
+    """
+    path = Path(path)
     try:
-        rec = loads_json(Path(path).read_text(encoding="utf-8"))
+        rec = loads_json(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise StudyFileError(f"{path}: not a readable workbench case record ({err})") from None
     if not isinstance(rec, dict) or rec.get("format") != FORMAT:
@@ -243,15 +288,52 @@ def _read_record(path: Path) -> dict:
         raise StudyFileError(
             f"{path}: not a workbench case record (format {fmt!r}, expected {FORMAT!r})"
         )
-    for k in ("scenario", "controller", "sample", "status", "metrics"):
+    for k in ("key", "scenario", "controller", "sample", "status", "metrics"):
         if k not in rec:
             raise StudyFileError(f"{path}: workbench case record without the field {k!r}")
+    if rec.get("checksum") != _checksum(rec):
+        raise StudyFileError(
+            f"{path}: case record does not match its checksum (edited, or written by an "
+            "older workbench)"
+        )
+    if rec["key"] != path.stem:
+        raise StudyFileError(
+            f"{path}: case record of another case (key {rec['key']!r}; swapped or renamed?)"
+        )
+    if case is not None:
+        expected = {"key": case.key(), **case.describe()}
+        wrong = [k for k, v in expected.items() if rec.get(k) != v]
+        if wrong:
+            raise StudyFileError(
+                f"{path}: case record does not match its case ({', '.join(wrong)} differ)"
+            )
     return rec
 
 
 def load_case(path: str | os.PathLike):
-    """Load a saved trajectory (NetCDF) as an ``xarray.Dataset``, with a clear error."""
+    """Load a saved trajectory (NetCDF) as an ``xarray.Dataset``, with a clear error.
+
+    The file must be a workbench trajectory saved under its own case key, and match the
+    SHA-256 kept in the case record beside it (``<key>.json``) when that record exists.
+
+    Raises
+    ------
+    StudyFileError
+        Missing, unreadable, not a workbench trajectory, or not the file its record
+        describes (truncated, edited or swapped).
+    """
     path = Path(path)
+    js = path.with_suffix(".json")
+    if path.exists() and js.exists():
+        rec = _read_record(js)
+        digest = rec.get("trajectory_sha256")
+        if digest is None:
+            raise StudyFileError(f"{path}: its case record {js.name} lists no trajectory")
+        if file_sha256(path) != digest:
+            raise StudyFileError(
+                f"{path}: trajectory does not match the SHA-256 in its case record "
+                "(truncated, edited or swapped; run the study again to recompute it)"
+            )
     try:
         ds = read_netcdf(path)
     except FileFormatError as err:
@@ -260,6 +342,12 @@ def load_case(path: str | os.PathLike):
         raise StudyFileError(
             f"{path}: not a workbench trajectory file (format {ds.attrs.get('format')!r})"
         )
+    try:
+        key = loads_json(ds.attrs.get("record", "")).get("key")
+    except (ValueError, AttributeError):
+        key = None
+    if key != path.stem:
+        raise StudyFileError(f"{path}: trajectory of another case (key {key!r}; swapped?)")
     return ds
 
 
@@ -281,9 +369,8 @@ class StudyResult:
         """One row per case: status, message, timings, sampled parameters."""
         rows = []
         for r in self.records:
-            row = {
-                k: v for k, v in r.items() if k not in ("metrics", "stats", "controller_options")
-            }
+            skip = ("metrics", "stats", "controller_options", "trajectory_sha256", "checksum")
+            row = {k: v for k, v in r.items() if k not in skip}
             rows.append(row)
         df = pd.DataFrame(
             rows,
@@ -338,6 +425,27 @@ def _run_in_worker(case: Case, out: str | None, save_trajectory: bool) -> dict:
     return run_case(case, out, save_trajectory)
 
 
+DASK_CONNECT_TIMEOUT_S = 10.0
+"""How long a study waits for a Dask scheduler to answer before giving up."""
+
+
+def _lost_record(case: Case, why: str) -> dict:
+    """The record of a case whose worker process died (not saved: a resume runs it)."""
+    return {
+        "format": FORMAT,
+        "key": case.key(),
+        **case.describe(),
+        "controller_options": dict(case.controller_options),
+        "status": "error",
+        "message": why,
+        "metrics": {},
+        "wall_time_s": 0.0,
+        "build_time_s": 0.0,
+        "stats": {},
+        "case_time_s": 0.0,
+    }
+
+
 @dataclass(frozen=True)
 class Study:
     """Scenarios x controllers (x Monte Carlo samples).
@@ -369,16 +477,58 @@ class Study:
     t_final: float | None = None
 
     def __post_init__(self) -> None:
-        for s in self.scenarios:
-            get_scenario(s)
-        for c in self.controllers:
-            if c not in CONTROLLERS:
-                raise ValueError(
-                    f"Study.controllers: unknown controller {c!r}; choose from "
-                    f"{sorted(CONTROLLERS)}"
+        for name, known in (("scenarios", None), ("controllers", sorted(CONTROLLERS))):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+                raise ConfigurationError(
+                    f"Study.{name} must be a list of names (e.g. [{value!r}]), got {value!r}",
+                    name,
+                    value,
                 )
-        if int(self.samples) < 0:
-            raise ValueError(f"Study.samples must be >= 0, got {self.samples!r}")
+            value = tuple(value)
+            if not value:
+                raise ConfigurationError(f"Study.{name} must not be empty", name, value)
+            for v in value:
+                if not isinstance(v, str):
+                    raise ConfigurationError(
+                        f"Study.{name}: names must be strings, got {v!r}", name, value
+                    )
+                try:
+                    if known is None:
+                        get_scenario(v)
+                    elif v not in CONTROLLERS:
+                        raise ValueError(f"unknown controller {v!r}; choose from {known}")
+                except ValueError as err:
+                    raise ConfigurationError(f"Study.{name}: {err}", name, v) from None
+            repeated = sorted({v for v in value if value.count(v) > 1})
+            if repeated:
+                raise ConfigurationError(
+                    f"Study.{name}: {', '.join(map(repr, repeated))} given more than once",
+                    name,
+                    value,
+                )
+            object.__setattr__(self, name, value)
+        for name in ("samples", "seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ConfigurationError(
+                    f"Study.{name} must be an integer >= 0, got {value!r}", name, value
+                )
+            object.__setattr__(self, name, int(value))
+        if not isinstance(self.uncertainty, Uncertainty):
+            raise ConfigurationError(
+                f"Study.uncertainty must be an Uncertainty, got {self.uncertainty!r}",
+                "uncertainty",
+                self.uncertainty,
+            )
+        if self.t_final is not None and not (
+            _is_real(self.t_final) and 0 < self.t_final < math.inf
+        ):
+            raise ConfigurationError(
+                f"Study.t_final must be a finite number > 0 (or None), got {self.t_final!r}",
+                "t_final",
+                self.t_final,
+            )
 
     def cases(self) -> list[Case]:
         """Every case of the study, in a fixed order."""
@@ -433,7 +583,7 @@ class Study:
             raise ValueError(f"executor must be 'serial', 'pool' or 'dask', got {executor!r}")
         out_s = None if out is None else str(Path(out))
         if out is not None:
-            Path(out).mkdir(parents=True, exist_ok=True)
+            _check_writable(Path(out))  # before any simulation starts
             todo = [c for c in cases if not _finished(Path(out), c, save_trajectories)]
         else:
             todo = list(cases)
@@ -445,17 +595,53 @@ class Study:
                     records[c.key()] = _read_record(_case_paths(Path(out), c)[0])
         bar = _progress(len(cases), len(cases) - len(todo), progress)
         try:
-            for rec in _execute(todo, out_s, save_trajectories, executor, workers, scheduler):
-                records[rec["key"]] = rec
+            for case, rec in _execute(todo, out_s, save_trajectories, executor, workers, scheduler):
+                # filed under the key computed here: a worker never loses a record
+                records[case.key()] = _checked_worker_record(case, rec)
                 bar.update(1)
         finally:
             bar.close()
-        ordered = tuple(records[c.key()] for c in cases if c.key() in records)
+        ordered = tuple(records[c.key()] for c in cases)
         result = StudyResult(records=ordered, out=None if out is None else Path(out))
         if out is not None:
-            result.table.to_csv(Path(out) / "table.csv", index=False)
-            result.cases.to_csv(Path(out) / "cases.csv", index=False)
+            for name, df in (("table.csv", result.table), ("cases.csv", result.cases)):
+                atomic_write(Path(out) / name, lambda p, df=df: df.to_csv(p, index=False))
         return result
+
+
+def _check_writable(out: Path) -> None:
+    """Create the study folder and its ``cases`` folder and prove them writable.
+
+    Raises
+    ------
+    OSError
+        With the path: a file where a folder is expected, a read-only or full disk.
+    """
+    folder = out / "cases"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(folder / ".write-test", "")
+        (folder / ".write-test").unlink()
+    except OSError as err:
+        path = err.filename or folder
+        raise OSError(
+            err.errno, f"cannot write the study output ({err.strerror or err})", str(path)
+        ) from None
+
+
+def _checked_worker_record(case: Case, rec: dict) -> dict:
+    """A worker's record, checked: one computed for another key is kept but flagged."""
+    key = case.key()
+    if rec.get("key") == key:
+        return rec
+    message = (
+        f"the worker returned case {case.describe()} under the key {rec.get('key')!r}, not "
+        f"{key!r}: it ran other workbench code (source changed during the run, or another "
+        "copy of the workbench on the workers' path). Its record is kept with status "
+        "'error'; run the study again"
+    )
+    warnings.warn(message, RuntimeWarning, stacklevel=3)
+    return {**rec, "key": key, "status": "error", "message": f"{message}. ({rec.get('message')})"}
 
 
 def _hashable(value):
@@ -485,14 +671,41 @@ def code_fingerprint() -> str:
     return _FINGERPRINT
 
 
+_WARNED: set[str] = set()
+
+
 def _finished(out: Path, case: Case, need_trajectory: bool = False) -> bool:
+    """Whether ``case`` is saved, verified, under ``out`` (else it must run again).
+
+    A record or trajectory that fails its checks is removed with one warning naming it,
+    so that the case is computed again and nothing corrupted is used or left behind.
+    """
     js, nc = _case_paths(out, case)
     if not js.exists():
         return False
+    problem = None
     try:
-        rec = _read_record(js)
+        rec = _read_record(js, case)
     except StudyFileError as err:
-        warnings.warn(f"{err}; running the case again", RuntimeWarning, stacklevel=3)
+        problem = str(err)
+    else:
+        digest = rec.get("trajectory_sha256")
+        if nc.exists():
+            if digest is None:
+                problem = f"{nc}: trajectory file that its case record does not list"
+            elif file_sha256(nc) != digest:
+                problem = (
+                    f"{nc}: trajectory does not match the SHA-256 in its case record "
+                    "(truncated, edited or swapped)"
+                )
+        elif digest is not None and need_trajectory:
+            problem = f"{nc}: trajectory file listed in its case record is missing"
+    if problem is not None:
+        if problem not in _WARNED:
+            _WARNED.add(problem)
+            warnings.warn(f"{problem}; running the case again", RuntimeWarning, stacklevel=3)
+        for p in (js, nc):
+            p.unlink(missing_ok=True)
         return False
     # a case run without its trajectory is run again when the trajectory is wanted
     return not (need_trajectory and rec["status"] != "error" and not nc.exists())
@@ -528,17 +741,36 @@ def _execute(
         return
     if executor == "serial" or (executor == "pool" and (workers == 1 or len(todo) == 1)):
         for c in todo:
-            yield run_case(c, out, save)
+            yield c, run_case(c, out, save)
         return
     n = workers or os.cpu_count() or 1
     if executor == "pool":
         import multiprocessing
+        from concurrent.futures.process import BrokenProcessPool
 
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-            futures = [pool.submit(_run_in_worker, c, out, save) for c in todo]
+            futures = {pool.submit(_run_in_worker, c, out, save): c for c in todo}
+            broken = False
             for f in as_completed(futures):
-                yield f.result()
+                try:
+                    yield futures[f], f.result()
+                except BrokenProcessPool:
+                    if not broken:
+                        warnings.warn(
+                            "a study worker process ended abruptly (killed, out of memory, "
+                            "or crashed): its unfinished cases are recorded with status "
+                            "'error' and not saved, so running the study again retries them",
+                            RuntimeWarning,
+                            stacklevel=3,
+                        )
+                    broken = True
+                    yield (
+                        futures[f],
+                        _lost_record(
+                            futures[f], "worker process ended abruptly before the case finished"
+                        ),
+                    )
         return
     from dask.distributed import Client, LocalCluster
     from dask.distributed import as_completed as dask_completed
@@ -550,11 +782,19 @@ def _execute(
         )
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=DASK_CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError, ValueError) as err:
+            detail = " ".join(str(err).split())
+            raise OSError(
+                f"cannot reach the Dask scheduler at {scheduler!r} within "
+                f"{DASK_CONNECT_TIMEOUT_S:g} s ({detail or type(err).__name__})"
+            ) from None
     try:
         futures = client.map(_run_in_worker, todo, out=out, save_trajectory=save, pure=False)
+        case_of = dict(zip((f.key for f in futures), todo, strict=True))
         for f in dask_completed(futures):
-            yield f.result()
+            yield case_of[f.key], f.result()
     finally:
         client.close()
         if cluster is not None:
