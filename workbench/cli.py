@@ -1,16 +1,20 @@
 """The ``workbench`` command-line interface.
 
 Bad input (a :class:`~workbench.params.ConfigurationError`, a study file that is not a
-workbench file, a file system error) is reported in one line, ``workbench: error: ...``,
-with exit code 2; anything else is a bug and keeps its traceback.
+workbench file, a file system error, an unreachable Dask scheduler) is reported in one
+line, ``workbench: error: ...``, with exit code 2; anything else is a bug and keeps its
+traceback. Output folders are checked before anything runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -72,7 +76,7 @@ def _simulate_case_json(
     """
     import time
 
-    from . import get_scenario, tracking_metrics
+    from . import SUCCESS_PLATFORM_ERROR_M, get_scenario, tracking_metrics
 
     scenario = get_scenario(scenario_name)
     if variant is not None:
@@ -81,16 +85,21 @@ def _simulate_case_json(
     controller = scenario.controller(controller_name)
     construct = time.perf_counter() - t0
     res = scenario.simulate(controller, **sim_options)
+    metrics = tracking_metrics(res) if len(res.t) else {}
+    error = metrics.get("max_platform_error_m")
     out = {
         "controller": controller_name,
         "scenario": scenario_name,
         "status": res.status.value,
+        # as in the studies: finished, with the platform within the threshold
+        "success": bool(res.ok and error is not None and error < SUCCESS_PLATFORM_ERROR_M),
+        "success_threshold_platform_error_m": SUCCESS_PLATFORM_ERROR_M,
         "message": res.message,
         "wall_time_s": res.wall_time_s,
         "build_time_s": res.build_time_s + construct,
         "t_reached_s": res.t_reached,
         "stats": dict(res.stats),
-        "metrics": tracking_metrics(res) if len(res.t) else {},
+        "metrics": metrics,
     }
     # sampled controllers (NMPC): per-step solve times and counted fallbacks
     for key in ("solve_time_median_s", "solve_time_max_s"):
@@ -125,14 +134,23 @@ def _cmd_simulate(args) -> int:
     if args.json:
         _print_json(out)
     else:
-        print(f"{out['controller']} on '{out['scenario']}': {out['status']} ({out['message']})")
+        verdict = "success" if out["success"] else "NO SUCCESS"
+        print(
+            f"{out['controller']} on '{out['scenario']}': {out['status']}, {verdict} "
+            f"({out['message']})"
+        )
+        if out["status"] == "ok" and not out["success"]:
+            print(
+                f"  the run finished but the platform error exceeds "
+                f"{out['success_threshold_platform_error_m']:g} m"
+            )
         print(f"  build {out['build_time_s']:.3f} s, integration {out['wall_time_s']:.3f} s")
         for k, v in out["metrics"].items():
             print(f"  {k:<28}{v:.6g}")
         for k in ("solve_time_median_s", "solve_time_max_s", "failed_solves"):
             if k in out:
                 print(f"  {k:<28}{out[k]:.6g}")
-    return 0 if out["status"] == "ok" else 1
+    return 0 if out["success"] else 1
 
 
 STUDIES = {
@@ -146,6 +164,7 @@ STUDIES = {
 def _cmd_study(args) -> int:
     import importlib
 
+    _check_output(args.out, "--out")
     module = importlib.import_module(STUDIES[args.name])
     print(f"study {args.name!r} -> {args.out}", flush=True)
     module.run(args.out)
@@ -155,7 +174,27 @@ def _cmd_study(args) -> int:
 def _cmd_sweep(args) -> int:
     from studies import robustness_mc
 
-    controllers = args.controllers.split(",") if args.controllers else None
+    from .controllers import CONTROLLERS
+
+    _check_output(args.out, "--out")
+    _at_least("--samples", args.samples, 1)
+    _at_least("--seed", args.seed, 0)
+    if args.workers is not None:
+        _at_least("--workers", args.workers, 1)
+    controllers = None
+    if args.controllers is not None:
+        controllers = [c.strip() for c in args.controllers.split(",")]
+        if not all(controllers):
+            _flag_error("--controllers", args.controllers, "a comma-separated list of names")
+        unknown = [c for c in controllers if c not in CONTROLLERS]
+        if unknown:
+            _flag_error(
+                "--controllers", args.controllers, f"names from {', '.join(sorted(CONTROLLERS))}"
+            )
+        if len(set(controllers)) != len(controllers):
+            _flag_error("--controllers", args.controllers, "names given once each")
+    if args.scheduler is not None and not args.scheduler.strip():
+        _flag_error("--scheduler", args.scheduler, "an address or 'local'")
     summary = robustness_mc.run(
         args.out,
         samples=args.samples,
@@ -196,6 +235,7 @@ def _cmd_sweep(args) -> int:
 def _cmd_report(args) -> int:
     from .report import build_report
 
+    _check_output(args.out, "--out")
     pages = build_report(args.out, quick=args.quick)
     for p in pages:
         state = "ok" if p.ok else f"FAILED ({p.error})"
@@ -229,16 +269,62 @@ def _cmd_margins(args) -> int:
 def _cmd_cache(args) -> int:
     import shutil
 
-    from .integrators.cache import cache_dir
+    from .integrators.cache import cache_path
 
-    folder = cache_dir()
-    files = [p for p in folder.rglob("*") if p.is_file()]
-    size = sum(p.stat().st_size for p in files)
-    print(f"{folder}: {len(files)} compiled libraries, {size / 1e6:.1f} MB")
+    folder = cache_path()
+    if not folder.exists():
+        print(f"{folder}: no compiled libraries (the folder is created when first needed)")
+        return 0
+    if not folder.is_dir():
+        raise OSError(errno.ENOTDIR, "the compile cache is not a folder", str(folder))
+    try:
+        files = [p for p in folder.rglob("*") if p.is_file()]
+        libraries = [p for p in files if p.suffix == ".so"]
+        size = sum(p.stat().st_size for p in files)
+    except OSError as err:
+        raise OSError(err.errno, "the compile cache cannot be read", str(folder)) from None
+    print(f"{folder}: {len(libraries)} compiled libraries, {size / 1e6:.1f} MB")
     if args.clear:
-        shutil.rmtree(folder)
+        try:
+            shutil.rmtree(folder)
+        except OSError as err:
+            raise OSError(
+                err.errno, f"cannot clear the compile cache ({err.strerror})", str(folder)
+            ) from None
         print("cleared (libraries are compiled again when next needed)")
     return 0
+
+
+def _flag_error(flag: str, value, expected: str):
+    from .params import ConfigurationError
+
+    raise ConfigurationError(f"{flag} must be {expected}, got {value!r}", flag, value)
+
+
+def _at_least(flag: str, value: int, low: int) -> None:
+    if value < low:
+        _flag_error(flag, value, f"an integer >= {low}")
+
+
+def _check_output(out: str, flag: str) -> None:
+    """Check that the output folder ``out`` can be created and written, creating nothing.
+
+    Raises
+    ------
+    ConfigurationError
+        ``out`` is empty.
+    OSError
+        A file is where a folder is expected, or the folder is not writable (a read-only
+        file system, no permission).
+    """
+    if not out or not out.strip():
+        _flag_error(flag, out, "a folder name")
+    path = Path(out).absolute()
+    existing = next(p for p in (path, *path.parents) if os.path.lexists(p))
+    if not existing.is_dir():
+        raise OSError(errno.ENOTDIR, "a file is where an output folder is expected", str(existing))
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OSError(errno.EACCES, "the output folder is not writable", str(existing))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -278,8 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_study)
 
     p = sub.add_parser("sweep", help="robustness Monte Carlo over the uncertain plant")
-    p.add_argument("--samples", type=int, required=True, help="Monte Carlo samples")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--samples", type=int, required=True, help="Monte Carlo samples (>= 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the samples (>= 0)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument(
         "--scheduler",
@@ -326,15 +412,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _one_line(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror and err.filename:
+        # "path: what (system reason)", without Python's "[Errno N]" prefix
+        reason = os.strerror(err.errno) if err.errno else ""
+        text = f"{err.filename}: {err.strerror}"
+        if reason and reason not in text:
+            text += f" ({reason})"
+        return " ".join(text.split())
     return " ".join(str(err).split()) or type(err).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); return the exit code.
 
-    Exit codes: 0 success, 1 a failed simulation or notebook, 2 bad input (argparse's
-    usage errors, a :class:`~workbench.params.ConfigurationError`, a
-    :class:`~workbench.study.StudyFileError` or an ``OSError``: one line on stderr).
+    Exit codes: 0 success, 1 a failed simulation or notebook (``simulate``: a run that
+    is not a success, i.e. did not finish or left the platform error above
+    :data:`~workbench.SUCCESS_PLATFORM_ERROR_M`; its JSON says ``"success": false``),
+    2 bad input or environment (argparse's usage errors, a
+    :class:`~workbench.params.ConfigurationError`, a
+    :class:`~workbench.study.StudyFileError`, an ``OSError`` such as an unwritable
+    output or an unreachable Dask scheduler: one line on stderr).
     """
     from .params import ConfigurationError
     from .study import StudyFileError

@@ -21,7 +21,7 @@ from .controllers.base import Controller, ReferenceSignals
 from .integrators import OdeProblem, SolverOptions, make_integrator
 from .model.boom import FlexibleBoom, _check_vector
 from .model.saturation import saturate
-from .params import PlatformParams
+from .params import ConfigurationError, PlatformParams
 from .reference import PaperReference, Reference
 from .result import SimResult, Status
 
@@ -54,9 +54,38 @@ def _input_expression(u, t_sym, n_inputs: int):
     return ca.DM(_check_vector("u", u, n_inputs))
 
 
+def _has_bool_or_str(value) -> bool:
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_has_bool_or_str(v) for v in value)
+    return False
+
+
+def _check_real(name: str, value) -> None:
+    """Reject what NumPy would quietly turn into numbers: booleans, complex, strings."""
+    arr = None if _has_bool_or_str(value) else np.asarray(value)
+    if arr is None or arr.dtype.kind not in "iuf":
+        shown = repr(value)
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        raise ConfigurationError(
+            f"{name} must be real numbers (not booleans, complex numbers or strings), got {shown}",
+            name,
+            value,
+        )
+
+
+def _check_scalar(name: str, value) -> float:
+    _check_real(name, value)
+    if np.ndim(value) != 0:
+        raise ConfigurationError(f"{name} must be one number, got {value!r}", name, value)
+    return float(value)
+
+
 def _check_limits(limits, n: int):
     if limits is None:
         return None
+    _check_real("input_limits", limits)
     lim = np.asarray(limits, dtype=float)
     if lim.ndim == 0:
         lim = np.full(n, float(lim))
@@ -130,14 +159,32 @@ def simulate(
         raise TypeError(f"plant must be a FlexibleBoom, got {type(plant).__name__}")
     if controller is not None and not isinstance(controller, Controller):
         raise TypeError(f"controller must be a Controller, got {type(controller).__name__}")
+    for name, value, kind in (
+        ("reference", reference, Reference),
+        ("solver", solver, SolverOptions),
+        ("params", params, PlatformParams),
+    ):
+        if value is not None and not isinstance(value, kind):
+            raise TypeError(
+                f"{name} must be a {kind.__name__} (or None), got {type(value).__name__}"
+            )
     solver = solver or SolverOptions()
     if t is None:
+        t_final, dt = _check_scalar("t_final", t_final), _check_scalar("dt", dt)
         if not (np.isfinite(t_final) and t_final > 0):
-            raise ValueError(f"t_final must be finite and > 0, got {t_final!r}")
+            raise ConfigurationError(f"t_final must be finite and > 0, got {t_final!r}", "t_final")
         if not (np.isfinite(dt) and 0 < dt <= t_final):
-            raise ValueError(f"dt must be in (0, t_final], got {dt!r}")
+            raise ConfigurationError(f"dt must be in (0, t_final], got {dt!r}", "dt")
         n = int(round(t_final / dt))
         t = np.linspace(0.0, n * dt, n + 1)
+    else:
+        _check_real("t", t)
+    if x0 is not None:
+        _check_real("x0", x0)
+    if u is not None and not callable(u):
+        _check_real("u", u)
+    if sample_period is not None:
+        sample_period = _check_scalar("sample_period", sample_period)
     tgrid = _time_grid(t)
     if x0 is None:
         x0 = np.zeros(plant.n_states)

@@ -261,11 +261,19 @@ def _save_case(out: Path, case: Case, record: dict, res) -> None:
             ds.to_netcdf(tmp, engine="scipy")
             digest.append(file_sha256(tmp))
 
-        atomic_write(nc, write)
+        try:
+            atomic_write(nc, write)
+        except OSError as err:
+            raise OSError(
+                err.errno, f"cannot save a trajectory ({err.strerror})", str(nc)
+            ) from None
         record["trajectory_sha256"] = digest[0]
     record["checksum"] = _checksum(record)
-    # the JSON is written last: it marks the case as finished
-    atomic_write_text(js, dumps_json(record))
+    try:
+        # the JSON is written last: it marks the case as finished
+        atomic_write_text(js, dumps_json(record))
+    except OSError as err:
+        raise OSError(err.errno, f"cannot save a case ({err.strerror})", str(js)) from None
 
 
 def _read_record(path: Path, case: Case | None = None) -> dict:
