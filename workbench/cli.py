@@ -272,7 +272,8 @@ def _cmd_cache(args) -> int:
     from .integrators.cache import cache_path
 
     folder = cache_path()
-    if not folder.exists():
+    if not os.path.lexists(folder):
+        _check_output(str(folder), "$WORKBENCH_CACHE")  # could it be created?
         print(f"{folder}: no compiled libraries (the folder is created when first needed)")
         return 0
     if not folder.is_dir():
@@ -324,7 +325,12 @@ def _check_output(out: str, flag: str) -> None:
     if not existing.is_dir():
         raise OSError(errno.ENOTDIR, "a file is where an output folder is expected", str(existing))
     if not os.access(existing, os.W_OK | os.X_OK):
-        raise OSError(errno.EACCES, "the output folder is not writable", str(existing))
+        read_only = os.statvfs(existing).f_flag & os.ST_RDONLY
+        raise OSError(
+            errno.EROFS if read_only else errno.EACCES,
+            "the output folder is not writable",
+            str(existing),
+        )
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -41,6 +41,7 @@ __all__ = [
     "psi_function",
     "expand_function",
     "compile_functions",
+    "functions_source",
     "default_cache_dir",
     "FLAGS",
 ]
@@ -400,6 +401,14 @@ def default_cache_dir() -> Path:
     return codegen.cache_path() / "nmpc"
 
 
+def functions_source(functions, name: str) -> str:
+    """The C source of :func:`compile_functions` (every function of ``functions``)."""
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    return gen.dump()
+
+
 def compile_functions(functions, name: str, cache_dir=None, flags=FLAGS):
     """Generate C for ``functions``, compile it once, and load it.
 
@@ -426,12 +435,9 @@ def compile_functions(functions, name: str, cache_dir=None, flags=FLAGS):
         )
         return None
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    for f in functions:
-        gen.add(f)
     names = [f.name() for f in functions]
     return codegen.load_library(
-        gen.dump(),
+        functions_source(functions, name),
         name,
         lambda path: [ca.external(n, path) for n in names],
         flags=flags,

@@ -149,7 +149,10 @@ def verify_library(so: str | os.PathLike, key: str | None = None) -> str | None:
         return f"has an unreadable build record ({err})"
     if not isinstance(rec, dict) or rec.get("format") != RECORD_FORMAT:
         return "has a build record of another format"
-    if key is not None and rec.get("key") != key:
+    if rec.get("checksum") != _record_checksum(rec):
+        return "has a build record that does not match its checksum (edited?)"
+    key = so.stem.rsplit("_", 1)[-1] if key is None else key
+    if rec.get("key") != key or rec.get("name") != so.name:
         return "has the build record of another library"
     if rec.get("size") != st.st_size:
         size = rec.get("size")
@@ -157,6 +160,11 @@ def verify_library(so: str | os.PathLike, key: str | None = None) -> str | None:
     if rec.get("sha256") != _sha256(so):
         return "does not match the SHA-256 of its build record (changed since it was built)"
     return None
+
+
+def _record_checksum(record: dict) -> str:
+    body = {k: v for k, v in record.items() if k != "checksum"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
 def _refuse_constant(name: str):
@@ -279,6 +287,7 @@ def _build(src: str, so: Path, key: str, cc: str, flags) -> Path | None:
             "compiler": cc,
             "flags": list(flags),
         }
+        record["checksum"] = _record_checksum(record)
         (work / "record.json").write_text(json.dumps(record, indent=1, sort_keys=True))
         os.replace(built, so)  # atomic: parallel workers never see a partial file
         os.replace(work / "record.json", _record_path(so))  # the record last

@@ -24,6 +24,7 @@ __all__ = [
     "CompiledDopri",
     "DopriIntegrator",
     "compile_dopri",
+    "dopri_source",
     "make_dopri5",
     "DOPRI_STATUS",
     "OPTIONS",
@@ -282,12 +283,20 @@ class CompiledDopri:
         return out[:n_out], int(status), float(t_reached.value), st
 
 
-def compile_dopri(t, x, p, ode, *, name: str = "dopri") -> CompiledDopri | None:
-    """Compile DOPRI5 around the SX right-hand side ``ode(t, x, p)``; None without a compiler."""
+def dopri_source(t, x, p, ode, *, name: str = "dopri") -> str:
+    """The C source of DOPRI5 around the SX right-hand side ``ode(t, x, p)``."""
     f = ca.Function("wb_rhs", [t, x, p], [ode])
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     gen.add(f)
-    src = gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER
+    return gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER
+
+
+def compile_dopri(t, x, p, ode, *, name: str = "dopri") -> CompiledDopri | None:
+    """Compile DOPRI5 around the SX right-hand side ``ode(t, x, p)``; None without a compiler.
+
+    The library comes from the verified cache (:func:`~workbench.integrators.cache.load_library`).
+    """
+    src = dopri_source(t, x, p, ode, name=name)
     return load_library(src, name, lambda path: CompiledDopri(path, x.numel(), p.numel()))
 
 

@@ -18,6 +18,7 @@ __all__ = [
     "SundialsIntegrator",
     "casadi_options",
     "compiled_ode",
+    "ode_source",
     "cvodes_options",
     "IDAS_OPTIONS",
     "make_cvodes",
@@ -90,14 +91,19 @@ def compiled_ode(t, x, p, ode, *, name: str = "ode", compile: bool = True):
         ``(t, x, z, p, u) -> (ode, alg, quad, zero)``, compiled (External) or SX; SX
         where compiling is impossible (one warning, same results, slower).
     """
-    dae, dae_f, jac_f = _functions(t, x, p, ode)
     if not compile:
-        return dae
+        return _functions(t, x, p, ode)[0]
+    src = ode_source(t, x, p, ode, name=name)
+    lib = load_library(src, name, lambda path: ca.external("dae", path))
+    return _functions(t, x, p, ode)[0] if lib is None else lib
+
+
+def ode_source(t, x, p, ode, *, name: str = "ode") -> str:
+    """The C source of :func:`compiled_ode`: ``daeF``, ``jacF`` and ``dae``."""
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    for f in (dae, dae_f, jac_f):
+    for f in _functions(t, x, p, ode):
         gen.add(f)
-    lib = load_library(gen.dump(), name, lambda path: ca.external("dae", path))
-    return dae if lib is None else lib
+    return gen.dump()
 
 
 class SundialsIntegrator:
