@@ -294,7 +294,7 @@ def test_a_truncated_closed_loop_library_is_rebuilt_in_a_later_run(tmp_path):
 
 
 # ---------------------------------------------------------------------- study files
-TINY = dict(scenarios=("paper",), controllers=("backstepping",), samples=2, seed=3, t_final=0.05)
+TINY = dict(scenarios=("paper",), controllers=("nn-backstepping",), samples=2, seed=3, t_final=0.2)
 
 
 @pytest.fixture(scope="module")
@@ -409,7 +409,7 @@ def test_a_worker_record_under_another_key_is_kept_and_flagged(monkeypatch):
     assert res.counts == {"cases": 2, "ok": 0, "failed": 2}  # kept, never silently dropped
     assert all(r["metrics"] for r in res.records)
     assert len(res.table) == len(reference.table)
-    assert res.table["value"].tolist() == reference.table["value"].tolist()
+    np.testing.assert_array_equal(res.table["value"], reference.table["value"])
 
 
 def _die_in_sample_0(case, out, save):
@@ -450,7 +450,7 @@ def _one_line_error(code, err, *needles):
 
 def _sweep(out, *extra):
     return ["sweep", "--samples", "1", "--workers", "1", "--controllers", "backstepping",
-            "--out", str(out), *extra]  # fmt: skip
+            "--json", "--out", str(out), *extra]  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -586,17 +586,22 @@ def test_the_cache_command_on_a_broken_cache_folder(tmp_path, monkeypatch, capsy
 
 # ---------------------------------------------------------------------- success is visible
 def test_simulate_json_carries_the_study_success_flag(monkeypatch, capsys):
+    """``success`` as in the studies; the exit code says whether the run finished."""
     argv = ["simulate", "--controller", "backstepping", "--json"]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["success"] is True
     err = out["metrics"]["max_platform_error_m"]
-    assert out["success_threshold_platform_error_m"] == wb.SUCCESS_PLATFORM_ERROR_M > err
-    # the same run judged against a threshold below its error: finished, not a success
-    monkeypatch.setattr(wb, "SUCCESS_PLATFORM_ERROR_M", err / 2)
-    assert main(argv) == 1
-    out = json.loads(capsys.readouterr().out)
-    assert out["status"] == "ok" and out["success"] is False
+    assert out["status"] == "ok"
+    assert out["success_threshold_platform_error_m"] == wb.SUCCESS_PLATFORM_ERROR_M
+    assert out["success"] is (err < wb.SUCCESS_PLATFORM_ERROR_M)
+    for threshold, success in ((err * 2, True), (err / 2, False)):
+        monkeypatch.setattr(wb, "SUCCESS_PLATFORM_ERROR_M", threshold)
+        assert main(argv) == 0  # finished
+        out = json.loads(capsys.readouterr().out)
+        assert out["success"] is success
+        assert main(argv[:-1]) == 0
+        text = capsys.readouterr().out
+        assert ("NO SUCCESS" in text) is not success
 
 
 def test_the_study_table_carries_the_status_beside_every_metric(pristine):

@@ -150,7 +150,8 @@ def _cmd_simulate(args) -> int:
         for k in ("solve_time_median_s", "solve_time_max_s", "failed_solves"):
             if k in out:
                 print(f"  {k:<28}{out[k]:.6g}")
-    return 0 if out["success"] else 1
+    # the exit code tells whether the run finished; "success" (JSON) also judges the error
+    return 0 if out["status"] == "ok" else 1
 
 
 STUDIES = {
@@ -432,9 +433,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); return the exit code.
 
     Exit codes: 0 success, 1 a failed simulation or notebook (``simulate``: a run that
-    is not a success, i.e. did not finish or left the platform error above
-    :data:`~workbench.SUCCESS_PLATFORM_ERROR_M`; its JSON says ``"success": false``),
-    2 bad input or environment (argparse's usage errors, a
+    did not finish; a finished run whose platform error exceeds
+    :data:`~workbench.SUCCESS_PLATFORM_ERROR_M` exits 0 and says ``"success": false`` in
+    its JSON and ``NO SUCCESS`` in its text), 2 bad input or environment (argparse's usage errors, a
     :class:`~workbench.params.ConfigurationError`, a
     :class:`~workbench.study.StudyFileError`, an ``OSError`` such as an unwritable
     output or an unreachable Dask scheduler: one line on stderr).
