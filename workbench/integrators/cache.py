@@ -191,6 +191,8 @@ def _usable_folder(folder: Path | None) -> Path | None:
     """The folder to compile into: the cache if it is private, else a private temporary one."""
     try:
         folder = cache_dir() if folder is None else Path(folder)
+        if folder.parent == cache_path():
+            cache_dir()  # a subfolder of the cache (nmpc/): the cache itself private too
         _make_private(folder)
     except OSError as err:
         _warn(
