@@ -262,7 +262,7 @@ import warnings
 warnings.simplefilter("always")
 import workbench as wb
 sc = wb.get_scenario("paper")
-res = sc.simulate(sc.controller("backstepping"), t_final=0.05)
+res = wb.run_scenario(sc, wb.scenario_controller(sc, "backstepping"), t_final=0.05)
 print(repr(res.x[-1].tolist()), res.status.value)
 """
 

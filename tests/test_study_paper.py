@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 import workbench as wb
-from studies import paper_reproduction as study
 from workbench.cli import main
+from workbench.studies import paper_reproduction as study
 
 # Section 4 of the paper, copied from the paper's text (independently of the study)
 PAPER_SENTENCES = {
@@ -100,9 +100,9 @@ def test_ringing_pole_is_an_eigenvalue_of_the_closed_loop_jacobian():
     from workbench.analysis import closed_loop_jacobian
 
     sc = wb.get_scenario("paper")
-    plant = wb.FlexibleBoom(sc.plant)
+    plant = wb.FlexibleBoom(sc.params)
     c = wb.NNBackstepping(sc.nominal)
-    band = study.ringing_band(sc.plant)
+    band = study.ringing_band(sc.params)
     p = study.ringing_pole(c, plant, 2 * math.pi / 3, 0.0, band)
     ev = np.linalg.eigvals(
         closed_loop_jacobian(c, wb.operating_point(c, plant, 2 * math.pi / 3, 0.0))

@@ -1,127 +1,65 @@
 """Control-design workbench for the folding-boom aerial work platform.
 
-One symbolic CasADi model of the flexible two-beam boom drives simulation (SUNDIALS),
-exact linearization, modal analysis and the controllers' nominal models.
+One symbolic CasADi model of the flexible two-beam boom (:class:`FlexibleBoom`) drives
+compiled simulation (:func:`simulate`), exact linearization and modal analysis, the
+stability margins of every controller and the controllers' nominal models. Controllers
+share one interface (:class:`Controller`); scenarios say what the plant does and what
+the controller knows; studies compare them.
+
+>>> import workbench as wb
+>>> sc = wb.get_scenario("paper")
+>>> res = wb.run_scenario(sc, wb.scenario_controller(sc, "backstepping"), t_final=0.05)
+>>> res.status
+<Status.OK: 'ok'>
+
+The root re-exports the public names of its modules (their ``__all__``);
+``wb.analysis``, ``wb.integrators``, ``wb.io`` and ``wb.studies`` are namespaces of their
+own (the studies load on first use).
 """
 
-from ._version import __version__  # noqa: F401
-from .analysis import (
-    MarginReport,
-    ModalMap,
-    linearize_controller,
-    loop_transfer,
-    margin_batch,
-    margin_map,
-    margin_report,
-    modal_map,
-    operating_point,
+import importlib as _importlib
+
+from . import (
+    analysis,
+    controllers,
+    integrators,
+    io,
+    metrics,
+    model,
+    params,
+    reference,
+    result,
+    scenarios,
+    study,
 )
-from .controllers import (
-    CONTROLLERS,
-    Backstepping,
-    Controller,
-    NNBackstepping,
-    RBFNetwork,
-    ReferenceSignals,
-    StepInfo,
-    make_controller,
-    spread_centers,
-)
+from ._version import __version__
+from .analysis import *
+from .controllers import *
 from .io import to_jsonable
-from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
-from .metrics import tracking_metrics
-from .model import (
-    COORDINATE_NAMES,
-    INPUT_NAMES,
-    STATE_NAMES,
-    Equilibrium,
-    FlexibleBoom,
-    PlantVariant,
-)
-from .params import PARAM_NAMES, ConfigurationError, PlatformParams
-from .reference import ConstantReference, PaperReference, PointToPointReference, Reference
-from .result import SimResult, Status
-from .scenarios import (
-    REALISTIC_SCENARIOS,
-    SCENARIOS,
-    BandLimitedNoise,
-    PlatformGust,
-    Scenario,
-    get_scenario,
-    paper_initial_state,
-    scenario_names,
-)
+from .metrics import *
+from .model import *
+from .params import *
+from .reference import *
+from .result import *
+from .scenarios import *
 from .simulate import SolverOptions, simulate
-from .study import (
-    SUCCESS_PLATFORM_ERROR_M,
-    Case,
-    Study,
-    StudyFileError,
-    StudyResult,
-    Uncertainty,
-    load_case,
-    load_results,
-    run_case,
+from .study import *
+
+_FROM_MODULES = (params, model, reference, controllers, result, metrics, scenarios, study)
+__all__ = sorted(
+    {name for m in _FROM_MODULES for name in m.__all__}
+    | set(analysis.__all__)
+    | {"SolverOptions", "simulate", "to_jsonable"}
+    | {"analysis", "integrators", "io", "studies"}
 )
 
-__all__ = [
-    "to_jsonable",
-    "BandLimitedNoise",
-    "Case",
-    "PlatformGust",
-    "PointToPointReference",
-    "SUCCESS_PLATFORM_ERROR_M",
-    "Study",
-    "StudyFileError",
-    "StudyResult",
-    "Uncertainty",
-    "load_case",
-    "load_results",
-    "run_case",
-    "Backstepping",
-    "CONTROLLERS",
-    "NNBackstepping",
-    "RBFNetwork",
-    "SCENARIOS",
-    "REALISTIC_SCENARIOS",
-    "PlantVariant",
-    "ConfigurationError",
-    "scenario_names",
-    "Scenario",
-    "get_scenario",
-    "make_controller",
-    "paper_initial_state",
-    "spread_centers",
-    "tracking_metrics",
-    "COORDINATE_NAMES",
-    "ConstantReference",
-    "Controller",
-    "Equilibrium",
-    "FlexibleBoom",
-    "INPUT_NAMES",
-    "ModalAnalysis",
-    "Mode",
-    "PARAM_NAMES",
-    "PaperReference",
-    "PlatformParams",
-    "Reference",
-    "ReferenceSignals",
-    "STATE_NAMES",
-    "SimResult",
-    "SolverOptions",
-    "Status",
-    "StepInfo",
-    "beam_frequencies",
-    "linearize",
-    "modal_analysis",
-    "simulate",
-    "MarginReport",
-    "ModalMap",
-    "linearize_controller",
-    "loop_transfer",
-    "margin_batch",
-    "margin_map",
-    "margin_report",
-    "modal_map",
-    "operating_point",
-]
+
+def __getattr__(name: str):
+    # the studies sit above the root's other modules and import the root themselves
+    if name == "studies":
+        return _importlib.import_module(f"{__name__}.studies")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted({*globals(), "studies"})

@@ -47,7 +47,8 @@ def _cmd_modal(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from . import FlexibleBoom, linear, simulate
+    from . import FlexibleBoom, simulate
+    from .analysis import linear
 
     boom = FlexibleBoom()
     print(f"Model: {boom!r}\n")
@@ -76,15 +77,21 @@ def _simulate_case_json(
     """
     import time
 
-    from . import SUCCESS_PLATFORM_ERROR_M, get_scenario, tracking_metrics
+    from . import (
+        SUCCESS_PLATFORM_ERROR_M,
+        get_scenario,
+        run_scenario,
+        scenario_controller,
+        tracking_metrics,
+    )
 
     scenario = get_scenario(scenario_name)
     if variant is not None:
         scenario = scenario.with_variant(variant)
     t0 = time.perf_counter()
-    controller = scenario.controller(controller_name)
+    controller = scenario_controller(scenario, controller_name)
     construct = time.perf_counter() - t0
-    res = scenario.simulate(controller, **sim_options)
+    res = run_scenario(scenario, controller, **sim_options)
     metrics = tracking_metrics(res) if len(res.t) else {}
     error = metrics.get("max_platform_error_m")
     out = {
@@ -155,10 +162,10 @@ def _cmd_simulate(args) -> int:
 
 
 STUDIES = {
-    "paper": "studies.paper_reproduction",
-    "comparison": "studies.controller_comparison",
-    "margins": "studies.margins_map",
-    "realistic": "studies.realistic_boom",
+    "paper": "workbench.studies.paper_reproduction",
+    "comparison": "workbench.studies.controller_comparison",
+    "margins": "workbench.studies.margins_map",
+    "realistic": "workbench.studies.realistic_boom",
 }
 
 
@@ -173,7 +180,7 @@ def _cmd_study(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from studies import robustness_mc
+    from .studies import robustness_mc
 
     from .controllers import CONTROLLERS
 
@@ -247,17 +254,17 @@ def _cmd_report(args) -> int:
 
 def _cmd_margins(args) -> int:
     """Stability margins of a controller at one configuration."""
-    from . import get_scenario, margin_report
+    from . import get_scenario, margin_report, scenario_controller
 
     scenario = get_scenario(args.scenario)
     # the scenario's controller (its nominal model and variant) on the scenario's plant
-    controller = scenario.controller(args.controller)
+    controller = scenario_controller(scenario, args.controller)
     rep = margin_report(
         controller,
         scenario.plant_model(),
         args.theta1,
         args.theta2,
-        params=scenario.plant,
+        params=scenario.params,
         sampled=args.sampled,
     )
     if args.json:
