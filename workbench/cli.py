@@ -180,9 +180,8 @@ def _cmd_study(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .studies import robustness_mc
-
     from .controllers import CONTROLLERS
+    from .studies import robustness_mc
 
     _check_output(args.out, "--out")
     _at_least("--samples", args.samples, 1)
