@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from .base import Integration, IntegrationStatus, OdeProblem
-from .cache import compile_library
+from .cache import load_library, verify_library
 from .options import SolverOptions
 from .sundials import SundialsIntegrator
 
@@ -24,6 +24,7 @@ __all__ = [
     "CompiledDopri",
     "DopriIntegrator",
     "compile_dopri",
+    "dopri_source",
     "make_dopri5",
     "DOPRI_STATUS",
     "OPTIONS",
@@ -196,6 +197,9 @@ class CompiledDopri:
 
     def __init__(self, path: str, nx: int, np_: int) -> None:
         self.path, self.nx, self.np = str(path), int(nx), int(np_)
+        why = verify_library(self.path)
+        if why is not None:  # never load an unverified library (its code would run)
+            raise OSError(f"compiled library {self.path} {why}")
         lib = ctypes.CDLL(self.path)
         fn = lib.wb_dopri5
         dp = ctypes.POINTER(ctypes.c_double)
@@ -279,13 +283,21 @@ class CompiledDopri:
         return out[:n_out], int(status), float(t_reached.value), st
 
 
-def compile_dopri(t, x, p, ode, *, name: str = "dopri") -> CompiledDopri | None:
-    """Compile DOPRI5 around the SX right-hand side ``ode(t, x, p)``; None without a compiler."""
+def dopri_source(t, x, p, ode, *, name: str = "dopri") -> str:
+    """The C source of DOPRI5 around the SX right-hand side ``ode(t, x, p)``."""
     f = ca.Function("wb_rhs", [t, x, p], [ode])
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     gen.add(f)
-    so = compile_library(gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER, name)
-    return None if so is None else CompiledDopri(str(so), x.numel(), p.numel())
+    return gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER
+
+
+def compile_dopri(t, x, p, ode, *, name: str = "dopri") -> CompiledDopri | None:
+    """Compile DOPRI5 around the SX right-hand side ``ode(t, x, p)``; None without a compiler.
+
+    The library comes from the verified cache (:func:`~workbench.integrators.cache.load_library`).
+    """
+    src = dopri_source(t, x, p, ode, name=name)
+    return load_library(src, name, lambda path: CompiledDopri(path, x.numel(), p.numel()))
 
 
 class DopriIntegrator:
