@@ -22,6 +22,7 @@ import importlib as _importlib
 from . import (
     analysis,
     controllers,
+    estimators,
     integrators,
     io,
     metrics,
@@ -30,6 +31,7 @@ from . import (
     reference,
     result,
     scenarios,
+    sensors,
     study,
 )
 from ._version import __version__
@@ -42,15 +44,16 @@ from .params import *
 from .reference import *
 from .result import *
 from .scenarios import *
+from .sensors import *
 from .simulate import SolverOptions, simulate
 from .study import *
 
-_FROM_MODULES = (params, model, reference, controllers, result, metrics, scenarios, study)
+_FROM_MODULES = (params, model, reference, controllers, sensors, result, metrics, scenarios, study)
 __all__ = sorted(
     {name for m in _FROM_MODULES for name in m.__all__}
     | set(analysis.__all__)
     | {"SolverOptions", "simulate", "to_jsonable"}
-    | {"analysis", "integrators", "io", "studies"}
+    | {"analysis", "estimators", "integrators", "io", "studies"}
 )
 
 

@@ -64,7 +64,7 @@ def _cmd_demo(args) -> int:
 
 
 def _simulate_case_json(
-    controller_name: str, scenario_name: str, variant=None, **sim_options
+    controller_name: str, scenario_name: str, variant=None, sensors=None, **sim_options
 ) -> dict:
     """Run one controller on one scenario: the JSON-ready summary ``simulate`` prints.
 
@@ -78,6 +78,8 @@ def _simulate_case_json(
     scenario = get_scenario(scenario_name)
     if variant is not None:
         scenario = scenario.with_variant(variant)
+    if sensors is not None:
+        scenario = scenario.with_sensors(sensors)
     t0 = time.perf_counter()
     controller = scenario_controller(scenario, controller_name)
     construct = time.perf_counter() - t0
@@ -99,6 +101,10 @@ def _simulate_case_json(
             out[key] = res.stats[key]
     if "failed_steps" in res.stats:
         out["failed_solves"] = res.stats["failed_steps"]
+    if hasattr(controller, "estimator"):  # output feedback: how well it estimated
+        from .controllers.output_feedback import estimation_summary
+
+        out["estimation"] = estimation_summary(res, controller)
     return out
 
 
@@ -122,7 +128,7 @@ def _plant_variant(args, scenario_name: str):
 
 def _cmd_simulate(args) -> int:
     variant = _plant_variant(args, args.scenario)
-    out = _simulate_case_json(args.controller, args.scenario, variant=variant)
+    out = _simulate_case_json(args.controller, args.scenario, variant=variant, sensors=args.sensors)
     if args.json:
         _print_json(out)
     else:
@@ -141,6 +147,7 @@ STUDIES = {
     "comparison": "workbench.studies.controller_comparison",
     "margins": "workbench.studies.margins_map",
     "realistic": "workbench.studies.realistic_boom",
+    "output-feedback": "workbench.studies.output_feedback",
 }
 
 
@@ -148,8 +155,19 @@ def _cmd_study(args) -> int:
     import importlib
 
     module = importlib.import_module(STUDIES[args.name])
+    kwargs = {}
+    if args.sensors is not None:
+        import inspect
+
+        if "sensors" not in inspect.signature(module.run).parameters:
+            from .params import ConfigurationError
+
+            raise ConfigurationError(
+                f"study {args.name!r} does not take --sensors", "sensors", args.sensors
+            )
+        kwargs["sensors"] = args.sensors
     print(f"study {args.name!r} -> {args.out}", flush=True)
-    module.run(args.out)
+    module.run(args.out, **kwargs)
     return 0
 
 
@@ -168,6 +186,7 @@ def _cmd_sweep(args) -> int:
         executor="serial" if args.workers == 1 and not args.scheduler else "pool",
         save_trajectories=args.save_trajectories,
         verbose=not args.json,
+        sensors=args.sensors or "full-state",
     )
     if args.json:
         keep = (
@@ -242,6 +261,17 @@ def _cmd_cache(args) -> int:
     return 0
 
 
+def _add_sensors_flag(p) -> None:
+    from .sensors import SENSOR_SETS
+
+    p.add_argument(
+        "--sensors",
+        default=None,
+        choices=SENSOR_SETS,
+        help="what the controllers measure (default: the full state); others run on estimates",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench", description="Control-design workbench for the folding-boom platform"
@@ -270,12 +300,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--modes", type=int, default=None, choices=[1, 2, 3, 4], help="per beam")
     p.add_argument("--damping-ratio", type=float, default=None, help="modal (lagrange)")
     p.add_argument("--actuation", default=None, choices=["full", "cylinders"])
+    _add_sensors_flag(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("study", help="run a study and write its figures and tables")
     p.add_argument("name", choices=sorted(STUDIES))
     p.add_argument("--out", required=True, help="output directory")
+    _add_sensors_flag(p)
     p.set_defaults(func=_cmd_study)
 
     p = sub.add_parser("sweep", help="robustness Monte Carlo over the uncertain plant")
@@ -293,6 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--save-trajectories", action="store_true", help="also save every trajectory as NetCDF"
     )
     p.add_argument("--out", required=True, help="output directory (resumes if it exists)")
+    _add_sensors_flag(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_sweep)
 
@@ -314,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["discrete", "static", "delay"],
         help="loop model of a sampled controller (default: exact zero-order-hold loop)",
     )
+    _add_sensors_flag(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_margins)
 

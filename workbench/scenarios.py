@@ -39,6 +39,7 @@ from .model.cylinders import CylinderGeometry
 from .model.variant import PlantVariant
 from .params import ConfigurationError, PlatformParams
 from .reference import PaperReference, PointToPointReference, Reference
+from .sensors import SENSOR_SETS
 
 __all__ = [
     "Scenario",
@@ -93,6 +94,11 @@ class Scenario:
         The plant's parameters switch at that time (payload change in mid-motion).
     variant : PlantVariant
         The true plant's structure (default: the paper's model, fully actuated).
+    sensors : str
+        What the controllers measure: a sensor set of :func:`workbench.sensors.sensor_set`
+        (default ``"full-state"``, the state itself; otherwise the controller runs on the
+        estimates of an estimator, :mod:`workbench.controllers.output_feedback`). It
+        combines with the disturbance and the measurement noise.
     nominal_variant : PlantVariant or None
         The controllers' nominal structure (default None: the same as ``variant``).
         Its actuation must be the plant's; with full actuation, so must its modes (one
@@ -121,8 +127,15 @@ class Scenario:
     param_change: tuple | None = None
     variant: PlantVariant = field(default_factory=PlantVariant)
     nominal_variant: PlantVariant | None = None
+    sensors: str = "full-state"
 
     def __post_init__(self) -> None:
+        if self.sensors not in SENSOR_SETS:
+            raise ConfigurationError(
+                f"Scenario.sensors must be one of {list(SENSOR_SETS)}, got {self.sensors!r}",
+                "sensors",
+                self.sensors,
+            )
         for name in ("variant", "nominal_variant"):
             v = getattr(self, name)
             if not (isinstance(v, PlantVariant) or (v is None and name == "nominal_variant")):
@@ -168,6 +181,8 @@ class Scenario:
                 continue
             if f.name == "nominal_variant" and value is None:
                 continue
+            if f.name == "sensors" and value == "full-state":
+                continue
             parts.append(f"{f.name}={value!r}")
         return f"{type(self).__qualname__}({', '.join(parts)})"
 
@@ -207,6 +222,10 @@ class Scenario:
             x0=tuple(float(v) for v in x0),
             input_limits=limits,
         )
+
+    def with_sensors(self, sensors: str) -> Scenario:
+        """A copy whose controllers measure with the sensor set ``sensors``."""
+        return dataclasses.replace(self, sensors=sensors)
 
     def with_params(self, **changes: float) -> Scenario:
         """A copy whose true plant has some parameters changed (a Monte Carlo sample)."""

@@ -167,7 +167,37 @@ def scenario_controller(scenario: Scenario, name: str, **options):
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
-    return make_controller(name, scenario.nominal, **{**scenario.controller_options(), **options})
+    sensors = options.pop("sensors", scenario.sensors)
+    estimator = options.pop("estimator", "ekf")
+    opts = {**scenario.controller_options(), **_sensor_options(name, sensors), **options}
+    return _with_sensors(
+        make_controller(name, scenario.nominal, **opts), scenario, sensors, estimator
+    )
+
+
+def _sensor_options(name: str, sensors: str) -> dict:
+    """The controller's configuration under output feedback (none with the full state)."""
+    if sensors == "full-state":
+        return {}
+    from .controllers.output_feedback import OUTPUT_FEEDBACK_OPTIONS
+
+    return dict(OUTPUT_FEEDBACK_OPTIONS.get(name, {}))
+
+
+def _with_sensors(controller, scenario: Scenario, sensors: str, estimator="ekf"):
+    """``controller`` on the estimates of ``sensors`` on ``scenario``'s true plant."""
+    if sensors == "full-state":
+        return controller
+    from .controllers.output_feedback import output_feedback
+
+    return output_feedback(
+        controller,
+        sensors,
+        estimator,
+        plant_params=scenario.params,
+        plant_variant=scenario.variant,
+        input_limits=scenario.input_limits,
+    )
 
 
 def run_scenario(scenario: Scenario, controller=None, **kwargs):
@@ -205,6 +235,9 @@ def _controller_for(case: Case, scenario: Scenario):
     The controller gets the scenario's nominal parameters and nominal plant variant
     (:meth:`Scenario.controller_options`; the case's options override them).
     """
+    given = dict(case.controller_options)
+    sensors = given.pop("sensors", scenario.sensors)
+    estimator = given.pop("estimator", "ekf")
     key = (
         case.controller,
         repr(scenario.nominal),
@@ -213,12 +246,17 @@ def _controller_for(case: Case, scenario: Scenario):
         scenario.input_limits,
     )
     if key not in _CONTROLLER_CACHE:
-        opts = {**scenario.controller_options(), **dict(case.controller_options)}
+        opts = {
+            **scenario.controller_options(),
+            **_sensor_options(case.controller, sensors),
+            **given,
+        }
         fields = {f.name for f in dataclasses.fields(controller_class(case.controller))}
         if scenario.input_limits is not None and "input_limits" in fields:
             opts.setdefault("input_limits", tuple(scenario.input_limits))
         _CONTROLLER_CACHE[key] = make_controller(case.controller, scenario.nominal, **opts)
-    return _CONTROLLER_CACHE[key]
+    # the sensors read the case's true plant: the wrapper is built per case
+    return _with_sensors(_CONTROLLER_CACHE[key], scenario, sensors, estimator)
 
 
 def run_case(
@@ -246,6 +284,10 @@ def run_case(
         kwargs = {} if case.t_final is None else {"t_final": case.t_final}
         res = run_scenario(scenario, controller, **kwargs)
         metrics = tracking_metrics(res) if len(res.t) > 1 else {}
+        if hasattr(controller, "estimator") and len(res.t) > 1:
+            from .controllers.output_feedback import estimation_metrics
+
+            metrics.update(estimation_metrics(res, controller))
         record.update(
             status=res.status.value,
             message=res.message,

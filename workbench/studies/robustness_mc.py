@@ -146,8 +146,12 @@ def run(
     executor: str = "pool",
     save_trajectories: bool = False,
     verbose: bool = True,
+    sensors: str = "full-state",
 ) -> dict:
     """Run the sweep and write ``success.csv``, ``worst_cases.csv``, figures, ``summary.md``.
+
+    ``sensors`` (a sensor set of :func:`workbench.sensors.sensor_set`) runs every
+    controller on estimates (:mod:`workbench.controllers.output_feedback`).
 
     Returns
     -------
@@ -156,11 +160,15 @@ def run(
         ``success_rate``), ``wall_time_s`` and ``runs_per_second``.
     """
     out = Path(out)
+    names = tuple(controllers or wb.CONTROLLERS)
     study = wb.Study(
         scenarios=(scenario,),
-        controllers=tuple(controllers or wb.CONTROLLERS),
+        controllers=names,
         samples=samples,
         seed=seed,
+        controller_options={}
+        if sensors == "full-state"
+        else {c: {"sensors": sensors} for c in names},
     )
     t0 = time.perf_counter()
     result = study.run(

@@ -1,0 +1,327 @@
+"""Output feedback: a controller on the estimates of an estimator fed by sensors.
+
+:class:`OutputFeedback` wraps any controller. It is natively sampled at the sensor
+rate: at each sample it reads the sensors (``y = h(x_true, u_prev, p_true)`` plus the
+seeded noise, bias and quantization of :mod:`workbench.sensors`), updates the
+estimate, calls the inner controller's law on the estimate and predicts the estimate
+over the next period with the input it applies. Its controller state is
+``z = [inner controller state; x_hat (and augmentation); P flattened; u_prev; k]``, so
+sampled-data simulation, studies and resume work unchanged. A sampled inner controller
+(NMPC) is stepped every ``inner.sample_period / period`` samples, its input held in
+between.
+
+>>> import workbench as wb
+>>> from workbench.controllers.output_feedback import output_feedback
+>>> sc = wb.get_scenario("paper")
+>>> c = output_feedback(wb.scenario_controller(sc, "backstepping"), "encoders")
+>>> c.sample_period, c.n_states
+(0.001, 164)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..estimators import Estimator, make_estimator
+from ..estimators.discrete import compiled_functions
+from ..model.boom import FlexibleBoom
+from ..model.saturation import saturate
+from ..model.variant import PlantVariant
+from ..params import ConfigurationError, PlatformParams
+from ..sensors import SensorSet, sensor_set
+from .base import Controller, StepInfo, project_state
+
+__all__ = [
+    "OutputFeedback",
+    "output_feedback",
+    "estimation_summary",
+    "estimation_metrics",
+    "OUTPUT_FEEDBACK_OPTIONS",
+]
+
+OUTPUT_FEEDBACK_OPTIONS = {"fuzzy-pid": {"modal_damping": 0.05}}
+"""Controller configuration under output feedback (the scenario's builders apply it;
+options given explicitly override it). The fuzzy PID's modal D channels at their
+full-state damping ratio 0.2, fed with estimated modal rates, destabilize the loop on the
+'paper' scenario (docs/design/output_feedback.md); 0.05 keeps them."""
+
+
+class OutputFeedback(Controller):
+    """A controller on estimates (module docstring).
+
+    Parameters
+    ----------
+    controller : Controller
+        The inner controller (any controller of the workbench).
+    sensors : SensorSet
+        What the machine measures (not ``"full-state"``).
+    estimator : Estimator
+        The estimator's configuration; it runs on the inner controller's nominal model.
+    plant_params : PlatformParams, optional
+        The true plant's parameters, which the sensors' readings follow (default: the
+        inner controller's nominal ones).
+    plant_variant : PlantVariant, optional
+        The true plant's variant (default: the inner controller's).
+    input_limits : array_like, optional
+        Limits the applied input is clipped to (so the estimator predicts with the
+        input the plant receives).
+    """
+
+    def __init__(
+        self,
+        controller: Controller,
+        sensors: SensorSet,
+        estimator: Estimator,
+        plant_params: PlatformParams | None = None,
+        plant_variant: PlantVariant | None = None,
+        input_limits=None,
+    ) -> None:
+        if not isinstance(controller, Controller) or isinstance(controller, OutputFeedback):
+            raise ConfigurationError(
+                f"OutputFeedback.controller must be a (full-state) Controller, got {controller!r}",
+                "controller",
+                controller,
+            )
+        if not isinstance(sensors, SensorSet) or sensors.is_full_state:
+            raise ConfigurationError(
+                f"OutputFeedback.sensors must be a SensorSet other than 'full-state', got "
+                f"{sensors!r}",
+                "sensors",
+                sensors,
+            )
+        if not isinstance(estimator, Estimator):
+            raise ConfigurationError(
+                f"OutputFeedback.estimator must be an Estimator, got {estimator!r}",
+                "estimator",
+                estimator,
+            )
+        nominal = controller.nominal_boom
+        if nominal is None:
+            raise ConfigurationError(
+                f"OutputFeedback needs a controller with a nominal model, got {controller!r}",
+                "controller",
+                controller,
+            )
+        self.inner = controller
+        self.sensors = sensors
+        self.estimator = estimator
+        self.name = controller.name
+        self.sample_period = sensors.sample_period
+        self.plant_params = plant_params if plant_params is not None else controller.nominal
+        self.plant_variant = plant_variant if plant_variant is not None else nominal.variant
+        self.true_plant = FlexibleBoom.from_variant(self.plant_variant)
+        self._p_true = self.plant_params.to_vector()
+        self._h_true = _true_measurement(sensors, self.true_plant)
+        self.input_limits = None if input_limits is None else np.asarray(input_limits, float)
+        self.bound = estimator.bind(
+            nominal, controller.nominal.to_vector(), sensors, self.sample_period
+        )
+        self.hold = 1
+        if controller.sample_period is not None:
+            ratio = controller.sample_period / self.sample_period
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ConfigurationError(
+                    f"OutputFeedback: the inner controller's sample_period "
+                    f"{controller.sample_period!r} must be a multiple of the sensor period "
+                    f"{self.sample_period!r}",
+                    "sample_period",
+                    controller.sample_period,
+                )
+            self.hold = int(round(ratio))
+        self._nx = nominal.n_states
+        self._nu = nominal.n_inputs
+        na = self.bound.n
+        self._slices = {
+            "inner": slice(0, controller.n_states),
+            "xhat": slice(controller.n_states, controller.n_states + na),
+            "P": slice(controller.n_states + na, controller.n_states + na + na * na),
+        }
+        end = controller.n_states + na + na * na
+        self._slices["u"] = slice(end, end + self._nu)
+        self._slices["k"] = end + self._nu
+
+    # ------------------------------------------------------------------ interface
+    @property
+    def nominal_boom(self):
+        return self.inner.nominal_boom
+
+    @property
+    def nominal(self):
+        return self.inner.nominal
+
+    @property
+    def variant(self):
+        return self.inner.variant
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        nb = self.nominal_boom
+        na = self.bound.n
+        aug = {None: (), "disturbance": ("d1", "d2"), "load": ("load_mass",)}[
+            self.estimator.augment
+        ]
+        xnames = tuple(f"xhat_{n}" for n in (*nb.state_names, *aug))
+        pnames = tuple(f"P_{i}_{j}" for i in range(na) for j in range(na))
+        unames = tuple(f"uprev_{n}" for n in nb.input_names)
+        return (*self.inner.state_names, *xnames, *pnames, *unames, "sample")
+
+    @property
+    def n_plant_states(self) -> int:
+        return self.true_plant.n_states
+
+    def initial_state(self, x0: np.ndarray) -> np.ndarray:
+        """Inner state, the estimate ``x0`` (projected on the nominal coordinates) with
+        its initial covariance, sample 0, and as the previous input the nominal model's
+        holding input at ``x0``'s angles (what held the boom before the start)."""
+        x0n = project_state(np.asarray(x0, dtype=float).ravel(), self.nominal_boom.modes)
+        z_in = np.asarray(self.inner.initial_state(x0n), dtype=float).ravel()
+        xa, P = self.bound.initial(x0n)
+        nb = self.nominal_boom
+        try:
+            u0 = nb.equilibrium(x0n[0], x0n[1], params=self.nominal).u
+        except ValueError:  # a cylinder line through its pivot: no holding input
+            u0 = np.zeros(self._nu)
+        return np.concatenate([z_in, xa, P.ravel(), u0, [0.0]])
+
+    def split_state(self, z):
+        """``(z_inner, xa, P, u_prev, k)`` of a controller state (or rows of states)."""
+        z = np.asarray(z, dtype=float)
+        s = self._slices
+        na = self.bound.n
+        P = z[..., s["P"]].reshape(*z.shape[:-1], na, na)
+        return z[..., s["inner"]], z[..., s["xhat"]], P, z[..., s["u"]], z[..., s["k"]]
+
+    def discrete_step(self, t, x, z, reference, period):
+        """Measure, update, control on the estimate, predict (module docstring)."""
+        x = np.asarray(x, dtype=float).ravel()
+        z_in, xa, P, u_prev, k = self.split_state(np.asarray(z, dtype=float).ravel())
+        k = int(round(float(k)))
+        y_true = np.asarray(self._h_true(x, u_prev, self._p_true)).ravel()
+        y = self.sensors.measure(y_true, k)
+        idx = self.sensors.available(k)
+        try:
+            xa, P = self.bound.update(xa, P, y[idx], idx, u_prev)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            # a diverged estimate: a non-finite input makes the simulation stop and say so
+            nan = np.full(self._nu, np.nan)
+            return nan, np.asarray(z, float), StepInfo(False, 0.0, f"estimator failed: {err}")
+        xhat = xa[: self._nx]
+        info = StepInfo()
+        if self.hold == 1 or k % self.hold == 0:
+            inner_period = self.inner.sample_period or period
+            u, z_in, info = self.inner.discrete_step(t, xhat, z_in, reference, inner_period)
+            u = np.asarray(u, dtype=float).ravel()
+        else:
+            u = u_prev
+        if self.input_limits is not None:
+            u = saturate(u, self.input_limits)
+        xa_n, P_n = self.bound.predict(xa, P, u)
+        zn = np.concatenate([np.asarray(z_in, float).ravel(), xa_n, P_n.ravel(), u, [k + 1.0]])
+        return u, zn, info
+
+    def __repr__(self) -> str:
+        return (
+            f"OutputFeedback({self.inner.name}, sensors={self.sensors.name!r}, "
+            f"estimator={self.estimator.name!r})"
+        )
+
+
+_H_TRUE: dict = {}
+
+
+def _true_measurement(sensors, plant):
+    """The sensors' readings of the true plant, compiled once per variant and set."""
+    key = (plant.variant, sensors.sensors)
+    if key not in _H_TRUE:
+        _H_TRUE[key] = compiled_functions([sensors.measurement_function(plant)], "sensors")[0]
+    return _H_TRUE[key]
+
+
+def output_feedback(
+    controller: Controller,
+    sensors: str | SensorSet = "standard",
+    estimator: str | Estimator = "ekf",
+    *,
+    plant_params: PlatformParams | None = None,
+    plant_variant: PlantVariant | None = None,
+    input_limits=None,
+    seed: int = 0,
+    **estimator_options,
+) -> Controller:
+    """``controller`` on the estimates of ``estimator`` fed by ``sensors``.
+
+    ``sensors`` is a :class:`~workbench.sensors.SensorSet` or a name of
+    :func:`~workbench.sensors.sensor_set` (noise ``seed``); ``"full-state"`` returns
+    ``controller`` itself (today's behaviour). ``estimator`` is an estimator or a name of
+    :func:`~workbench.estimators.make_estimator` (with ``estimator_options``).
+    """
+    if isinstance(sensors, str):
+        sensors = sensor_set(sensors, seed=seed)
+    if sensors.is_full_state:
+        return controller
+    est = make_estimator(estimator, **estimator_options)
+    return OutputFeedback(
+        controller,
+        sensors,
+        est,
+        plant_params=plant_params,
+        plant_variant=plant_variant,
+        input_limits=input_limits,
+    )
+
+
+def estimation_summary(result, controller: OutputFeedback) -> dict:
+    """Estimation errors of a run of an :class:`OutputFeedback` controller.
+
+    The estimate at each output time is the one the filter held then (the prediction
+    before that sample's reading), compared with the true state projected on the
+    nominal coordinates.
+
+    Returns
+    -------
+    dict
+        ``sensors``, ``estimator``, ``rms_error_theta_rad`` (both angles), ``rms_error_delta_m``
+        (every modal coordinate), ``rms_error_dtheta_rad_s``, ``max_error_delta_m``,
+        ``nees_mean`` (``e^T P^-1 e`` over the plant states, averaged over the run; about
+        the state dimension for a consistent filter), ``state_dimension``.
+    """
+    nb = controller.nominal_boom
+    nx, nc = nb.n_states, nb.n_coordinates
+    x = np.asarray(result.x, dtype=float)
+    n = x.shape[0]
+    out = {
+        "sensors": controller.sensors.name,
+        "estimator": controller.estimator.name,
+        "augment": controller.estimator.augment,
+        "rate_hz": controller.sensors.rate_hz,
+        "state_dimension": nx,
+    }
+    if n == 0:
+        return {**out, "rms_error_theta_rad": None, "rms_error_delta_m": None, "nees_mean": None}
+    xt = np.array([project_state(row, nb.modes) for row in x])
+    _, xa, P, _, _ = controller.split_state(result.z)
+    e = xt - xa[:, :nx]
+    Pp = P[:, :nx, :nx]
+    nees = np.array([ei @ np.linalg.solve(Pi, ei) for ei, Pi in zip(e, Pp, strict=True)])
+    out.update(
+        rms_error_theta_rad=float(np.sqrt(np.mean(e[:, :2] ** 2))),
+        rms_error_delta_m=float(np.sqrt(np.mean(e[:, 2:nc] ** 2))),
+        rms_error_dtheta_rad_s=float(np.sqrt(np.mean(e[:, nc : nc + 2] ** 2))),
+        max_error_delta_m=float(np.max(np.abs(e[:, 2:nc]))),
+        nees_mean=float(np.mean(nees)),
+    )
+    return out
+
+
+def estimation_metrics(result, controller: OutputFeedback) -> dict:
+    """The numeric entries of :func:`estimation_summary`, prefixed ``estimation_``
+    (study metrics)."""
+    out = estimation_summary(result, controller)
+    keep = (
+        "rms_error_theta_rad",
+        "rms_error_delta_m",
+        "rms_error_dtheta_rad_s",
+        "max_error_delta_m",
+        "nees_mean",
+    )
+    return {f"estimation_{k}": out[k] for k in keep if out.get(k) is not None}

@@ -1,0 +1,180 @@
+"""What every estimator shares: configuration, noise model, and the bound runtime.
+
+An estimator is configuration (a frozen dataclass); :meth:`Estimator.bind` ties it to a
+nominal model, a sensor set and a period and returns a :class:`BoundEstimator`, whose
+numeric methods the output-feedback wrapper calls once per sample:
+``update(xa, P, y, idx, u_prev)`` (the readings ``y`` of the channels ``idx``, taken
+with the input ``u_prev`` acting) and ``predict(xa, P, u)`` (one period with ``u``
+held). Its state ``(xa, P)`` lives in the controller state, never on the object.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..params import ConfigurationError
+from .discrete import DiscreteModel
+
+__all__ = ["Estimator", "BoundEstimator", "process_noise"]
+
+
+def process_noise(n_coordinates: int, accel_std, period: float, aug_std=()) -> np.ndarray:
+    """Discrete process noise of white accelerations on every coordinate.
+
+    Coordinate ``i`` with acceleration noise of intensity ``sigma_i^2`` gives the block
+    ``sigma_i^2 [[T^3/3, T^2/2], [T^2/2, T]]`` on (coordinate, rate); every augmented
+    state is a random walk with ``sigma^2 T``.
+    """
+    nc, T = n_coordinates, float(period)
+    sig = np.asarray(accel_std, dtype=float).ravel()
+    n = 2 * nc + len(aug_std)
+    Q = np.zeros((n, n))
+    for i in range(nc):
+        s2 = sig[i] ** 2
+        Q[i, i] = s2 * T**3 / 3
+        Q[i, nc + i] = Q[nc + i, i] = s2 * T**2 / 2
+        Q[nc + i, nc + i] = s2 * T
+    for j, s in enumerate(aug_std):
+        Q[2 * nc + j, 2 * nc + j] = float(s) ** 2 * T
+    return Q
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """Configuration shared by the estimators.
+
+    Parameters
+    ----------
+    accel_std : (float, float)
+        Process noise: white acceleration intensity on the beam angles (rad/s^2/sqrt(Hz))
+        and on the modal coordinates (m/s^2/sqrt(Hz)). It stands for what the nominal
+        model gets wrong (the unknown load, above all).
+    initial_std : (float, float, float, float)
+        Initial standard deviations: angles (rad), modal coordinates (m), angle rates
+        (rad/s), modal rates (m/s).
+    augment : {None, "disturbance", "load"}
+        Estimate an input disturbance on the first two inputs or the load mass online
+        (:mod:`.discrete`).
+    disturbance_std : float
+        Random-walk intensity of the input disturbance (N m/sqrt(s) or N/sqrt(s)).
+    disturbance_initial_std : float
+    load_std : float
+        Random-walk intensity of the load estimate (kg/sqrt(s)).
+    load_initial_std : float
+    discretization : {"rk4", "zoh"}
+    substeps : int
+    """
+
+    accel_std: tuple = (0.5, 0.2)
+    initial_std: tuple = (1e-3, 1e-4, 1e-2, 1e-2)
+    augment: str | None = None
+    disturbance_std: float = 2e4
+    disturbance_initial_std: float = 2e4
+    load_std: float = 50.0
+    load_initial_std: float = 150.0
+    discretization: str = "rk4"
+    substeps: int = 4
+
+    name = "estimator"
+
+    def __post_init__(self) -> None:
+        owner = type(self).__name__
+        for fname, n in (("accel_std", 2), ("initial_std", 4)):
+            v = np.asarray(getattr(self, fname), dtype=float)
+            if v.shape != (n,) or not np.all(np.isfinite(v) & (v > 0)):
+                raise ConfigurationError(
+                    f"{owner}.{fname} must be {n} finite numbers > 0, got {getattr(self, fname)!r}",
+                    fname,
+                    getattr(self, fname),
+                )
+        for fname in ("disturbance_std", "disturbance_initial_std", "load_std", "load_initial_std"):
+            v = getattr(self, fname)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigurationError(
+                    f"{owner}.{fname} must be finite and > 0, got {v!r}", fname, v
+                )
+
+    def bind(self, plant, p_nominal, sensors, period: float) -> BoundEstimator:
+        """The estimator on the nominal ``plant`` with ``sensors`` at ``period``."""
+        model = DiscreteModel(
+            plant,
+            p_nominal,
+            sensors,
+            period,
+            augment=self.augment,
+            discretization=self.discretization,
+            substeps=self.substeps,
+        )
+        return self._bound_class()(self, model, sensors)
+
+    def _bound_class(self):
+        raise NotImplementedError
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "augment": self.augment, "discretization": self.discretization}
+
+
+class BoundEstimator:
+    """An estimator bound to a model, sensors and period (numeric, stateless)."""
+
+    def __init__(self, config: Estimator, model: DiscreteModel, sensors) -> None:
+        self.config = config
+        self.model = model
+        self.sensors = sensors
+        plant = model.plant
+        nc = plant.n_coordinates
+        aug_std = {
+            None: (),
+            "disturbance": (config.disturbance_std,) * 2,
+            "load": (config.load_std,),
+        }[config.augment]
+        sig = np.r_[np.full(2, config.accel_std[0]), np.full(nc - 2, config.accel_std[1])]
+        self.Q = process_noise(nc, sig, model.period, aug_std)
+        self.R = sensors.noise_covariance()
+        a, dm, r, dr = config.initial_std
+        std = np.r_[np.full(2, a), np.full(nc - 2, dm), np.full(2, r), np.full(nc - 2, dr)]
+        aug0 = {
+            None: (),
+            "disturbance": (config.disturbance_initial_std,) * 2,
+            "load": (config.load_initial_std,),
+        }[config.augment]
+        self.P0 = np.diag(np.r_[std, aug0] ** 2)
+
+    @property
+    def n(self) -> int:
+        """Size of the estimator's state (plant state plus augmentation)."""
+        return self.model.n
+
+    def initial(self, x0) -> tuple[np.ndarray, np.ndarray]:
+        """Initial estimate and covariance: the nominal state ``x0``, zero disturbance
+        or the nominal load."""
+        x0 = np.asarray(x0, dtype=float).ravel()
+        aug = {None: [], "disturbance": [0.0, 0.0], "load": [self.model.p[4]]}[self.config.augment]
+        return np.r_[x0, aug], self.P0.copy()
+
+    def predict(self, xa, P, u):
+        """One period with ``u`` held: ``(xa+, F P F^T + Q)``."""
+        xn, F = self.model.step(xa, u)
+        Pn = F @ P @ F.T + self.Q
+        return xn, 0.5 * (Pn + Pn.T)
+
+    def gain(self, P, H, R):
+        """``K = P H^T (H P H^T + R)^-1``."""
+        S = H @ P @ H.T + R
+        return scipy_solve_sym(S, H @ P).T
+
+    def update(self, xa, P, y, idx, u_prev):
+        raise NotImplementedError
+
+
+def scipy_solve_sym(S, B):
+    """``S^-1 B`` for a symmetric positive definite ``S`` (Cholesky, scaled)."""
+    import scipy.linalg
+
+    d = np.sqrt(np.diag(S))
+    Ss = S / np.outer(d, d)
+    X = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Ss), B / d[:, None])
+    return X / d[:, None]

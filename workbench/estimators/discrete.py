@@ -1,0 +1,153 @@
+"""The estimators' discrete model: the nominal boom sampled with a zero-order hold.
+
+:class:`DiscreteModel` builds, once per nominal model, sensor set, period and
+augmentation, the CasADi functions an estimator needs: the continuous right-hand side
+of the (augmented) state and its exact Jacobian, one RK4 step of the sample period
+(``substeps`` inner steps) with the exact Jacobian of that step, and the measurement
+``h`` with its Jacobian. The exact-ZOH step (``x+ = x + T phi1(A T) f``, covariance
+with ``expm(A T)``) is computed from the continuous Jacobian (:meth:`DiscreteModel.step`).
+
+Augmentations (the estimator's extra states, random walks):
+
+* ``"disturbance"``: an input disturbance ``d`` (2 entries) added to the first two
+  inputs (the joint torques, or the two cylinder forces): ``f(x, u + E d, p)``.
+* ``"load"``: the load mass ``m`` replaces the nominal one in ``p``: ``f(x, u, p(m))``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from ..integrators.cache import compile_library
+from ..params import ConfigurationError
+
+__all__ = ["AUGMENTATIONS", "DISCRETIZATIONS", "DiscreteModel", "compiled_functions"]
+
+AUGMENTATIONS = (None, "disturbance", "load")
+"""State augmentations of the estimators."""
+
+DISCRETIZATIONS = ("rk4", "zoh")
+"""``"rk4"``: one RK4 step (``substeps`` inner steps); ``"zoh"``: the exact ZOH step of
+the model linearized at the current estimate."""
+
+_LOAD = 4  # index of the load mass in the parameter vector
+_CACHE: dict = {}
+
+
+def compiled_functions(functions, name: str):
+    """``functions`` compiled to C through the compile cache (the same functions,
+    uncompiled, when no compiler is available: same results, slower)."""
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    src = gen.dump()
+    tag = hashlib.sha256(src.encode()).hexdigest()[:8]
+    lib = compile_library(src, f"{name}_{tag}")
+    if lib is None:
+        return list(functions)
+    return [ca.external(f.name(), str(lib)) for f in functions]
+
+
+class DiscreteModel:
+    """The nominal boom as the estimator sees it (module docstring).
+
+    Parameters
+    ----------
+    plant : FlexibleBoom
+        The controller's nominal model.
+    p_nominal : numpy.ndarray
+        The nominal parameter vector.
+    sensors : SensorSet
+    period : float
+        Sample period in s.
+    augment : {None, "disturbance", "load"}
+    discretization : {"rk4", "zoh"}
+    substeps : int
+        RK4 inner steps per period.
+    """
+
+    def __init__(
+        self, plant, p_nominal, sensors, period, augment=None, discretization="rk4", substeps=4
+    ):
+        if augment not in AUGMENTATIONS:
+            raise ConfigurationError(
+                f"augment must be one of {AUGMENTATIONS}, got {augment!r}", "augment", augment
+            )
+        if discretization not in DISCRETIZATIONS:
+            raise ConfigurationError(
+                f"discretization must be one of {DISCRETIZATIONS}, got {discretization!r}",
+                "discretization",
+                discretization,
+            )
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ConfigurationError(
+                f"substeps must be an integer >= 1, got {substeps!r}", "substeps", substeps
+            )
+        self.plant = plant
+        self.p = np.asarray(p_nominal, dtype=float).ravel()
+        self.period = float(period)
+        self.augment = augment
+        self.discretization = discretization
+        self.n_x = plant.n_states
+        self.n_aug = {None: 0, "disturbance": 2, "load": 1}[augment]
+        self.n = self.n_x + self.n_aug
+        key = (plant.variant, sensors.sensors, self.period, augment, substeps)
+        if key not in _CACHE:
+            _CACHE[key] = self._build(plant, sensors, self.period, augment, substeps)
+        self._fns = _CACHE[key]
+
+    def _build(self, plant, sensors, T, augment, substeps):
+        nx, nu = plant.n_states, plant.n_inputs
+        na = {None: 0, "disturbance": 2, "load": 1}[augment]
+        xa = ca.SX.sym("xa", nx + na)
+        us = ca.SX.sym("u", nu)
+        ps = ca.SX.sym("p", plant.n_params)
+        x = xa[:nx]
+        u_eff, p_eff = us, ps
+        if augment == "disturbance":
+            E = np.zeros((nu, 2))
+            E[0, 0] = E[1, 1] = 1.0
+            u_eff = us + ca.mtimes(ca.DM(E), xa[nx:])
+        elif augment == "load":
+            p_eff = ca.vertcat(ps[:_LOAD], xa[nx], ps[_LOAD + 1 :])
+        f = ca.vertcat(plant.dynamics(x, u_eff, p_eff), ca.SX.zeros(na))
+        cont = ca.Function("f_aug", [xa, us, ps], [f, ca.jacobian(f, xa)])
+        fz = ca.Function("f", [xa, us, ps], [f])
+        h = T / substeps
+        xk = xa
+        for _ in range(substeps):
+            k1 = fz(xk, us, ps)
+            k2 = fz(xk + h / 2 * k1, us, ps)
+            k3 = fz(xk + h / 2 * k2, us, ps)
+            k4 = fz(xk + h * k3, us, ps)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        rk4 = ca.Function("rk4_step", [xa, us, ps], [xk, ca.jacobian(xk, xa)])
+        y = sensors.measurement_function(plant)(x, u_eff, p_eff)
+        meas = ca.Function("h_aug", [xa, us, ps], [y, ca.jacobian(y, xa)])
+        return compiled_functions([cont, rk4, meas], "estimator")
+
+    def continuous(self, xa, u):
+        """``(f, A)``: the augmented right-hand side and its exact Jacobian."""
+        f, A = self._fns[0](xa, u, self.p)
+        return np.asarray(f).ravel(), np.asarray(A)
+
+    def step(self, xa, u):
+        """``(xa+, F)``: one sample period with ``u`` held, and ``F = d xa+ / d xa``."""
+        if self.discretization == "rk4":
+            xn, F = self._fns[1](xa, u, self.p)
+            return np.asarray(xn).ravel(), np.asarray(F)
+        f, A = self.continuous(xa, u)
+        n = self.n
+        M = np.zeros((n + 1, n + 1))
+        M[:n, :n], M[:n, n] = A, f
+        E = scipy.linalg.expm(M * self.period)
+        return np.asarray(xa, dtype=float) + E[:n, n], E[:n, :n]
+
+    def measurement(self, xa, u):
+        """``(y, H)``: the predicted readings and their exact Jacobian."""
+        y, H = self._fns[2](xa, u, self.p)
+        return np.asarray(y).ravel(), np.asarray(H)

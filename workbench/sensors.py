@@ -1,0 +1,499 @@
+"""Sensors of the boom: what a real machine measures instead of the full state.
+
+A :class:`SensorSet` is a tuple of sensors (joint encoders, strain gauges near the beam
+roots, a platform IMU, cylinder-length transducers), each with its sample rate, seeded
+noise, bias and quantization where physical. Its measurement function
+``h(x, u, p)`` (:meth:`SensorSet.measurement_function`) is a CasADi function of the
+boom model; :meth:`SensorSet.measure` adds the noise of sample ``k`` (drawn from
+``numpy.random.default_rng([seed, k])``, so a resumed run draws the same noise), the
+bias and the quantization. Named sets: :func:`sensor_set` (``"full-state"``, today's
+behaviour, ``"standard"``, ``"encoders"``, ``"cylinder"``). The derivation of every
+channel is in docs/design/output_feedback.md.
+
+>>> s = sensor_set("standard")
+>>> s.channels
+('theta1', 'theta2', 'strain1', 'strain2', 'accel_x', 'accel_y', 'gyro_z')
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .model.boom import FlexibleBoom
+from .params import ConfigurationError
+
+__all__ = [
+    "JointEncoders",
+    "StrainGauges",
+    "PlatformIMU",
+    "CylinderTransducers",
+    "SensorSet",
+    "SENSOR_SETS",
+    "sensor_set",
+    "strain_gain",
+    "platform_acceleration",
+]
+
+SENSOR_SETS = ("full-state", "standard", "encoders", "cylinder")
+"""Named sensor sets (:func:`sensor_set`)."""
+
+_GRAVITY = 7  # index of the gravity in the parameter vector (PARAM_NAMES)
+
+
+def _positive(owner: str, name: str, value) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ConfigurationError(
+            f"{owner}.{name} must be finite and > 0, got {value!r}", name, value
+        )
+
+
+def _nonneg(owner: str, name: str, value) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise ConfigurationError(
+            f"{owner}.{name} must be finite and >= 0, got {value!r}", name, value
+        )
+
+
+def _finite_tuple(owner: str, name: str, value, n: int) -> None:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ConfigurationError(
+            f"{owner}.{name} must be {n} finite numbers, got {value!r}", name, value
+        )
+
+
+def strain_gain(modes: int, length: float, position: float, height: float) -> np.ndarray:
+    """Bending strain per unit modal coordinate at ``position`` along a beam.
+
+    With the sine modes ``w(s) = sum_k sin(k pi s / d) delta_k`` the surface strain is
+    ``eps = (h/2) w''(s) = -(h/2) sum_k (k pi / d)^2 sin(k pi s / d) delta_k``.
+
+    Parameters
+    ----------
+    modes : int
+    length : float
+        Beam length ``d`` in m.
+    position : float
+        Distance ``s`` of the gauge from the beam's root in m.
+    height : float
+        Section height ``h`` in m.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(modes,)``: ``-(h/2) (k pi/d)^2 sin(k pi s/d)``.
+    """
+    k = np.arange(1, modes + 1)
+    return -(height / 2) * (k * np.pi / length) ** 2 * np.sin(k * np.pi * position / length)
+
+
+def platform_acceleration(plant: FlexibleBoom) -> ca.Function:
+    """The platform's acceleration ``a(x, u, p)`` in the world frame (m/s^2).
+
+    ``r = platform(x, p)`` depends on the coordinates ``q``; ``a = J q'' + (dJ/dt) q'``
+    with ``J = dr/dq`` (CasADi Jacobian) and ``q''`` the model's accelerations
+    (``dynamics(x, u, p)``).
+    """
+    nc = plant.n_coordinates
+    xs = ca.SX.sym("x", plant.n_states)
+    us = ca.SX.sym("u", plant.n_inputs)
+    ps = ca.SX.sym("p", plant.n_params)
+    q, dq = xs[:nc], xs[nc:]
+    r = plant.platform(xs, ps)
+    v = ca.mtimes(ca.jacobian(r, q), dq)
+    ddq = plant.dynamics(xs, us, ps)[nc:]
+    a = ca.mtimes(ca.jacobian(r, q), ddq) + ca.jtimes(v, q, dq)
+    return ca.Function("platform_acceleration", [xs, us, ps], [a], ["x", "u", "p"], ["a"])
+
+
+@dataclass(frozen=True)
+class JointEncoders:
+    """Absolute encoders on both joints: ``theta1``, ``theta2`` (rad), quantized.
+
+    Parameters
+    ----------
+    counts_per_rev : int
+        Resolution (default ``2**17``): the reading is rounded to ``2 pi / counts``.
+    noise_std : float
+        Electrical noise in rad before quantization (default 0).
+    rate_hz : float
+        Sample rate (default 1 kHz).
+    """
+
+    counts_per_rev: int = 2**17
+    noise_std: float = 0.0
+    rate_hz: float = 1000.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.counts_per_rev, int) and self.counts_per_rev >= 2):
+            raise ConfigurationError(
+                f"JointEncoders.counts_per_rev must be an integer >= 2, got "
+                f"{self.counts_per_rev!r}",
+                "counts_per_rev",
+                self.counts_per_rev,
+            )
+        _nonneg("JointEncoders", "noise_std", self.noise_std)
+        _positive("JointEncoders", "rate_hz", self.rate_hz)
+
+    channels = ("theta1", "theta2")
+
+    def expressions(self, plant, x, u, p, nc):
+        return [x[0], x[1]]
+
+    def noise(self) -> np.ndarray:
+        return np.full(2, float(self.noise_std))
+
+    def bias_vector(self) -> np.ndarray:
+        return np.zeros(2)
+
+    def quantum(self) -> np.ndarray:
+        return np.full(2, 2 * np.pi / self.counts_per_rev)
+
+
+@dataclass(frozen=True)
+class StrainGauges:
+    """A strain gauge near each beam's root: bending strain ``(h/2) w''(s_g)``.
+
+    Parameters
+    ----------
+    position : (float, float)
+        Gauge positions from the beams' roots as fractions of the beam lengths
+        (default 0.1: 0.75 m and 0.85 m on Table 1's beams; the sine modes' curvature
+        vanishes at the pinned root itself).
+    section_height : (float, float)
+        Section heights ``h`` of the beams in m (default 0.5 m and 0.4 m).
+    noise_std : float
+        Strain noise (default 1e-7, 0.1 microstrain: a bridge amplifier at 1 kHz).
+    bias : (float, float)
+        Zero offsets (default 0: the bridges are zeroed at installation).
+    resolution : float
+        Quantization of the strain reading (default 1e-8).
+    rate_hz : float
+    """
+
+    position: tuple = (0.1, 0.1)
+    section_height: tuple = (0.5, 0.4)
+    noise_std: float = 1e-7
+    bias: tuple = (0.0, 0.0)
+    resolution: float = 1e-8
+    rate_hz: float = 1000.0
+
+    channels = ("strain1", "strain2")
+
+    def __post_init__(self) -> None:
+        _finite_tuple("StrainGauges", "position", self.position, 2)
+        _finite_tuple("StrainGauges", "section_height", self.section_height, 2)
+        _finite_tuple("StrainGauges", "bias", self.bias, 2)
+        for i, s in enumerate(self.position):
+            if not 0 < s < 1:
+                raise ConfigurationError(
+                    f"StrainGauges.position[{i}] must be a fraction in (0, 1), got {s!r}",
+                    "position",
+                    self.position,
+                )
+        for h in self.section_height:
+            _positive("StrainGauges", "section_height", h)
+        _nonneg("StrainGauges", "noise_std", self.noise_std)
+        _nonneg("StrainGauges", "resolution", self.resolution)
+        _positive("StrainGauges", "rate_hz", self.rate_hz)
+
+    def expressions(self, plant, x, u, p, nc):
+        m = plant.modes
+        out = []
+        for beam in range(2):
+            d = p[beam]
+            s = self.position[beam] * d
+            h = self.section_height[beam]
+            deltas = x[2 + beam * m : 2 + (beam + 1) * m]
+            out.append(
+                sum(
+                    -(h / 2) * (k * ca.pi / d) ** 2 * ca.sin(k * ca.pi * s / d) * deltas[k - 1]
+                    for k in range(1, m + 1)
+                )
+            )
+        return out
+
+    def noise(self) -> np.ndarray:
+        return np.full(2, float(self.noise_std))
+
+    def bias_vector(self) -> np.ndarray:
+        return np.asarray(self.bias, dtype=float)
+
+    def quantum(self) -> np.ndarray:
+        return np.full(2, float(self.resolution))
+
+
+@dataclass(frozen=True)
+class PlatformIMU:
+    """An IMU on the platform (tip of beam 2), in the platform frame, gravity included.
+
+    The frame turns with beam 2 (x along the beam, y normal to it): the accelerometer
+    reads the specific force ``f = R(theta2)^T (a - g)`` with ``g = [0, -g]`` (at rest
+    it reads ``g`` upwards) and the gyro reads ``theta2'``.
+
+    Parameters
+    ----------
+    accel_noise_std : float
+        m/s^2 per sample (default 0.01).
+    gyro_noise_std : float
+        rad/s per sample (default 5e-4).
+    accel_bias : (float, float)
+        m/s^2 (default 0.003, -0.002: a few mg, uncalibrated).
+    gyro_bias : float
+        rad/s (default 2e-4).
+    rate_hz : float
+    """
+
+    accel_noise_std: float = 0.01
+    gyro_noise_std: float = 5e-4
+    accel_bias: tuple = (0.003, -0.002)
+    gyro_bias: float = 2e-4
+    rate_hz: float = 1000.0
+
+    channels = ("accel_x", "accel_y", "gyro_z")
+
+    def __post_init__(self) -> None:
+        _nonneg("PlatformIMU", "accel_noise_std", self.accel_noise_std)
+        _nonneg("PlatformIMU", "gyro_noise_std", self.gyro_noise_std)
+        _finite_tuple("PlatformIMU", "accel_bias", self.accel_bias, 2)
+        if not math.isfinite(self.gyro_bias):
+            raise ConfigurationError(
+                f"PlatformIMU.gyro_bias must be finite, got {self.gyro_bias!r}",
+                "gyro_bias",
+                self.gyro_bias,
+            )
+        _positive("PlatformIMU", "rate_hz", self.rate_hz)
+
+    def expressions(self, plant, x, u, p, nc):
+        a = platform_acceleration(plant)(x, u, p)
+        th = x[1]
+        ax, ay = a[0], a[1] + p[_GRAVITY]
+        fx = ca.cos(th) * ax + ca.sin(th) * ay
+        fy = -ca.sin(th) * ax + ca.cos(th) * ay
+        return [fx, fy, x[nc + 1]]
+
+    def noise(self) -> np.ndarray:
+        return np.array([self.accel_noise_std] * 2 + [self.gyro_noise_std], dtype=float)
+
+    def bias_vector(self) -> np.ndarray:
+        return np.array([*self.accel_bias, self.gyro_bias], dtype=float)
+
+    def quantum(self) -> np.ndarray:
+        return np.zeros(3)
+
+
+@dataclass(frozen=True)
+class CylinderTransducers:
+    """Length transducers on both cylinders (cylinder boom only): ``L1``, ``L2`` in m.
+
+    Parameters
+    ----------
+    noise_std : float
+        m (default 5e-5).
+    resolution : float
+        Quantization in m (default 1e-5).
+    rate_hz : float
+    """
+
+    noise_std: float = 5e-5
+    resolution: float = 1e-5
+    rate_hz: float = 1000.0
+
+    channels = ("length1", "length2")
+
+    def __post_init__(self) -> None:
+        _nonneg("CylinderTransducers", "noise_std", self.noise_std)
+        _nonneg("CylinderTransducers", "resolution", self.resolution)
+        _positive("CylinderTransducers", "rate_hz", self.rate_hz)
+
+    def expressions(self, plant, x, u, p, nc):
+        if plant.cylinder_lengths is None:
+            raise ConfigurationError(
+                "CylinderTransducers need a cylinder-actuated plant (actuation='cylinders')",
+                "sensors",
+                "cylinder",
+            )
+        L = plant.cylinder_lengths(x, p)
+        return [L[0], L[1]]
+
+    def noise(self) -> np.ndarray:
+        return np.full(2, float(self.noise_std))
+
+    def bias_vector(self) -> np.ndarray:
+        return np.zeros(2)
+
+    def quantum(self) -> np.ndarray:
+        return np.full(2, float(self.resolution))
+
+
+_H_CACHE: dict = {}
+
+
+@dataclass(frozen=True)
+class SensorSet:
+    """The sensors of a scenario: channels, rates, noise, bias, quantization.
+
+    Parameters
+    ----------
+    name : str
+    sensors : tuple
+        Sensor objects (:class:`JointEncoders`, :class:`StrainGauges`,
+        :class:`PlatformIMU`, :class:`CylinderTransducers`); empty for ``"full-state"``.
+    seed : int
+        Seed of the measurement noise (sample ``k`` draws from
+        ``default_rng([seed, k])``).
+
+    Notes
+    -----
+    The set is sampled at its fastest sensor's rate; every sensor's rate must divide it
+    (a slower sensor reports every ``n``-th sample, :meth:`available`).
+    """
+
+    name: str = "standard"
+    sensors: tuple = field(default_factory=tuple)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.seed, int):
+            raise ConfigurationError(
+                f"SensorSet.seed must be an integer, got {self.seed!r}", "seed", self.seed
+            )
+        if self.sensors:
+            base = self.rate_hz
+            for s in self.sensors:
+                ratio = base / s.rate_hz
+                if abs(ratio - round(ratio)) > 1e-9:
+                    raise ConfigurationError(
+                        f"SensorSet: {type(s).__name__}.rate_hz {s.rate_hz!r} must divide the "
+                        f"set's rate {base!r}",
+                        "rate_hz",
+                        s.rate_hz,
+                    )
+
+    @property
+    def is_full_state(self) -> bool:
+        """True for today's behaviour: the controller reads the state itself."""
+        return not self.sensors
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        return tuple(c for s in self.sensors for c in s.channels)
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.channels)
+
+    @property
+    def rate_hz(self) -> float:
+        """The set's sample rate: its fastest sensor's."""
+        if not self.sensors:
+            raise ValueError("the full-state set has no sample rate")
+        return max(s.rate_hz for s in self.sensors)
+
+    @property
+    def sample_period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def _per_channel(self, method: str) -> np.ndarray:
+        return np.concatenate([getattr(s, method)() for s in self.sensors])
+
+    @property
+    def noise_std(self) -> np.ndarray:
+        return self._per_channel("noise")
+
+    @property
+    def bias(self) -> np.ndarray:
+        return self._per_channel("bias_vector")
+
+    @property
+    def quantum(self) -> np.ndarray:
+        return self._per_channel("quantum")
+
+    def noise_covariance(self) -> np.ndarray:
+        """``R = diag(noise_std^2 + quantum^2 / 12)``: noise and quantization, the
+        filter's measurement covariance (biases are not in it: they are unknown)."""
+        return np.diag(self.noise_std**2 + self.quantum**2 / 12.0)
+
+    def dividers(self) -> np.ndarray:
+        """Per channel: the sensor reports every ``n``-th sample of the set."""
+        base = self.rate_hz
+        return np.concatenate(
+            [np.full(len(s.channels), int(round(base / s.rate_hz))) for s in self.sensors]
+        )
+
+    def available(self, k: int) -> np.ndarray:
+        """Indices of the channels that report at sample ``k``."""
+        return np.flatnonzero(int(k) % self.dividers() == 0)
+
+    def measurement_function(self, plant: FlexibleBoom) -> ca.Function:
+        """``h(x, u, p) -> y``: the noiseless, unbiased readings (CasADi), cached per
+        plant variant and sensor set."""
+        if self.is_full_state:
+            raise ValueError("the full-state set has no measurement function")
+        key = (plant.variant, self.sensors)
+        if key not in _H_CACHE:
+            nc = plant.n_coordinates
+            xs = ca.SX.sym("x", plant.n_states)
+            us = ca.SX.sym("u", plant.n_inputs)
+            ps = ca.SX.sym("p", plant.n_params)
+            y = []
+            for s in self.sensors:
+                y.extend(s.expressions(plant, xs, us, ps, nc))
+            _H_CACHE[key] = ca.Function(
+                "measurement", [xs, us, ps], [ca.vertcat(*y)], ["x", "u", "p"], ["y"]
+            )
+        return _H_CACHE[key]
+
+    def measure(self, y_true, k: int) -> np.ndarray:
+        """The readings of sample ``k``: ``y_true`` plus bias and seeded noise, quantized."""
+        y = np.asarray(y_true, dtype=float).ravel()
+        rng = np.random.default_rng([int(self.seed), int(k)])
+        y = y + self.bias + self.noise_std * rng.standard_normal(y.size)
+        q = self.quantum
+        return np.where(q > 0, np.round(y / np.where(q > 0, q, 1.0)) * q, y)
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "channels": list(self.channels),
+            "rate_hz": None if self.is_full_state else self.rate_hz,
+            "seed": self.seed,
+        }
+
+
+def sensor_set(name: str = "full-state", seed: int = 0, rate_hz: float | None = None) -> SensorSet:
+    """A named sensor set.
+
+    Parameters
+    ----------
+    name : {"full-state", "standard", "encoders", "cylinder"}
+        ``"full-state"``: the controller reads the state (today's behaviour);
+        ``"standard"``: joint encoders, strain gauges near the beam roots and a platform
+        IMU; ``"encoders"``: the joint angles only; ``"cylinder"``: cylinder lengths and
+        joint encoders (cylinder boom).
+    seed : int
+        Noise seed.
+    rate_hz : float, optional
+        Sample rate of every sensor (default 1 kHz).
+
+    Raises
+    ------
+    ConfigurationError
+        For an unknown name (``field="sensors"``).
+    """
+    if name not in SENSOR_SETS:
+        raise ConfigurationError(
+            f"unknown sensor set {name!r}; choose from {list(SENSOR_SETS)}", "sensors", name
+        )
+    kw = {} if rate_hz is None else {"rate_hz": float(rate_hz)}
+    if name == "full-state":
+        return SensorSet(name, (), seed)
+    if name == "standard":
+        return SensorSet(name, (JointEncoders(**kw), StrainGauges(**kw), PlatformIMU(**kw)), seed)
+    if name == "encoders":
+        return SensorSet(name, (JointEncoders(**kw),), seed)
+    return SensorSet(name, (CylinderTransducers(**kw), JointEncoders(**kw)), seed)
