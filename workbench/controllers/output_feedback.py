@@ -39,11 +39,12 @@ __all__ = [
     "OUTPUT_FEEDBACK_OPTIONS",
 ]
 
-OUTPUT_FEEDBACK_OPTIONS = {"fuzzy-pid": {"modal_damping": 0.05}}
+OUTPUT_FEEDBACK_OPTIONS = {"fuzzy-pid": {"modal_damping": 0.0}}
 """Controller configuration under output feedback (the scenario's builders apply it;
-options given explicitly override it). The fuzzy PID's modal D channels at their
-full-state damping ratio 0.2, fed with estimated modal rates, destabilize the loop on the
-'paper' scenario (docs/design/output_feedback.md); 0.05 keeps them."""
+options given explicitly override it). The fuzzy PID's modal D channels fed with
+estimated modal rates destabilize the loop on the 'paper' scenario with the standard
+sensors (damping ratio 0.2, its full-state default: at 0.03 s; 0.05: at 4.6 s;
+docs/design/output_feedback.md), so they are off."""
 
 
 class OutputFeedback(Controller):
@@ -65,6 +66,8 @@ class OutputFeedback(Controller):
     input_limits : array_like, optional
         Limits the applied input is clipped to (so the estimator predicts with the
         input the plant receives).
+    initial_offset : array_like, optional
+        Error of the initial estimate (added to the true initial state; default 0).
     """
 
     def __init__(
@@ -75,6 +78,7 @@ class OutputFeedback(Controller):
         plant_params: PlatformParams | None = None,
         plant_variant: PlantVariant | None = None,
         input_limits=None,
+        initial_offset=None,
     ) -> None:
         if not isinstance(controller, Controller) or isinstance(controller, OutputFeedback):
             raise ConfigurationError(
@@ -113,6 +117,16 @@ class OutputFeedback(Controller):
         self._p_true = self.plant_params.to_vector()
         self._h_true = _true_measurement(sensors, self.true_plant)
         self.input_limits = None if input_limits is None else np.asarray(input_limits, float)
+        n_nom = nominal.n_states
+        off = np.zeros(n_nom) if initial_offset is None else np.asarray(initial_offset, float)
+        if off.shape != (n_nom,) or not np.all(np.isfinite(off)):
+            raise ConfigurationError(
+                f"OutputFeedback.initial_offset must be {n_nom} finite numbers, got "
+                f"{initial_offset!r}",
+                "initial_offset",
+                initial_offset,
+            )
+        self.initial_offset = off
         self.bound = estimator.bind(
             nominal, controller.nominal.to_vector(), sensors, self.sample_period
         )
@@ -175,7 +189,7 @@ class OutputFeedback(Controller):
         holding input at ``x0``'s angles (what held the boom before the start)."""
         x0n = project_state(np.asarray(x0, dtype=float).ravel(), self.nominal_boom.modes)
         z_in = np.asarray(self.inner.initial_state(x0n), dtype=float).ravel()
-        xa, P = self.bound.initial(x0n)
+        xa, P = self.bound.initial(x0n + self.initial_offset)
         nb = self.nominal_boom
         try:
             u0 = nb.equilibrium(x0n[0], x0n[1], params=self.nominal).u
@@ -245,6 +259,7 @@ def output_feedback(
     plant_params: PlatformParams | None = None,
     plant_variant: PlantVariant | None = None,
     input_limits=None,
+    initial_offset=None,
     seed: int = 0,
     **estimator_options,
 ) -> Controller:
@@ -267,6 +282,7 @@ def output_feedback(
         plant_params=plant_params,
         plant_variant=plant_variant,
         input_limits=input_limits,
+        initial_offset=initial_offset,
     )
 
 
@@ -302,7 +318,10 @@ def estimation_summary(result, controller: OutputFeedback) -> dict:
     _, xa, P, _, _ = controller.split_state(result.z)
     e = xt - xa[:, :nx]
     Pp = P[:, :nx, :nx]
-    nees = np.array([ei @ np.linalg.solve(Pi, ei) for ei, Pi in zip(e, Pp, strict=True)])
+    try:
+        nees = np.array([ei @ np.linalg.solve(Pi, ei) for ei, Pi in zip(e, Pp, strict=True)])
+    except np.linalg.LinAlgError:  # a diverged run's covariance
+        nees = np.array([np.nan])
     out.update(
         rms_error_theta_rad=float(np.sqrt(np.mean(e[:, :2] ** 2))),
         rms_error_delta_m=float(np.sqrt(np.mean(e[:, 2:nc] ** 2))),
