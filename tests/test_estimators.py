@@ -1,12 +1,12 @@
 """Estimators against independent references: python-control's dlqe, convergence to the
 true state of an independently integrated plant, and chi-square bounds of the NEES."""
 
+import control
 import numpy as np
 import pytest
 import scipy.linalg
 import scipy.stats
 
-import control
 import workbench as wb
 from workbench.controllers.output_feedback import estimation_summary, output_feedback
 from workbench.estimators import ExtendedKalmanFilter, SteadyStateKalman, make_estimator
@@ -136,6 +136,8 @@ def test_augmented_estimate_finds_the_unknown_load(augment):
     _, xa, _, _, _ = c.split_state(res.z)
     if augment == "load":  # the plant carries 200 kg; the nominal model none
         assert xa[-1, 12] == pytest.approx(200.0, rel=0.2)
-    else:  # the unknown load's weight on joint 2: -(m g d2 cos theta2) at the end
-        th2 = res.x[-1, 1]
-        assert xa[-1, 13] == pytest.approx(-200 * 9.81 * 8.5 * np.cos(th2), rel=0.3)
+    else:  # the torque the nominal model misses on joint 2 (a point load at the tip):
+        # d = -m (g d2 cos theta2 + d2^2 theta2''), theta2'' = -sin t on the reference
+        th2, t = res.x[-1, 1], res.t[-1]
+        d_load = -200 * (9.81 * 8.5 * np.cos(th2) - 8.5**2 * np.sin(t))
+        assert xa[-1, 13] == pytest.approx(d_load, rel=0.3)

@@ -347,7 +347,6 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["discrete", "static", "delay"],
         help="loop model of a sampled controller (default: exact zero-order-hold loop)",
     )
-    _add_sensors_flag(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_margins)
 

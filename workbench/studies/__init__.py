@@ -12,6 +12,7 @@ module                     question
 ``margins_map``            modal and stability-margin maps over the workspace
 ``robustness_mc``          seeded Monte Carlo over the uncertain plant
 ``realistic_boom``         the paper's conclusions on the cylinder-driven boom
+``output_feedback``        the paper's conclusions on sensors and an estimator
 =========================  ====================================================
 """
 
@@ -25,6 +26,7 @@ STUDY_MODULES = (
     "margins_map",
     "robustness_mc",
     "realistic_boom",
+    "output_feedback",
 )
 
 __all__ = list(STUDY_MODULES)
