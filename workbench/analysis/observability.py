@@ -5,7 +5,8 @@
 magnitudes, readings by their noise), and reports the rank of python-control's
 ``obsv`` (of the boom sampled at 3 ms), the PBH test per mode (``rank [lambda I - A;
 C]``, all channels and each alone), and the smallest singular value of the
-observability Gramian of the shifted system ``A - alpha I`` (the boom's modes are undamped, so ``control.gram`` needs the shift).
+observability Gramian of the shifted system ``A - alpha I`` (the boom's modes are
+undamped, so ``control.gram`` needs the shift).
 :func:`observability_map` repeats it over the workspace; :func:`observability_table`
 says which channels observe which modes. See docs/design/output_feedback.md.
 
