@@ -229,6 +229,23 @@ def _cmd_margins(args) -> int:
     from . import get_scenario, margin_report, scenario_controller
 
     scenario = get_scenario(args.scenario)
+    if args.sensors not in (None, "full-state"):
+        # the estimator inside the controller: the observer-based loop
+        from .analysis.output_margins import output_feedback_margins
+
+        scenario = scenario.with_sensors(args.sensors)
+        rep = output_feedback_margins(
+            scenario_controller(scenario, args.controller),
+            scenario.plant_model(),
+            args.theta1,
+            args.theta2,
+            params=scenario.params,
+        )
+        if args.json:
+            _print_json({"scenario": args.scenario, **rep.to_dict()})
+        else:
+            print(rep.table())
+        return 0
     # the scenario's controller (its nominal model and variant) on the scenario's plant
     controller = scenario_controller(scenario, args.controller)
     rep = margin_report(
@@ -347,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["discrete", "static", "delay"],
         help="loop model of a sampled controller (default: exact zero-order-hold loop)",
     )
+    _add_sensors_flag(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_margins)
 

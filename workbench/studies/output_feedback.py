@@ -5,7 +5,8 @@ Runs the controllers on ``paper`` and two harder scenarios (``wind-gust``,
 paper assumes), ``standard`` (joint encoders, strain gauges near the beam roots, a
 platform IMU; an EKF on the controller's nominal model) and ``encoders`` (the joint
 angles only). Writes ``table.csv`` (tracking, platform error and estimation error side
-by side), ``observability.csv`` (which sensors observe which modes), figures and
+by side, with the disk margins on 'paper' unless quick: ``margins.csv``),
+``observability.csv`` (which sensors observe which modes), figures and
 ``summary.md`` with the answer. Finished cases are cached in ``OUT/<sensors>/cases``
 (a rerun resumes). ``quick=True`` (or ``WORKBENCH_REPORT_QUICK=1``) runs 2 s.
 
@@ -33,6 +34,7 @@ import pandas as pd  # noqa: E402
 
 import workbench as wb  # noqa: E402
 from workbench.analysis.observability import observability, observability_table  # noqa: E402
+from workbench.analysis.output_margins import output_feedback_margins  # noqa: E402
 
 __all__ = ["run", "side_by_side", "SCENARIOS", "SENSORS"]
 
@@ -157,6 +159,37 @@ def _observability(out: Path) -> tuple[pd.DataFrame, str]:
     return df, str(path)
 
 
+def _margins(out: Path, controllers, sensors) -> pd.DataFrame:
+    """Disk margins at (2 pi/3, 0) on 'paper', loop broken at the plant input, with the
+    estimator inside the controller (steady-state Kalman filter) for a sensor set."""
+    rows = []
+    base = wb.get_scenario("paper")
+    for s in sensors:
+        sc = base.with_sensors(s)
+        for c in controllers:
+            ctrl = wb.scenario_controller(sc, c)
+            try:
+                if s == "full-state":
+                    rep = wb.margin_report(ctrl, sc.plant_model(), params=sc.params)
+                else:
+                    rep = output_feedback_margins(ctrl, sc.plant_model(), params=sc.params)
+                row = {
+                    "controller": c,
+                    "sensors": s,
+                    "stable": rep.closed_loop_stable,
+                    "disk_margin_alpha": rep.disk_margin.alpha,
+                    "disk_gain_margin_db": rep.disk_margin.gain_margin_db,
+                    "disk_phase_margin_deg": rep.disk_margin.phase_margin_deg,
+                    "decay_rate": rep.decay_rate,
+                }
+            except (ValueError, np.linalg.LinAlgError) as err:
+                row = {"controller": c, "sensors": s, "stable": None, "error": str(err)}
+            rows.append(row)
+    df = pd.DataFrame(rows)
+    df.to_csv(out / "margins.csv", index=False)
+    return df
+
+
 def _fmt(v, spec=".3g"):
     return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
 
@@ -196,6 +229,11 @@ def run(
         res = study.run(out / s, executor=executor, workers=workers, progress=verbose)
         records[s] = res.records
     df = side_by_side(records)
+    if not quick:  # disk margins on 'paper' (tens of seconds per controller and set)
+        mg = _margins(out, names, sensors)
+        keep = mg[["controller", "sensors", "disk_margin_alpha"]]
+        df = df.merge(keep, on=["controller", "sensors"], how="left")
+        df.loc[df.scenario != "paper", "disk_margin_alpha"] = np.nan
     df.to_csv(out / "table.csv", index=False)
     figs = [_bar_figure(df, out, list(scenarios))]
     obs, obs_fig = _observability(out)
@@ -236,15 +274,16 @@ def _summary(df, obs, scenarios, sensors, quick) -> str:
         "",
         "| scenario | controller | sensors | status | max e_theta2 (rad) | max platform "
         "error (m) | max delta21 (m) | rms est. error theta (rad) | rms est. error delta (m) "
-        "| NEES (12 = consistent) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| NEES (12 = consistent) | disk margin alpha (paper, 2 pi/3, 0) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for _, r in df.iterrows():
         lines.append(
             f"| {r.scenario} | {r.controller} | {r.sensors} | {r.status} | "
             f"{_fmt(r.max_abs_error_theta2_rad)} | {_fmt(r.max_platform_error_m)} | "
             f"{_fmt(r.max_abs_delta21_m)} | {_fmt(r.estimation_rms_error_theta_rad)} | "
-            f"{_fmt(r.estimation_rms_error_delta_m)} | {_fmt(r.estimation_nees_mean)} |"
+            f"{_fmt(r.estimation_rms_error_delta_m)} | {_fmt(r.estimation_nees_mean)} | "
+            f"{_fmt(r.get('disk_margin_alpha', np.nan))} |"
         )
     lines += ["", "## The answer", ""]
     claim = []
