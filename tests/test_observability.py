@@ -66,3 +66,38 @@ def test_bad_input(boom):
         observability(boom, wb.sensor_set("full-state"))
     with pytest.raises(ConfigurationError, match="channels"):
         observability(boom, wb.sensor_set("encoders"), channels=["strain1"])
+
+
+def test_observer_based_loop_obeys_the_separation_principle():
+    # with the nominal model equal to the plant, the observer-based loop's poles are the
+    # sampled state feedback's, the Kalman observer's and the input delays' (z = 0)
+    from workbench.analysis import linearize_controller, operating_point
+    from workbench.analysis.output_margins import output_feedback_margins
+
+    sc = wb.get_scenario("paper-exact").with_sensors("standard")
+    c = wb.scenario_controller(sc, "backstepping")
+    boom = sc.plant_model()
+    rep = output_feedback_margins(c, boom, params=sc.params)
+    op = operating_point(c.inner, boom, 2 * np.pi / 3, 0.0, sc.params)
+    K = linearize_controller(c.inner, op).D
+    T = c.sample_period
+    A, B = boom.jacobians(op.x, op.u, sc.params)
+    sysd = control.c2d(control.ss(A, B, np.eye(12), 0), T, "zoh")
+    state_feedback = np.linalg.eigvals(sysd.A + sysd.B @ K)
+    xs = np.asarray(op.x)
+    import casadi as ca
+
+    h = c.sensors.measurement_function(boom)
+    xsym = ca.SX.sym("x", 12)
+    H = np.asarray(
+        ca.Function("H", [xsym], [ca.jacobian(h(xsym, op.u, boom.param_vector(sc.params)), xsym)])(
+            xs
+        )
+    )
+    _, _, E = control.dlqe(sysd.A, np.eye(12), H, c.bound.Q, c.bound.R)
+    expected = np.concatenate([state_feedback, E, np.zeros(12)])
+    poles = np.asarray(rep.poles)
+    assert len(poles) == len(expected)
+    for p in expected:
+        assert np.min(np.abs(poles - p)) < 1e-4  # eigenvalues of two DARE solvers
+    assert rep.closed_loop_stable and rep.domain == "discrete"
