@@ -15,7 +15,7 @@ between.
 >>> sc = wb.get_scenario("paper")
 >>> c = output_feedback(wb.scenario_controller(sc, "backstepping"), "encoders")
 >>> c.sample_period, c.n_states
-(0.001, 164)
+(0.001, 163)
 """
 
 from __future__ import annotations
