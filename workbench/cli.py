@@ -68,7 +68,12 @@ def _cmd_demo(args) -> int:
 
 
 def _simulate_case_json(
-    controller_name: str, scenario_name: str, variant=None, gains=None, **sim_options
+    controller_name: str,
+    scenario_name: str,
+    variant=None,
+    gains=None,
+    sensors=None,
+    **sim_options,
 ) -> dict:
     """Run one controller on one scenario: the JSON-ready summary ``simulate`` prints.
 
@@ -89,6 +94,8 @@ def _simulate_case_json(
     scenario = get_scenario(scenario_name)
     if variant is not None:
         scenario = scenario.with_variant(variant)
+    if sensors is not None:
+        scenario = scenario.with_sensors(sensors)
     t0 = time.perf_counter()
     controller = scenario_controller(
         scenario, controller_name, **_gain_opts(controller_name, scenario, gains)
@@ -121,6 +128,10 @@ def _simulate_case_json(
         from .model.hydraulics import energy_balance
 
         out["hydraulics"] = energy_balance(scenario.plant_model(), res.x, scenario.params)
+    if hasattr(controller, "estimator"):  # output feedback: how well it estimated
+        from .controllers.output_feedback import estimation_summary
+
+        out["estimation"] = estimation_summary(res, controller)
     return out
 
 
@@ -180,7 +191,9 @@ def _cmd_simulate(args) -> int:
     _, gains = _gains_file(args, args.controller)
     sim = {} if args.t_final is None else {"t_final": args.t_final}
     variant = _plant_variant(args, args.scenario)
-    out = _simulate_case_json(args.controller, args.scenario, variant=variant, gains=gains, **sim)
+    out = _simulate_case_json(
+        args.controller, args.scenario, variant=variant, gains=gains, sensors=args.sensors, **sim
+    )
     if args.json:
         _print_json(out)
     else:
@@ -211,6 +224,7 @@ STUDIES = {
     "realistic": "workbench.studies.realistic_boom",
     "tuning": "workbench.studies.tuning",
     "hydraulic": "workbench.studies.hydraulic",
+    "output-feedback": "workbench.studies.output_feedback",
 }
 
 
@@ -230,6 +244,16 @@ def _cmd_study(args) -> int:
             )
         name, gains = _gains_file(args)
         kwargs["controller_options"] = {name: _gain_opts(name, "paper", gains)}
+    if args.sensors is not None:
+        import inspect
+
+        if "sensors" not in inspect.signature(module.run).parameters:
+            from .params import ConfigurationError
+
+            raise ConfigurationError(
+                f"study {args.name!r} does not take --sensors", "sensors", args.sensors
+            )
+        kwargs["sensors"] = args.sensors
     print(f"study {args.name!r} -> {args.out}", flush=True)
     module.run(args.out, **kwargs)
     return 0
@@ -275,6 +299,7 @@ def _cmd_sweep(args) -> int:
         save_trajectories=args.save_trajectories,
         verbose=not args.json,
         controller_options=options,
+        sensors=args.sensors or "full-state",
     )
     if args.json:
         keep = (
@@ -318,6 +343,23 @@ def _cmd_margins(args) -> int:
     from . import get_scenario, margin_report, scenario_controller
 
     scenario = get_scenario(args.scenario)
+    if args.sensors not in (None, "full-state"):
+        # the estimator inside the controller: the observer-based loop
+        from .analysis.output_margins import output_feedback_margins
+
+        scenario = scenario.with_sensors(args.sensors)
+        rep = output_feedback_margins(
+            scenario_controller(scenario, args.controller),
+            scenario.plant_model(),
+            args.theta1,
+            args.theta2,
+            params=scenario.params,
+        )
+        if args.json:
+            _print_json({"scenario": args.scenario, **rep.to_dict()})
+        else:
+            print(rep.table())
+        return 0
     # the scenario's controller (its nominal model and variant) on the scenario's plant
     _, gains = _gains_file(args, args.controller)
     controller = scenario_controller(
@@ -443,6 +485,17 @@ def _check_output(out: str, flag: str) -> None:
         )
 
 
+def _add_sensors_flag(p) -> None:
+    from .sensors import SENSOR_SETS
+
+    p.add_argument(
+        "--sensors",
+        default=None,
+        choices=SENSOR_SETS,
+        help="what the controllers measure (default: the full state); others run on estimates",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="workbench", description="Control-design workbench for the folding-boom platform"
@@ -473,6 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actuation", default=None, choices=["full", "cylinders"])
     p.add_argument("--t-final", type=float, default=None, help="s (default: the scenario's)")
     p.add_argument("--gains", default=None, help=GAINS_HELP)
+    _add_sensors_flag(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_simulate)
 
@@ -480,6 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=sorted(STUDIES))
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--gains", default=None, help=GAINS_HELP)
+    _add_sensors_flag(p)
     p.set_defaults(func=_cmd_study)
 
     p = sub.add_parser("sweep", help="robustness Monte Carlo over the uncertain plant")
@@ -498,6 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, help="output directory (resumes if it exists)")
     p.add_argument("--gains", default=None, help=GAINS_HELP)
+    _add_sensors_flag(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_sweep)
 
@@ -520,6 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="loop model of a sampled controller (default: exact zero-order-hold loop)",
     )
     p.add_argument("--gains", default=None, help=GAINS_HELP)
+    _add_sensors_flag(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_margins)
 

@@ -3,6 +3,7 @@
 from .backstepping import Backstepping
 from .base import Controller, ReferenceSignals, StepInfo
 from .nn_backstepping import NNBackstepping, RBFNetwork, spread_centers
+from .output_feedback import OutputFeedback, output_feedback
 from .registry import CONTROLLERS, make_controller
 from .tunable import GainError, Tunable, gain_options, tunables
 
@@ -12,12 +13,14 @@ __all__ = [
     "Controller",
     "GainError",
     "NNBackstepping",
+    "OutputFeedback",
     "RBFNetwork",
     "ReferenceSignals",
     "StepInfo",
     "Tunable",
     "gain_options",
     "make_controller",
+    "output_feedback",
     "spread_centers",
     "tunables",
 ]

@@ -14,6 +14,7 @@ module                     question
 ``realistic_boom``         the paper's conclusions on the cylinder-driven boom
 ``tuning``                 gains tuned against requirements, checked out of sample
 ``hydraulic``              the controllers on the valve-driven boom: energy, pressures
+``output_feedback``        the paper's conclusions on sensors and an estimator
 =========================  ====================================================
 """
 
@@ -29,6 +30,7 @@ STUDY_MODULES = (
     "realistic_boom",
     "tuning",
     "hydraulic",
+    "output_feedback",
 )
 
 __all__ = list(STUDY_MODULES)

@@ -147,10 +147,13 @@ def run(
     save_trajectories: bool = False,
     verbose: bool = True,
     controller_options: dict | None = None,
+    sensors: str = "full-state",
 ) -> dict:
     """Run the sweep and write ``success.csv``, ``worst_cases.csv``, figures, ``summary.md``.
 
     ``controller_options`` (controller name -> options, e.g. tuned gains) go to the study.
+    ``sensors`` (a sensor set of :func:`workbench.sensors.sensor_set`) runs every
+    controller on estimates (:mod:`workbench.controllers.output_feedback`).
 
     Returns
     -------
@@ -159,12 +162,22 @@ def run(
         ``success_rate``), ``wall_time_s`` and ``runs_per_second``.
     """
     out = Path(out)
+    names = tuple(controllers or wb.CONTROLLERS)
     study = wb.Study(
         scenarios=(scenario,),
-        controllers=tuple(controllers or wb.CONTROLLERS),
+        controllers=names,
         samples=samples,
         seed=seed,
-        controller_options=dict(controller_options or {}),
+        controller_options={
+            c: opts
+            for c in names
+            if (
+                opts := {
+                    **dict((controller_options or {}).get(c, {})),
+                    **({} if sensors == "full-state" else {"sensors": sensors}),
+                }
+            )
+        },
     )
     t0 = time.perf_counter()
     result = study.run(
