@@ -8,6 +8,9 @@ from .result import SimResult
 
 __all__ = ["tracking_metrics"]
 
+AFTER_TRANSIENT_S = 2.0
+"""Start (s) of the window of ``max_abs_error_theta2_after_2s_rad``."""
+
 
 def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
@@ -31,7 +34,9 @@ def tracking_metrics(result: SimResult, t_settle: float = 1.0) -> dict[str, floa
     -------
     dict
         ``max_abs_error_theta1_rad``, ``max_abs_error_theta2_rad``,
-        ``rms_error_theta2_rad`` (t >= t_settle), ``max_platform_error_m`` (Euclidean),
+        ``rms_error_theta2_rad`` (t >= t_settle), ``max_abs_error_theta2_after_2s_rad``
+        (max ``|e_theta2|`` over t >= 2 s, the error left after the transient; nan for a
+        run shorter than 2 s), ``max_platform_error_m`` (Euclidean),
         ``rms_platform_error_m`` (t >= t_settle), ``max_abs_delta_m`` per mode
         (``max_abs_delta11_m`` ...), ``peak_abs_Q1``, ``peak_abs_Q2``,
         ``final_abs_delta21_m``, ``t_reached_s``.
@@ -45,6 +50,7 @@ def tracking_metrics(result: SimResult, t_settle: float = 1.0) -> dict[str, floa
         "max_abs_error_theta1_rad": _max(e[:, 0]),
         "max_abs_error_theta2_rad": _max(e[:, 1]),
         "rms_error_theta2_rad": _rms(e[late, 1]),
+        "max_abs_error_theta2_after_2s_rad": _max(e[result.t >= AFTER_TRANSIENT_S, 1]),
         "max_platform_error_m": _max(ep),
         "rms_platform_error_m": _rms(ep[late]),
     }

@@ -177,6 +177,27 @@ DEFAULT_INPUT_SCALES: tuple[float, ...] = (5e4, 5e4, 1e4, 1e4, 1e4, 1e4)
 _INF = float("inf")
 
 
+def dense_box_qp(name: str, solver: str, n: int):
+    """A ``casadi.conic`` for ``min 1/2 v' H v + g' v, lbx <= v <= ubx`` (dense ``H``, ``n``
+    variables, no other constraints), with the NMPC's quiet options for ``solver``."""
+    opts: dict = {"error_on_fail": False}
+    if solver == "qpoases":
+        opts.update(printLevel="none", sparse=False)
+    elif solver == "osqp":
+        opts.update(
+            osqp={
+                "verbose": False,
+                "eps_abs": 1e-9,
+                "eps_rel": 1e-9,
+                "polish": True,
+                "max_iter": 10000,
+            }
+        )
+    elif solver == "qrqp":
+        opts.update(print_iter=False, print_header=False)
+    return ca.conic(name, solver, {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)}, opts)
+
+
 def _number(owner: str, name: str, value, integer: bool = False):
     if isinstance(value, bool):
         raise ValueError(f"{owner}.{name} must be a number, got {value!r}")
@@ -380,25 +401,7 @@ class NMPC(Controller):
 
         qp = None
         if solver != "riccati":
-            n = nu * N
-            opts: dict = {"error_on_fail": False}
-            if solver == "qpoases":
-                opts.update(printLevel="none", sparse=False)
-            elif solver == "osqp":
-                opts.update(
-                    osqp={
-                        "verbose": False,
-                        "eps_abs": 1e-9,
-                        "eps_rel": 1e-9,
-                        "polish": True,
-                        "max_iter": 10000,
-                    }
-                )
-            elif solver == "qrqp":
-                opts.update(print_iter=False, print_header=False)
-            qp = ca.conic(
-                "nmpc_qp", solver, {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity(0, n)}, opts
-            )
+            qp = dense_box_qp("nmpc_qp", solver, nu * N)
         lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(nu, _INF)
         d = self.__dict__
         d.update(
@@ -475,8 +478,9 @@ class NMPC(Controller):
         N = self.horizon
         nx, nu = self._plant.n_states, self._plant.n_inputs
         z = np.asarray(z, dtype=float).ravel()
-        if z.shape != (self.n_states,):
-            raise ValueError(f"NMPC state must have {self.n_states} entries, got {z.shape}")
+        n_plan = NMPC.n_states.fget(self)
+        if z.shape != (n_plan,):
+            raise ValueError(f"NMPC state must have {n_plan} entries, got {z.shape}")
         nX = nx * (N + 1)
         X = z[1 : 1 + nX].reshape((nx, N + 1), order="F")
         U = z[1 + nX :].reshape((nu, N), order="F")
@@ -540,9 +544,13 @@ class NMPC(Controller):
         return np.hstack(blocks)
 
     # ------------------------------------------------------------------ one iteration
-    def _gn_step(self, x0, X, U, Xref, Uref, psi):
-        """One Gauss-Newton iteration: ``(X_new, U_new, step, defect, ok, status)``."""
-        args = (
+    def _step_args(self, x0, X, U, Xref, Uref, psi, lbu=None, ubu=None) -> tuple:
+        """Arguments of the ``prepare`` and ``riccati`` functions (:data:`.nmpc_build.INPUT_NAMES`).
+
+        ``lbu, ubu`` default to the configured limits; a subclass that solves in shifted
+        inputs (:mod:`.nmpc_offset_free`) passes its own.
+        """
+        return (
             x0,
             X,
             U,
@@ -553,10 +561,15 @@ class NMPC(Controller):
             self._wx,
             self.terminal_weight,
             self._us,
-            self._lbu,
-            self._ubu,
+            self._lbu if lbu is None else lbu,
+            self._ubu if ubu is None else ubu,
             psi,
         )
+
+    def _gn_step(self, x0, X, U, Xref, Uref, psi, lbu=None, ubu=None):
+        """One Gauss-Newton iteration: ``(X_new, U_new, step, defect, ok, status)``."""
+        args = self._step_args(x0, X, U, Xref, Uref, psi, lbu, ubu)
+        lbu, ubu = args[10], args[11]
         fns = self._fns
         if self._qp is None:
             Xn, Un, step, defect = fns["riccati"](*args)
@@ -577,8 +590,42 @@ class NMPC(Controller):
             return X, U, _INF, float(defect), False, "qp failed: non-finite step"
         Xn, Un = fns["expand"](x0, X, U, Phi, Gam, c, dv, self._us)
         # a QP solver's tolerance may leave the bounds violated by rounding: clip
-        Un = np.clip(np.asarray(Un), self._lbu[:, None], self._ubu[:, None])
+        Un = np.clip(np.asarray(Un), lbu[:, None], ubu[:, None])
         return np.asarray(Xn), Un, float(np.max(np.abs(dvn))), float(defect), True, "ok"
+
+    def _iterate(self, x0, X, U, Xref, Uref, psi, initialized, step=None):
+        """The solve of one sample: one real-time iteration, or SQP to convergence.
+
+        ``step(x0, X, U)`` is the Gauss-Newton iteration (default :meth:`_gn_step` on
+        this reference); returns ``(X_new, U_new, ok, status)``.
+        """
+        if step is None:
+
+            def step(x0, X, U):
+                return self._gn_step(x0, X, U, Xref, Uref, psi)
+
+        rti = self.mode == "rti" and initialized
+        n_iter = 1 if rti else self.max_iterations
+        Xn, Un, ok, status = X, U, False, f"not converged in {n_iter} iterations"
+        for it in range(n_iter):
+            Xn, Un, dv, defect, qp_ok, qp_status = step(x0, Xn, Un)
+            if not qp_ok:
+                status = qp_status
+                break
+            if rti:
+                ok, status = True, "ok (real-time iteration)"
+                break
+            if dv <= self.tolerance and defect <= self.tolerance:
+                ok, status = True, f"converged in {it + 1} iterations"
+                break
+        return Xn, Un, ok, status
+
+    def _check_period(self, period) -> None:
+        if abs(float(period) - self.sample_period) > 1e-9 * self.sample_period:
+            raise ValueError(
+                f"{type(self).__name__}.sample_period is {self.sample_period:g} s but the "
+                f"simulation samples every {period:g} s; run it with its own sample_period"
+            )
 
     # ------------------------------------------------------------------ the step
     def discrete_step(self, t, x, z, reference, period):
@@ -607,11 +654,7 @@ class NMPC(Controller):
             ``success`` False on a fallback; ``solve_time_s`` is the wall time of the
             step (reference, linearization, solve, shift), excluding one-off builds.
         """
-        if abs(float(period) - self.sample_period) > 1e-9 * self.sample_period:
-            raise ValueError(
-                f"NMPC.sample_period is {self.sample_period:g} s but the simulation samples "
-                f"every {period:g} s; run it with its own sample_period"
-            )
+        self._check_period(period)
         ref_fn = self._reference_fn(reference)
         if self.mode == "ipopt" and "_ipopt" not in self.__dict__:
             self.__dict__["_ipopt"] = self._build_ipopt()
@@ -625,20 +668,7 @@ class NMPC(Controller):
         if self.mode == "ipopt":
             Xn, Un, ok, status = self._solve_ipopt(x0, X, U, Xref, Uref, psi)
         else:
-            rti = self.mode == "rti" and initialized
-            n_iter = 1 if rti else self.max_iterations
-            Xn, Un, ok, status = X, U, False, f"not converged in {n_iter} iterations"
-            for it in range(n_iter):
-                Xn, Un, step, defect, qp_ok, qp_status = self._gn_step(x0, Xn, Un, Xref, Uref, psi)
-                if not qp_ok:
-                    status = qp_status
-                    break
-                if rti:
-                    ok, status = True, "ok (real-time iteration)"
-                    break
-                if step <= self.tolerance and defect <= self.tolerance:
-                    ok, status = True, f"converged in {it + 1} iterations"
-                    break
+            Xn, Un, ok, status = self._iterate(x0, X, U, Xref, Uref, psi, initialized)
         if ok:
             u = Un[:, 0].copy()
             z_next = self._pack(*self._shift(Xn, Un), initialized=True)

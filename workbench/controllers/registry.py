@@ -19,6 +19,8 @@ _REGISTRY: dict[str, tuple[str, str]] = {
     "nn-backstepping": ("nn_backstepping", "NNBackstepping"),
     "fuzzy-pid": ("fuzzy_pid", "FuzzyPID"),
     "nmpc": ("nmpc", "NMPC"),
+    "nmpc-offset-free": ("nmpc_offset_free", "NMPCOffsetFree"),
+    "nmpc-multistage": ("nmpc_multistage", "NMPCMultistage"),
 }
 
 
