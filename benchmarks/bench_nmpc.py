@@ -19,6 +19,15 @@ its own way:
   (orthogonal collocation, Radau, degree 2), the reference and feedforward as
   time-varying parameters, warm started by do-mpc itself.
 
+Multi-stage (scenario tree over the unknown load: branches 0 / 150 / 300 kg, robust
+horizon 1, the first input shared, equal branch weights, the same cost per branch):
+
+* **workbench-multistage**: :class:`workbench.controllers.nmpc_multistage.NMPCMultistage`
+  (one RTI per sample on the stacked branch problems, the nominal NMPC's core).
+* **do-mpc-multistage**: ``do_mpc.controller.MPC`` with ``n_robust = 1`` and the load as
+  an uncertain parameter (``set_uncertainty_values``), default collocation; each
+  branch's feedforward is the inverse dynamics of its own load, as in the workbench.
+
 Each one runs in closed loop through :func:`workbench.simulate` on the full flexible
 plant (sampled at 100 Hz with a zero-order hold, integrated in between) on the
 ``paper-exact`` and ``paper`` scenarios. Reported per formulation: setup time (build,
@@ -30,7 +39,11 @@ shared, so compare medians and ratios.
 Usage::
 
     python benchmarks/bench_nmpc.py [--t-final 2] [--scenarios paper-exact,paper]
-                                    [--skip do-mpc] [--json]
+                                    [--skip do-mpc] [--only workbench-multistage,...]
+                                    [--multistage-t-final 1] [--json]
+
+do-mpc's multi-stage problem (three collocated 12-state branches) takes a few hundred ms
+per step, so the multi-stage formulations run for ``--multistage-t-final`` (default 1 s).
 """
 
 from __future__ import annotations
@@ -53,8 +66,20 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from workbench import FlexibleBoom, get_scenario, run_scenario, tracking_metrics  # noqa: E402
 from workbench.controllers.base import Controller, StepInfo  # noqa: E402
 from workbench.controllers.nmpc import NMPC  # noqa: E402
+from workbench.controllers.nmpc_multistage import NMPCMultistage  # noqa: E402
+from workbench.params import PARAM_NAMES  # noqa: E402
 
-FORMULATIONS = ("workbench", "plain", "plain-cold", "do-mpc")
+FORMULATIONS = (
+    "workbench",
+    "plain",
+    "plain-cold",
+    "do-mpc",
+    "workbench-multistage",
+    "do-mpc-multistage",
+)
+MULTISTAGE = ("workbench-multistage", "do-mpc-multistage")
+BRANCH_LOADS = (0.0, 150.0, 300.0)
+"""Load masses (kg) of the scenario tree's branches."""
 
 
 # ---------------------------------------------------------------------- the shared problem
@@ -248,6 +273,113 @@ class DoMPC(Controller):
         return u, z, StepInfo(ok, time.perf_counter() - start, status)
 
 
+# ---------------------------------------------------------------------- do-mpc multi-stage
+@dataclass(eq=False)
+class DoMPCMultistage(Controller):
+    """The scenario tree in do-mpc: the load an uncertain parameter, ``n_robust = 1``.
+
+    The model's parameter vector is the nominal one with ``load_mass`` replaced by the
+    symbolic parameter ``load``. The reference nodes and, for the feedforward, the
+    mid-sample reference state and acceleration are time-varying parameters; the
+    feedforward ``Hbar(x_d) ddx_d + bias(x_d)`` is an expression in ``load``, so each
+    branch's input cost is about its own model's inverse dynamics (as in the workbench).
+    """
+
+    problem: Problem
+    reference: object
+    branch_loads: tuple = BRANCH_LOADS
+    name = "do-mpc-multistage"
+    sample_period: float = 0.01
+
+    def __post_init__(self):
+        import do_mpc
+
+        t0 = time.perf_counter()
+        pr = self.problem
+        self.sample_period = pr.sample_period
+        N, h = pr.horizon, pr.sample_period
+        boom = pr.boom
+        model = do_mpc.model.Model("continuous", "SX")
+        x = model.set_variable("_x", "x", (12, 1))
+        u = model.set_variable("_u", "u", (6, 1))
+        load = model.set_variable("_p", "load")
+        xref = model.set_variable("_tvp", "xref", (12, 1))
+        xmid = model.set_variable("_tvp", "xmid", (12, 1))
+        amid = model.set_variable("_tvp", "amid", (6, 1))
+        pv = [ca.DM(v) for v in pr.nominal.to_vector()]
+        pv[PARAM_NAMES.index("load_mass")] = load
+        p = ca.vertcat(*pv)
+        uref = ca.mtimes(boom.mass_matrix(xmid, p), amid) + boom.bias(xmid, p)
+        model.set_rhs("x", boom.dynamics(x, u, p))
+        model.setup()
+        mpc = do_mpc.controller.MPC(model)
+        mpc.settings.n_horizon = N
+        mpc.settings.t_step = h
+        mpc.settings.n_robust = 1
+        mpc.settings.store_full_solution = False
+        mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0}
+        wx = ca.DM(1.0 / np.asarray(pr.state_scales))
+        us = ca.DM(np.asarray(pr.input_scales))
+        state_cost = 0.5 * ca.sumsqr(wx * (x - xref))
+        mpc.set_objective(
+            lterm=state_cost + 0.5 * ca.sumsqr((u - uref) / us),
+            mterm=pr.terminal_weight * state_cost,
+        )
+        mpc.set_uncertainty_values(load=np.asarray(self.branch_loads, dtype=float))
+        signals = _reference_signals(self.reference, N, h)
+        template = mpc.get_tvp_template()
+        self._t_now = 0.0
+
+        def tvp_fun(_t):
+            Xr, Xm, Am = (np.asarray(a) for a in signals(self._t_now))
+            for k in range(N + 1):
+                template["_tvp", k, "xref"] = Xr[:, k]
+                template["_tvp", k, "xmid"] = Xm[:, min(k, N - 1)]
+                template["_tvp", k, "amid"] = Am[:, min(k, N - 1)]
+            return template
+
+        mpc.set_tvp_fun(tvp_fun)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mpc.setup()
+        self._mpc = mpc
+        self._initialized = False
+        self.setup_time_s = time.perf_counter() - t0
+
+    def discrete_step(self, t, x, z, reference, period):
+        if reference is not self.reference:
+            raise ValueError("DoMPCMultistage was set up for another reference")
+        mpc = self._mpc
+        start = time.perf_counter()
+        self._t_now = float(t)
+        if not self._initialized:
+            mpc.x0 = x
+            rest = np.array(x, dtype=float)
+            rest[6:] = 0.0
+            mpc.u0 = np.asarray(self.problem.boom.bias(rest, self.problem.nominal.to_vector()))
+            mpc.set_initial_guess()
+            self._initialized = True
+        u = np.asarray(mpc.make_step(np.asarray(x).reshape(-1, 1))).ravel()
+        ok = bool(mpc.solver_stats.get("success", False))
+        status = mpc.solver_stats.get("return_status", "")
+        return u, z, StepInfo(ok, time.perf_counter() - start, status)
+
+
+def _reference_signals(reference, N: int, h: float) -> ca.Function:
+    """``t -> (Xref[12 x N+1], Xmid[12 x N], Amid[6 x N])``: the reference at the nodes, and
+    the reference state and acceleration at mid-sample (for a feedforward in the load)."""
+    t = ca.SX.sym("t")
+    xs, xm, am = [], [], []
+    for k in range(N + 1):
+        xd, dxd, _ = reference.signals(t + k * h)
+        xs.append(ca.vertcat(xd, dxd))
+    for k in range(N):
+        xd, dxd, ddxd = reference.signals(t + (k + 0.5) * h)
+        xm.append(ca.vertcat(xd, dxd))
+        am.append(ddxd)
+    return ca.Function("ref_mid", [t], [ca.horzcat(*xs), ca.horzcat(*xm), ca.horzcat(*am)])
+
+
 # ---------------------------------------------------------------------- recording wrapper
 class Recorder(Controller):
     """Delegates to a sampled controller and keeps every StepInfo."""
@@ -277,6 +409,8 @@ def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) 
     t0 = time.perf_counter()
     if formulation == "workbench":
         inner = NMPC(sc.nominal, **problem_kw)
+    elif formulation == "workbench-multistage":
+        inner = NMPCMultistage(sc.nominal, branch_loads=BRANCH_LOADS, **problem_kw)
     else:
         ref_nmpc = NMPC(sc.nominal, **problem_kw)  # for the shared cost only
         pr = Problem(
@@ -290,6 +424,8 @@ def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) 
         t0 = time.perf_counter()
         if formulation == "do-mpc":
             inner = DoMPC(pr, sc.reference)
+        elif formulation == "do-mpc-multistage":
+            inner = DoMPCMultistage(pr, sc.reference, BRANCH_LOADS)
         else:
             inner = PlainNMPC(pr, warm_start=formulation == "plain")
     setup = time.perf_counter() - t0
@@ -313,6 +449,7 @@ def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) 
         "steps": int(times.size),
         "failed_steps": int(sum(not i.success for i in rec.infos)),
         "max_abs_error_theta2_rad": m.get("max_abs_error_theta2_rad", math.nan),
+        "rms_error_theta2_rad": m.get("rms_error_theta2_rad", math.nan),
         "max_platform_error_m": m.get("max_platform_error_m", math.nan),
         "max_abs_delta_m": float(np.max(np.abs(res.x[:, 2:6]))) if len(res.t) else math.nan,
         "closed_loop_wall_s": wall,
@@ -333,14 +470,14 @@ def _fmt_ms(v):
 
 def table(rows, ratios, compile_s) -> str:
     head = (
-        f"{'scenario':<12}{'formulation':<12}{'status':<9}{'setup s':>8}{'first ms':>9}"
+        f"{'scenario':<12}{'formulation':<22}{'status':<9}{'setup s':>8}{'first ms':>9}"
         f"{'median ms':>10}{'p90 ms':>9}{'max ms':>9}{'failed':>8}"
         f"{'|e_th2| rad':>12}{'platform m':>11}{'|delta| m':>10}"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(
-            f"{r['scenario']:<12}{r['formulation']:<12}{r['status']:<9}{r['setup_s']:8.2f}"
+            f"{r['scenario']:<12}{r['formulation']:<22}{r['status']:<9}{r['setup_s']:8.2f}"
             f"{_fmt_ms(r['first_step_s'])}{_fmt_ms(r['median_s']):>10}{_fmt_ms(r['p90_s'])}"
             f"{_fmt_ms(r['max_s'])}{r['failed_steps']:>5}/{r['steps']:<3}"
             f"{r['max_abs_error_theta2_rad']:11.2e} {r['max_platform_error_m']:10.2e}"
@@ -350,7 +487,7 @@ def table(rows, ratios, compile_s) -> str:
     lines.append("ratios (per-step solve time, other / workbench):")
     for key, v in ratios.items():
         lines.append(
-            f"  {key:<30} median {v['median']:6.1f}x   p90 {v['p90']:6.1f}x   max {v['max']:6.1f}x"
+            f"  {key:<45} median {v['median']:6.1f}x   p90 {v['p90']:6.1f}x   max {v['max']:6.1f}x"
         )
     if compile_s is not None:
         lines.append(
@@ -365,6 +502,13 @@ def main(argv=None) -> int:
     ap.add_argument("--t-final", type=float, default=2.0, help="simulated s per run (2)")
     ap.add_argument("--scenarios", default="paper-exact,paper")
     ap.add_argument("--skip", default="", help="comma-separated formulations to skip")
+    ap.add_argument("--only", default="", help="comma-separated formulations to run (all)")
+    ap.add_argument(
+        "--multistage-t-final",
+        type=float,
+        default=1.0,
+        help="simulated s of the multi-stage formulations (1)",
+    )
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument(
         "--no-cold-compile",
@@ -374,13 +518,18 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     skip = {s for s in args.skip.split(",") if s}
-    forms = [f for f in FORMULATIONS if f not in skip]
+    only = {s for s in args.only.split(",") if s}
+    for name in skip | only:
+        if name not in FORMULATIONS:
+            ap.error(f"unknown formulation {name!r}; choose from {', '.join(FORMULATIONS)}")
+    forms = [f for f in FORMULATIONS if f not in skip and (not only or f in only)]
     problem_kw = {"horizon": args.horizon}
     compile_s = None if args.no_cold_compile else cold_compile_time(problem_kw)
     rows = []
     for scn in args.scenarios.split(","):
         for f in forms:
-            rows.append(run(f, scn, args.t_final, problem_kw))
+            tf = args.multistage_t_final if f in MULTISTAGE else args.t_final
+            rows.append(run(f, scn, tf, problem_kw))
             if not args.json:
                 print(f"  done: {f} on {scn}", file=sys.stderr, flush=True)
     ratios = {}
@@ -388,17 +537,30 @@ def main(argv=None) -> int:
         base = next(
             (r for r in rows if r["scenario"] == scn and r["formulation"] == "workbench"), None
         )
+        base_ms = next(
+            (r for r in rows if r["scenario"] == scn and r["formulation"] == MULTISTAGE[0]),
+            None,
+        )
         for r in rows:
-            if base is None or r["scenario"] != scn or r["formulation"] == "workbench":
+            if r["scenario"] != scn or r["formulation"] in ("workbench", MULTISTAGE[0]):
                 continue
-            ratios[f"{r['formulation']}/workbench {scn}"] = {
-                k: r[f"{k}_s"] / base[f"{k}_s"] for k in ("median", "p90", "max")
+            # multi-stage against the workbench's multi-stage, the others against the RTI
+            ref, ref_name = (
+                (base_ms, MULTISTAGE[0]) if r["formulation"] in MULTISTAGE else (base, "workbench")
+            )
+            if ref is None:
+                continue
+            ratios[f"{r['formulation']}/{ref_name} {scn}"] = {
+                k: r[f"{k}_s"] / ref[f"{k}_s"] for k in ("median", "p90", "max")
             }
     out = {
         "problem": {
             "horizon": args.horizon,
             "sample_period_s": 0.01,
             "t_final_s": args.t_final,
+            "multistage_t_final_s": args.multistage_t_final,
+            "branch_loads_kg": list(BRANCH_LOADS),
+            "robust_horizon": 1,
             "model": "paper, 12 states, 6 inputs",
             "cost": "workbench NMPC defaults",
         },

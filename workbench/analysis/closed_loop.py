@@ -6,6 +6,12 @@ equilibrium value) and :func:`linearize_controller` linearizes the controller th
 its own states included (CasADi Jacobians; checked finite differences for a sampled
 controller). :class:`LoopLinearizer` holds the compiled functions for reuse over a
 grid. What the equilibrium is for each controller: docs/design/margins.md.
+
+A sampled controller's state is held as a linearization point (an NMPC's warm-start
+plan), except the entries it lists in ``loop_state_indices`` (e.g. a disturbance
+observer's estimate and prediction): those are states of the sampled loop, solved for at
+the equilibrium together with the plant's coordinates and linearized as a discrete-time
+controller ``z+ = A z + B x``, ``u = C z + D x`` (:func:`loop_state_indices`).
 """
 
 from __future__ import annotations
@@ -31,6 +37,15 @@ __all__ = [
     "linearize_controller",
     "closed_loop_jacobian",
 ]
+
+
+def loop_state_indices(controller: Controller) -> np.ndarray:
+    """Indices of a sampled controller's states that have dynamics in the loop.
+
+    The controller's attribute ``loop_state_indices`` (default none: the whole state is a
+    linearization point, as an NMPC's plan).
+    """
+    return np.asarray(getattr(controller, "loop_state_indices", ()), dtype=int).ravel()
 
 
 def _state_typical(plant: FlexibleBoom) -> np.ndarray:
@@ -221,12 +236,52 @@ class LoopLinearizer:
         u, _, _ = c.discrete_step(0.0, np.asarray(x, float), z, reference, c.sample_period)
         return np.asarray(u, dtype=float).ravel()
 
-    def sampled_fixed_point(self, x, z, reference, *, max_steps: int = 50, tol: float = 1e-9):
-        """Iterate a sampled controller's state to its fixed point with ``x`` held."""
+    def sampled_map(self, x, z, reference):
+        """``(u, z_next)`` of one ``discrete_step`` at t = 0 (NumPy)."""
         c = self.controller
+        u, zn, _ = c.discrete_step(0.0, np.asarray(x, float), z, reference, c.sample_period)
+        return np.asarray(u, dtype=float).ravel(), np.asarray(zn, dtype=float).ravel()
+
+    def sampled_dynamics(self, x, z, reference, *, rel_step: float = 1e-6):
+        """Central differences ``A, B, C`` of the loop states (:func:`loop_state_indices`):
+        ``dz+ = A dz + B dx``, ``du = C dz + D dx`` (``D``: :meth:`sampled_gain`)."""
+        idx = loop_state_indices(self.controller)
+        x = np.asarray(x, dtype=float)
+        z = np.asarray(z, dtype=float)
+        typical = _state_typical(self.plant)
+        nz, nx, nu = idx.size, x.size, self.plant.n_inputs
+        A, B, C = np.zeros((nz, nz)), np.zeros((nz, nx)), np.zeros((nu, nz))
+        for j in range(nx):
+            h = rel_step * max(abs(x[j]), typical[j])
+            xp, xm = x.copy(), x.copy()
+            xp[j] += h
+            xm[j] -= h
+            zp = self.sampled_map(xp, z, reference)[1][idx]
+            zm = self.sampled_map(xm, z, reference)[1][idx]
+            B[:, j] = (zp - zm) / (2 * h)
+        for i, j in enumerate(idx):
+            h = rel_step * max(abs(z[j]), 1e-2)
+            zp, zm = z.copy(), z.copy()
+            zp[j] += h
+            zm[j] -= h
+            up, znp = self.sampled_map(x, zp, reference)
+            um, znm = self.sampled_map(x, zm, reference)
+            A[:, i] = (znp[idx] - znm[idx]) / (2 * h)
+            C[:, i] = (up - um) / (2 * h)
+        return A, B, C
+
+    def sampled_fixed_point(self, x, z, reference, *, max_steps: int = 50, tol: float = 1e-9):
+        """Iterate a sampled controller's state to its fixed point with ``x`` held (its
+        loop states, :func:`loop_state_indices`, held too)."""
+        c = self.controller
+        idx = loop_state_indices(c)
+        held = np.asarray(z, dtype=float)[idx].copy()
         u_prev = None
         for _ in range(max_steps):
             u, z, _ = c.discrete_step(0.0, np.asarray(x, float), z, reference, c.sample_period)
+            if idx.size:
+                z = np.asarray(z, dtype=float).copy()
+                z[idx] = held
             u = np.asarray(u, dtype=float).ravel()
             if u_prev is not None and np.max(np.abs(u - u_prev)) <= tol * (1.0 + np.max(np.abs(u))):
                 break
@@ -402,6 +457,8 @@ def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, gain=None, max_
     x = np.zeros(plant.n_states)
     x[:2] = xd[:2]
     z = lin.controller.initial_state(x)
+    if loop_state_indices(lin.controller).size:
+        return _sampled_dynamic_operating_point(lin, x, z, ref, pv, max_iter)
     u, z = lin.sampled_fixed_point(x, z, ref)
 
     def accel(u):
@@ -430,6 +487,56 @@ def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, gain=None, max_
     u, z = lin.sampled_fixed_point(x, z, ref)
     r = accel(u)
     return x, u, z, ref, float(np.max(np.abs(r))), it, gain
+
+
+def _sampled_dynamic_operating_point(lin, x, z, ref, pv, max_iter):
+    """Steady state of a sampled controller with loop states: Newton on ``(x1, z_loop)``.
+
+    Residuals: the plant's accelerations and ``z_loop+ - z_loop``; the plan is brought to
+    its fixed point (loop states held) before each Jacobian (forward differences through
+    ``discrete_step``, the plan held).
+    """
+    plant = lin.plant
+    nc = plant.n_coordinates
+    idx = loop_state_indices(lin.controller)
+    typical = np.r_[_state_typical(plant)[:nc], np.ones(idx.size)]
+
+    def residual(w, z):
+        xw = x.copy()
+        xw[:nc] = w[:nc]
+        zw = z.copy()
+        zw[idx] = w[nc:]
+        u, zn = lin.sampled_map(xw, zw, ref)
+        acc = np.asarray(plant.dynamics(xw, u, pv)).ravel()[nc:]
+        return np.r_[acc, zn[idx] - zw[idx]], u, zn
+
+    z = np.asarray(z, dtype=float).copy()
+    # one step sets the loop states' initial values (e.g. a first prediction)
+    _, z = lin.sampled_map(x, z, ref)
+    w = np.r_[x[:nc], z[idx]]
+    f0 = np.asarray(plant.dynamics(x, np.zeros(plant.n_inputs), pv))
+    tol = 1e-9 * (1.0 + float(np.max(np.abs(f0))))
+    it = 0
+    while it < max_iter:
+        it += 1
+        x[:nc] = w[:nc]
+        z[idx] = w[nc:]
+        _, z = lin.sampled_fixed_point(x, z, ref)
+        R, u, _ = residual(w, z)
+        z_tol = 1e-9 * (1.0 + float(np.max(np.abs(w[nc:]))))
+        if np.max(np.abs(R[:nc])) <= tol and np.max(np.abs(R[nc:])) <= z_tol:
+            break
+        J = np.zeros((R.size, w.size))
+        for j in range(w.size):
+            h = 1e-7 * max(abs(w[j]), typical[j])
+            wp = w.copy()
+            wp[j] += h
+            J[:, j] = (residual(wp, z)[0] - R) / h
+        w = w - np.linalg.lstsq(J, R, rcond=None)[0]
+    x[:nc] = w[:nc]
+    z[idx] = w[nc:]
+    R, u, _ = residual(w, z)
+    return x, u, z, ref, float(np.max(np.abs(R[:nc]))), it, None
 
 
 def operating_point(
@@ -539,10 +646,15 @@ def linearize_controller(
             input_names=tuple(lin.plant.input_names),
         )
     K, err = lin.sampled_gain(op.x, op.z, op.reference, check=check, scheme=scheme)
+    idx = loop_state_indices(controller)
+    A, B, C = np.zeros((0, 0)), np.zeros((0, nx)), np.zeros((nu, 0))
+    if idx.size:
+        A, B, C = lin.sampled_dynamics(op.x, op.z, op.reference)
     return ControllerLinearization(
-        A=np.zeros((0, 0)),
-        B=np.zeros((0, nx)),
-        C=np.zeros((nu, 0)),
+        A=A,
+        B=B,
+        C=C,
+        state_names=tuple(controller.state_names[i] for i in idx),
         D=K,
         method="finite-difference",
         fd_error=err,

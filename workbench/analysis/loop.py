@@ -27,6 +27,7 @@ from .closed_loop import (
     OperatingPoint,
     closed_loop_jacobian,
     linearize_controller,
+    loop_state_indices,
     operating_point,
 )
 from .frequency import LoopBatch
@@ -187,9 +188,22 @@ def loop_model(
         A, B = np.asarray(P.A), np.asarray(P.B)
     nx, nu = B.shape
     names = tuple(plant.input_names)
+    if klin.sample_period is not None and klin.A.size and sampled != "discrete":
+        raise ValueError(
+            f"sampled={sampled!r} models a static sampled gain; this controller has loop "
+            "states (a discrete-time controller): use sampled='discrete'"
+        )
     if klin.sample_period is not None and sampled == "discrete":
         Phi, Gam = _zoh(A, B, klin.sample_period)
         K = klin.D
+        if klin.A.size:
+            # x+ = Phi x + Gam u, z+ = Ak z + Bk x, u = Ck z + Dk x (broken at the input)
+            nz = klin.A.shape[0]
+            AL = np.block([[Phi, np.zeros((nx, nz))], [klin.B, klin.A]])
+            BL = np.vstack([Gam, np.zeros((nz, nu))])
+            CL = -np.hstack([K, klin.C])
+            poles = np.linalg.eigvals(AL - BL @ CL) if want_poles else empty
+            return LoopModel(AL, BL, CL, klin.sample_period, poles, empty, names)
         poles = np.linalg.eigvals(Phi + Gam @ K) if want_poles else empty
         return LoopModel(Phi, Gam, -K, klin.sample_period, poles, empty, names)
     if klin.sample_period is not None and sampled == "delay":
@@ -288,6 +302,9 @@ def pole_consistency(
         Fx, Fu = _flow_jacobian(plant, T)(op.x, op.u, plant.param_vector(op.params))
         K, _ = lin.sampled_gain(op.x, op.z, op.reference)
         J = np.asarray(Fx) + np.asarray(Fu) @ K
+        if loop_state_indices(controller).size:
+            Ak, Bk, Ck = lin.sampled_dynamics(op.x, op.z, op.reference)
+            J = np.block([[J, np.asarray(Fu) @ Ck], [Bk, Ak]])
     else:
         J = closed_loop_jacobian(controller, op, linearizer=lin)
     ev = np.linalg.eigvals(J)

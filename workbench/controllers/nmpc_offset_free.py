@@ -164,8 +164,9 @@ class NMPCOffsetFree(NMPC):
     Parameters
     ----------
     observer_gain : float
-        Gain of the :class:`DisturbanceObserver` in ``(0, 1]`` (default 0.5: the
-        disturbance estimate settles in about 7 samples, 70 ms at 100 Hz).
+        Gain of the :class:`DisturbanceObserver` in ``(0, 1]`` (default 0.3: the
+        estimate of a step settles to 1 % in 13 samples, 0.13 s at 100 Hz; 0.5 lets
+        the modes ring on "paper" and 1.0 diverges there).
     disturbance_inputs : tuple of int or None
         Inputs the disturbance enters. None (default): the first two (the joint torques
         ``Q1, Q2`` with full actuation, the two cylinder forces with cylinders), where a
@@ -179,7 +180,7 @@ class NMPCOffsetFree(NMPC):
     are off by 25-35 %, and their prediction error is not a disturbance of the inputs.
     """
 
-    observer_gain: float = 0.5
+    observer_gain: float = 0.3
     disturbance_inputs: tuple | None = None
     name = "nmpc-offset-free"
 
@@ -241,6 +242,14 @@ class NMPCOffsetFree(NMPC):
     @property
     def n_states(self) -> int:
         return self._n_plan + self._observer.n_states
+
+    @property
+    def loop_state_indices(self) -> tuple[int, ...]:
+        """The observer's estimate and prediction: states of the sampled loop for the
+        margin analysis (:mod:`workbench.analysis.closed_loop`); the plan is a
+        linearization point, as for the nominal NMPC."""
+        start = self._n_plan + 1
+        return tuple(range(start, self.n_states))
 
     def initial_state(self, x0: np.ndarray) -> np.ndarray:
         """The NMPC's uninitialized plan and an observer with ``delta = 0``."""
