@@ -306,12 +306,19 @@ class DoMPCMultistage(Controller):
         xref = model.set_variable("_tvp", "xref", (12, 1))
         xmid = model.set_variable("_tvp", "xmid", (12, 1))
         amid = model.set_variable("_tvp", "amid", (6, 1))
-        pv = [ca.DM(v) for v in pr.nominal.to_vector()]
-        pv[PARAM_NAMES.index("load_mass")] = load
-        p = ca.vertcat(*pv)
-        uref = ca.mtimes(boom.mass_matrix(xmid, p), amid) + boom.bias(xmid, p)
-        model.set_rhs("x", boom.dynamics(x, u, p))
+
+        def params(load):
+            pv = [ca.DM(v) for v in pr.nominal.to_vector()]
+            pv[PARAM_NAMES.index("load_mass")] = load
+            return ca.vertcat(*pv)
+
+        model.set_rhs("x", boom.dynamics(x, u, params(load)))
         model.setup()
+        # the cost in the model's own symbols (after setup)
+        x, u, xref = model.x["x"], model.u["u"], model.tvp["xref"]
+        xmid, amid, load = model.tvp["xmid"], model.tvp["amid"], model.p["load"]
+        p = params(load)
+        uref = ca.mtimes(boom.mass_matrix(xmid, p), amid) + boom.bias(xmid, p)
         mpc = do_mpc.controller.MPC(model)
         mpc.settings.n_horizon = N
         mpc.settings.t_step = h

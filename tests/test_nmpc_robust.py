@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from workbench import (
-    PlatformParams,
     SimResult,
     get_scenario,
     make_controller,

@@ -319,7 +319,7 @@ class NMPC(Controller):
 
     # ------------------------------------------------------------------ configuration
     def __post_init__(self) -> None:
-        own = "NMPC"
+        own = type(self).__name__
         if not isinstance(self.nominal, PlatformParams):
             raise TypeError(f"{own}.nominal must be PlatformParams, got {self.nominal!r}")
         set_ = object.__setattr__

@@ -19,8 +19,11 @@ QPs over the shared variables ``[dv_0; dv_{1,1..N-1}; ...; dv_{S,1..N-1}]``::
     H = sum_j w_j T_j' H_j T_j,   g = sum_j w_j T_j' g_j
 
 (``T_j`` picks branch ``j``'s inputs), solves it with the same dense box-QP solver (DAQP
-by default) and expands each branch with the NMPC's ``expand``. With one branch equal to
-the nominal model this is the nominal NMPC's step with ``qp_solver="daqp"``, bit for bit.
+by default; without input limits ``qp_solver="auto"`` eliminates the branches instead,
+one Cholesky factorization per branch and a Schur complement in ``dv_0``) and expands
+each branch with the NMPC's ``expand``. With one branch equal to the nominal model and
+``qp_solver="daqp"`` this is the nominal NMPC's step with ``qp_solver="daqp"``, bit for
+bit.
 
 Usage::
 

@@ -23,6 +23,9 @@ unstable zero dynamics with cylinders). Configurations:
 * ``fuzzy-pid``: fuzzy PID on the lengths, gravity feed-forward;
 * ``nmpc (100 Hz)`` and ``nmpc (200 Hz, N=40)``: the NMPC on the 2-input cylinder
   model with the force limits;
+* ``nmpc-offset-free (100 Hz)``: the NMPC with an estimated input disturbance on the two
+  forces; ``nmpc-multistage (100 Hz)``: the scenario tree over the load (0 / 150 /
+  300 kg, robust horizon 1) (:mod:`workbench.controllers.nmpc_multistage`);
 * ``backstepping (angle PFL)``: the exact partial feedback linearization of the chord
   angles (``theta'' = v_theta``), the law the paper's coordinates suggest, as a check.
 
@@ -64,6 +67,8 @@ CONFIGURATIONS: dict[str, tuple[str, dict]] = {
     "fuzzy-pid": ("fuzzy-pid", {}),
     "nmpc (100 Hz)": ("nmpc", {}),
     "nmpc (200 Hz, N=40)": ("nmpc", {"sample_period": 0.005, "horizon": 40}),
+    "nmpc-offset-free (100 Hz)": ("nmpc-offset-free", {}),
+    "nmpc-multistage (100 Hz)": ("nmpc-multistage", {}),
     "backstepping (angle PFL)": (
         "backstepping",
         {"output": "angles", "inversion": "flexible"},
@@ -384,6 +389,15 @@ def _answer(tab: pd.DataFrame, t_settle: float = T_SETTLE) -> list[str]:
             f"|delta21| {_fmt(get('realistic', m100, 'max_abs_delta21_m'), ' m')}, forces at "
             f"the limits {_fmt(get('realistic', m100, 'time_at_force_limit_pct'))} % of the "
             "time); at 200 Hz with the same 0.2 s horizon it is stable."
+        )
+    ms = "nmpc-multistage (100 Hz)"
+    if ((tab.scenario == "realistic") & (tab.controller == ms)).any():
+        lines.append(
+            f"- The multi-stage NMPC at the same 100 Hz, whose tree spans the unknown load "
+            f"(0 / 150 / 300 kg): {'succeeds' if ok('realistic', ms) else 'does not succeed'}"
+            f" on 'realistic', max |delta21| "
+            f"{_fmt(get('realistic', ms, 'max_abs_delta21_m'), ' m')}, max platform error "
+            f"{_fmt(get('realistic', ms, 'max_platform_error_m'), ' m')}."
         )
     best = tab[(tab.scenario == "realistic") & tab.success]
     if len(best):
