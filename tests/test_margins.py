@@ -129,7 +129,7 @@ def test_discrete_nmpc_margins_agree_with_a_direct_sweep(controllers, reports):
 
 
 # ---------------------------------------------------------------------- linearizations
-@pytest.mark.parametrize("name", [n for n in wb.CONTROLLERS if n != "nmpc"])
+@pytest.mark.parametrize("name", [n for n in wb.CONTROLLERS if not n.startswith("nmpc")])
 def test_controller_linearization_matches_finite_differences_of_the_law(name, controllers):
     c = controllers[("paper", name)]
     plant = _plant("paper")

@@ -279,3 +279,38 @@ def test_error_after_the_transient_metric_on_a_synthetic_result():
     assert np.isnan(
         tracking_metrics(_synthetic(t[:100], e2[:100]))["max_abs_error_theta2_after_2s_rad"]
     )
+
+
+# ---------------------------------------------------------------------- margins
+def test_offset_free_loop_linearization_has_the_observer_states():
+    import math
+
+    import workbench as wb
+    from workbench.analysis.closed_loop import LoopLinearizer
+
+    c = NMPCOffsetFree(PAPER.nominal)
+    plant = wb.FlexibleBoom(PAPER.params)
+    lin = LoopLinearizer(c, plant)
+    op = wb.operating_point(c, plant, 2 * math.pi / 3, 0.0, linearizer=lin)
+    # offset-free equilibrium under the unknown load (the nominal NMPC keeps 5e-4 rad)
+    assert np.max(np.abs(op.offset)) < 1e-9 and op.residual < 1e-8
+    kl = wb.linearize_controller(c, op, linearizer=lin)
+    assert kl.A.shape == (14, 14) and kl.B.shape == (14, 12) and kl.C.shape == (6, 14)
+    assert kl.state_names[0] == "disturbance_Q1"
+    # the linearization predicts one step of the controller for small changes
+    idx = list(c.loop_state_indices)
+    dx = np.zeros(12)
+    dx[1], dx[7] = 2e-6, 1e-5
+    dz = np.zeros(c.n_states)
+    dz[idx[0]] = 5.0
+    u, zn = lin.sampled_map(op.x + dx, op.z + dz, op.reference)
+    u0, zn0 = lin.sampled_map(op.x, op.z, op.reference)
+    du_lin = kl.C @ dz[idx] + kl.D @ dx
+    dzn_lin = kl.A @ dz[idx] + kl.B @ dx
+    assert np.max(np.abs(u - u0 - du_lin)) <= 1e-4 * np.max(np.abs(u - u0))
+    assert np.max(np.abs(zn[idx] - zn0[idx] - dzn_lin)) <= 1e-4 * np.max(np.abs(zn[idx] - zn0[idx]))
+    rep = wb.margin_report(c, plant, 2 * math.pi / 3, 0.0, linearizer=lin)
+    assert rep.domain == "discrete" and rep.closed_loop_stable
+    assert len(rep.poles) == 12 + 14 and rep.pole_check_error < 1e-5
+    with pytest.raises(ValueError, match="discrete"):
+        wb.margin_report(c, plant, 2 * math.pi / 3, 0.0, sampled="static", linearizer=lin)
