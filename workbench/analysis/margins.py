@@ -553,7 +553,7 @@ def margin_report(
     Examples
     --------
     >>> import workbench as wb
-    >>> rep = margin_report(wb.Backstepping())                         # doctest: +SKIP
+    >>> rep = margin_report(wb.Backstepping())  # exact model: poles -20 +- 1j (eq. 14)
     >>> rep.closed_loop_stable, sorted({round(p.real, 6) for p in rep.poles})
     (True, [-20.0])
     """
