@@ -23,9 +23,6 @@ unstable zero dynamics with cylinders). Configurations:
 * ``fuzzy-pid``: fuzzy PID on the lengths, gravity feed-forward;
 * ``nmpc (100 Hz)`` and ``nmpc (200 Hz, N=40)``: the NMPC on the 2-input cylinder
   model with the force limits;
-* ``nmpc-offset-free (100 Hz)``: the NMPC with an estimated input disturbance on the two
-  forces; ``nmpc-multistage (100 Hz)``: the scenario tree over the load (0 / 150 /
-  300 kg, robust horizon 1) (:mod:`workbench.controllers.nmpc_multistage`);
 * ``backstepping (angle PFL)``: the exact partial feedback linearization of the chord
   angles (``theta'' = v_theta``), the law the paper's coordinates suggest, as a check.
 
