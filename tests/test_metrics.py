@@ -140,6 +140,20 @@ def test_rms_uses_the_window_after_t_settle():
     assert m2["rms_error_theta2_rad"] == pytest.approx(0.5 / np.sqrt(len(T) - 100), rel=1e-9)
 
 
+def test_max_error_after_2s_ignores_the_transient():
+    """e = 1 before 2 s and 0.01 from 2 s on (inclusive): the late maximum is 0.01."""
+    xd = reference_motion(T)
+    x = state_from(xd)
+    x[:, 1] += np.where(T < 2.0, 1.0, 0.01)
+    m = wb.tracking_metrics(synthetic(T, x, xd))
+    assert m["max_abs_error_theta2_after_2s_rad"] == pytest.approx(0.01, rel=1e-12)
+    assert m["max_abs_error_theta2_rad"] == pytest.approx(1.0)
+    # a single late spike is seen
+    x[-1, 1] += 0.3
+    m = wb.tracking_metrics(synthetic(T, x, xd))
+    assert m["max_abs_error_theta2_after_2s_rad"] == pytest.approx(0.31, rel=1e-12)
+
+
 def test_rms_of_a_sine_error():
     """e = A sin(2 pi t) over whole periods: RMS A / sqrt(2), max A."""
     t = np.linspace(1.0, 3.0, 2001)[:-1]  # two whole periods, endpoint dropped
@@ -188,6 +202,7 @@ def test_every_reported_key_and_no_others():
         "max_abs_error_theta1_rad",
         "max_abs_error_theta2_rad",
         "rms_error_theta2_rad",
+        "max_abs_error_theta2_after_2s_rad",
         "max_platform_error_m",
         "rms_platform_error_m",
         "max_abs_delta11_m",
@@ -270,7 +285,7 @@ def test_a_run_without_samples_reports_nan_not_an_error():
         warnings.simplefilter("error")  # no "mean of empty slice" on the way
         m = wb.tracking_metrics(res)
     assert m.pop("t_reached_s") == 0.0
-    assert len(m) == 12 and all(np.isnan(v) for v in m.values()), m
+    assert len(m) == 13 and all(np.isnan(v) for v in m.values()), m
 
 
 # ---------------------------------------------------------------- the sweep's success table

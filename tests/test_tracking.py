@@ -43,12 +43,17 @@ MEASURED = {
         "nn-backstepping": (5.7e-6, 1.2e-4),
         "fuzzy-pid": (6.8e-5, 8.5e-4),
         "nmpc": (3.4e-6, 3.9e-5),
+        "nmpc-offset-free": (3.4e-6, 3.9e-5),
+        # the tree's branches (0 / 150 / 300 kg) do not include the known 200 kg
+        "nmpc-multistage": (5.6e-5, 6.9e-4),
     },
     "paper": {
         "backstepping": (4.2e-3, 3.7e-2),
         "nn-backstepping": (5.8e-3, 4.8e-2),
         "fuzzy-pid": (2.0e-4, 1.9e-3),
         "nmpc": (1.8e-4, 2.5e-3),
+        "nmpc-offset-free": (2.0e-5, 2.1e-4),
+        "nmpc-multistage": (5.6e-5, 6.9e-4),
     },
 }
 

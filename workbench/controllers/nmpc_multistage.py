@@ -18,20 +18,14 @@ QPs over the shared variables ``[dv_0; dv_{1,1..N-1}; ...; dv_{S,1..N-1}]``::
 
     H = sum_j w_j T_j' H_j T_j,   g = sum_j w_j T_j' g_j
 
-(``T_j`` picks branch ``j``'s inputs), solves it with the same dense box-QP solver (DAQP
-by default; without input limits ``qp_solver="auto"`` eliminates the branches instead,
-one Cholesky factorization per branch and a Schur complement in ``dv_0``) and expands
-each branch with the NMPC's ``expand``. With one branch equal to the nominal model and
-``qp_solver="daqp"`` this is the nominal NMPC's step with ``qp_solver="daqp"``, bit for
-bit.
+(``T_j`` picks branch ``j``'s inputs) and solves it with the nominal NMPC's dense QP
+solver; the solver choices and the one-branch identity with the nominal NMPC are in
+``docs/design/nmpc_robust.md``.
 
-Usage::
-
-    wb.make_controller("nmpc-multistage", nominal)        # branches 0 / 150 / 300 kg
-    NMPCMultistage(nominal, branch_loads=(100.0, 200.0))
-
-Real-time iteration, warm start and fallbacks are the nominal NMPC's; the controller
-state is the flag and every branch's plan. Measured numbers: ``docs/design/nmpc_robust.md``.
+Usage: ``wb.make_controller("nmpc-multistage", nominal)`` (branches 0 / 150 / 300 kg) or
+``NMPCMultistage(nominal, branch_loads=(100.0, 200.0))``.
+Real-time iteration, warm start and fallbacks are the nominal NMPC's; the state is the
+flag and every branch's plan.
 """
 
 from __future__ import annotations
