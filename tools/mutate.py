@@ -23,6 +23,7 @@ not listed as equivalent.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import os
 import shutil
@@ -50,16 +51,30 @@ MODULES: dict[str, dict] = {
         "tests": ["tests/test_model_hand.py", "tests/test_lagrange.py"],
     },
     "controllers": {
+        # the laws (eqs. 8-20) and their checks, evaluated pointwise: no simulation
         "files": [
             "workbench/controllers/backstepping.py",
             "workbench/controllers/nn_backstepping.py",
         ],
-        "tests": ["tests/test_tracking.py", "tests/test_backstepping.py"],
-        "select": ["-k", "not fuzzy and not nmpc"],
+        "tests": ["tests/test_laws.py"],
     },
     "margins": {
+        # the numerical core of the margin engine only: loop-at-a-time margins with
+        # crossover polishing, disk margin and ||S||_inf with off-grid refinement;
+        # not margin_report's assembly (linearization, operating point) nor the
+        # report's formatting (to_dict, table)
         "files": ["workbench/analysis/margins.py"],
-        "tests": ["tests/test_margins.py"],
+        "functions": [
+            "_frequency_data_margins",
+            "_sii",
+            "_root_near",
+            "_polish_crossovers",
+            "_bounded_max",
+            "_report_grid",
+            "_siso_margins",
+            "_disk_and_peak",
+        ],
+        "tests": ["tests/test_margin_engine.py"],
     },
 }
 """Module -> the files mutated and the tests run against their mutants."""
@@ -79,6 +94,14 @@ def _mutmut_section(spec: dict) -> str:
         'forkserver_warmup = "collect"',
     ]
     return "\n".join(lines) + "\n"
+
+
+def _patterns(spec: dict) -> list[str]:
+    """mutmut's names of the mutants in scope: every one of the files, or of the functions."""
+    mods = [f.removesuffix(".py").replace("/", ".") for f in spec["files"]]
+    if not spec.get("functions"):
+        return [f"{m}.*" for m in mods]
+    return [f"{m}.x_{fn}__mutmut_*" for m in mods for fn in spec["functions"]]
 
 
 def _scratch(module: str, spec: dict, tests_from: str | None = None) -> Path:
@@ -149,7 +172,15 @@ def run_module(
     print(f"[mutate] {module}: {', '.join(spec['files'])}", flush=True)
     with open(work / "mutmut.log", "w") as log:
         proc = subprocess.run(
-            [str(py), "-m", "mutmut", "run", "--max-children", str(max_children)],
+            [
+                str(py),
+                "-m",
+                "mutmut",
+                "run",
+                "--max-children",
+                str(max_children),
+                *(_patterns(spec) if spec.get("functions") else []),
+            ],  # fmt: skip
             cwd=work,
             env=env,
             stdout=log,
@@ -160,7 +191,12 @@ def run_module(
 
 
 def _score(module: str, spec: dict, work: Path, py: Path, wall: float, code) -> dict:
-    results = {n: s for n, s in _results(work, py).items() if s != "not checked"}
+    scope = _patterns(spec)
+    results = {
+        n: s
+        for n, s in _results(work, py).items()
+        if s != "not checked" and any(fnmatch.fnmatch(n, pat) for pat in scope)
+    }
     equivalent = json.loads(EQUIVALENT.read_text()) if EQUIVALENT.exists() else {}
     killed = sorted(n for n, s in results.items() if s in ("killed", "timeout", "segfault"))
     survived = sorted(n for n, s in results.items() if s not in ("killed", "timeout", "segfault"))
@@ -170,6 +206,7 @@ def _score(module: str, spec: dict, work: Path, py: Path, wall: float, code) -> 
     score = {
         "module": module,
         "files": spec["files"],
+        "functions": spec.get("functions", "all"),
         "tests": spec["tests"],
         "mutants": len(results),
         "killed": len(killed),
@@ -219,7 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.list:
         for m, spec in MODULES.items():
-            print(f"{m:<12} {' '.join(spec['files'])}  <-  {' '.join(spec['tests'])}")
+            only = f" ({', '.join(spec['functions'])})" if spec.get("functions") else ""
+            print(f"{m:<12} {' '.join(spec['files'])}{only}  <-  {' '.join(spec['tests'])}")
         return 0
     unknown = [m for m in args.modules if m not in MODULES]
     if unknown:
