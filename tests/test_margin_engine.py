@@ -120,8 +120,10 @@ def test_channels_of_a_coupled_loop_close_the_other_loops():
     """Channel 1 of a 2x2 loop is L11 - L12 L21 / (1 + L22), checked at its crossovers."""
     L11, L12 = _tf([2], [1, 3, 3, 1]), _tf([0.5], [1, 2])
     L21, L22 = _tf([1], [1, 1]), _tf([3], [1, 4])
-    sys = control.ss(control.tf([[L11.num[0][0], L12.num[0][0]], [L21.num[0][0], L22.num[0][0]]],
-                                [[L11.den[0][0], L12.den[0][0]], [L21.den[0][0], L22.den[0][0]]]))  # fmt: skip
+    pair = ((L11, L12), (L21, L22))
+    num = [[t.num[0][0] for t in row] for row in pair]
+    den = [[t.den[0][0] for t in row] for row in pair]
+    sys = control.ss(control.tf(num, den))
     loop = _loop(sys)
     assert loop.input_names == ("Q1", "Q2")
 
@@ -264,13 +266,10 @@ def test_bounded_max_refines_between_grid_points():
     # two peaks: the higher one (1.2, between grid points) wins although the grid
     # favours the lower one (1.0, on a grid point)
     lo, hi = math.log(w[3]), 0.5 * (math.log(w[8]) + math.log(w[9]))
-    g = lambda x: (
-        math.exp(-4 * (math.log(x) - lo) ** 2)
-        + 1.2
-        * math.exp(  # noqa: E731
-            -4 * (math.log(x) - hi) ** 2
-        )
-    )
+
+    def g(x):
+        return math.exp(-4 * (math.log(x) - lo) ** 2) + 1.2 * math.exp(-4 * (math.log(x) - hi) ** 2)
+
     vals = np.array([g(x) for x in w])
     assert np.argmax(vals) == 3
     v, wm = mg._bounded_max(g, w, vals)
@@ -336,18 +335,19 @@ def test_report_grid_resolves_the_poles():
 
 # ------------------------------------------------------------------ disk margin and ||S||
 def _dense_extrema(S_of_w, w_lo, w_hi):
+    """(max |S|, its omega) and (max |S - 1/2|, its omega): dense grid, then Brent."""
     w = np.geomspace(w_lo, w_hi, 20001)
-    s = np.abs(S_of_w(w))
-    d = np.abs(S_of_w(w) - 0.5)
     out = []
-    for v in (s, d):
-        k = int(np.argmax(v))
+    for shift in (0.0, 0.5):
+        vals = np.abs(S_of_w(w) - shift)
+        k = int(np.argmax(vals))
         a, b = math.log(w[max(k - 1, 0)]), math.log(w[min(k + 1, w.size - 1)])
+
+        def neg(x, shift=shift):
+            return -abs(S_of_w(np.array([math.exp(x)]))[0] - shift)
+
         r = scipy.optimize.minimize_scalar(
-            lambda x: -abs(S_of_w(np.array([math.exp(x)]))[0] - (0.5 if v is d else 0)),
-            bounds=(a, b),
-            method="bounded",
-            options={"xatol": 1e-12},
+            neg, bounds=(a, b), method="bounded", options={"xatol": 1e-12}
         )
         out.append((-r.fun, math.exp(r.x)))
     return out
