@@ -48,7 +48,9 @@ MODULES: dict[str, dict] = {
     },
     "lagrange": {
         "files": ["workbench/model/lagrange.py"],
-        "tests": ["tests/test_model_hand.py", "tests/test_lagrange.py"],
+        # pointwise, per test; tests/test_lagrange.py (simulations, property tests over
+        # booms built once per module) is too slow per mutant for this machine
+        "tests": ["tests/test_lagrange_hand.py", "tests/test_model_hand.py"],
     },
     "controllers": {
         # the laws (eqs. 8-20) and their checks, evaluated pointwise: no simulation
