@@ -399,3 +399,80 @@ def test_disk_margin_of_decoupled_loops_is_the_worst_channel():
     assert disk.alpha == pytest.approx(min(alphas), rel=1e-6)
     assert peak == pytest.approx(max(peaks), rel=1e-8)
     assert alphas[0] != pytest.approx(alphas[1], rel=1e-2)
+
+
+def _short_linfnorm(monkeypatch, value, omega):
+    """python-control's linfnorm stopping short of the peak (as on the NMPC's sampled loop)."""
+    monkeypatch.setattr(mg.control, "linfnorm", lambda sys, *a, **k: (value, omega))
+
+
+@pytest.mark.parametrize("dt", [None, 0.1])
+def test_peak_sensitivity_when_linfnorm_stops_short(monkeypatch, dt):
+    """The refined grid maximum of sigma_max(S) is reported when linfnorm's is lower."""
+    if dt is None:
+        num, den, top = [2.0], [1.0, 3.0, 3.0, 1.0], 100.0
+    else:
+        num, den, top = [0.3], [1.0, -0.5, 0.0], math.pi / dt * (1 - 1e-9)
+    small = _tf([0.01], [1.0, 1.0] if dt is None else [1.0, 0.0], dt)
+    loop = _loop(control.append(control.ss(_tf(num, den, dt)), control.ss(small)), dt=dt)
+    (peak, wpk), _ = _dense_extrema(lambda w: 1 / (1 + _resp(num, den, w, dt)), 1e-3, top)
+    _short_linfnorm(monkeypatch, 0.5 * peak, float("nan"))
+    _, p, wp = mg._disk_and_peak(loop, loop.statespace(), np.geomspace(1e-3, top, 17))
+    assert p == pytest.approx(peak, rel=1e-8)
+    assert wp == pytest.approx(wpk, rel=1e-3)
+    # an infinite frequency from linfnorm is not put on the grid
+    _short_linfnorm(monkeypatch, 0.5 * peak, float("inf"))
+    _, p, _ = mg._disk_and_peak(loop, loop.statespace(), np.geomspace(1e-3, top, 17))
+    assert p == pytest.approx(peak, rel=1e-8)
+
+
+@pytest.mark.parametrize("w0", [0.7, 30.0])
+def test_linfnorm_frequency_joins_the_grid(monkeypatch, w0):
+    """A resonance of S far narrower than the grid's spacing is found at linfnorm's
+    frequency and refined there, also when linfnorm's value stops short of it."""
+    zeta = 2e-5
+    # S = D / (D + N): D + N = s^2 + 2 zeta w0 s + w0^2, D = s^2 + 2 s + 1 (L = N / D)
+    den = [1.0, 2.0, 1.0]
+    num = [2 * zeta * w0 - 2.0, w0**2 - 1.0]
+    small = _tf([0.01], [1.0, 1.0])
+    loop = _loop(control.append(control.ss(_tf(num, den)), control.ss(small)))
+
+    def S_of_w(w):
+        return 1 / (1 + _resp(num, den, w))
+
+    ws = np.linspace(w0 * (1 - 20 * zeta), w0 * (1 + 20 * zeta), 40001)
+    k = int(np.argmax(np.abs(S_of_w(ws))))
+    r = scipy.optimize.minimize_scalar(
+        lambda w: -abs(S_of_w(np.array([w]))[0]),
+        bounds=(ws[k - 1], ws[k + 1]),
+        method="bounded",
+        options={"xatol": 1e-13},
+    )
+    peak, wpk = -r.fun, r.x
+    coarse = np.geomspace(1e-3, 1e3, 13)
+    assert np.max(np.abs(S_of_w(coarse))) < 0.2 * peak  # the grid does not see it
+    _short_linfnorm(monkeypatch, 0.99 * peak, float(wpk * (1 + 1e-7)))
+    _, p, wp = mg._disk_and_peak(loop, loop.statespace(), coarse)
+    # (a peak of 2.5e4-7.6e4 at a relative half-width of 2e-5: both evaluations of S
+    # agree to about 3e-8 there)
+    assert p == pytest.approx(peak, rel=1e-7)
+    assert wp == pytest.approx(wpk, rel=1e-6)
+
+
+def test_report_grid_of_degenerate_loops():
+    """No state (a static loop): the default decades; closed-loop poles only at 0: the
+    bottom stays 1e-3; an extra point at the Nyquist frequency is not kept."""
+    static = LoopModel(
+        np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), None, EMPTY, EMPTY, ("Q1", "Q2")
+    )
+    w = mg._report_grid(static, static.batch(), np.zeros(0))
+    np.testing.assert_allclose(w, _base_grid(1e-3, 1e4), rtol=1e-12)
+    zero = LoopModel(
+        np.zeros((1, 1)), np.ones((1, 1)), np.zeros((1, 1)), None, EMPTY, EMPTY, ("Q1",)
+    )
+    wz = mg._report_grid(zero, zero.batch(), np.zeros(0))
+    np.testing.assert_allclose(wz, _base_grid(1e-3, 1e4), rtol=1e-12)
+    T = 0.05
+    d = _loop(_tf([0.3], [1.0, -0.5], T), dt=T)
+    wd = mg._report_grid(d, d.batch(), np.array([math.pi / T, 1.0]))
+    assert np.all(wd < math.pi / T) and 1.0 in wd
