@@ -521,3 +521,34 @@ def test_nn_choices_are_checked():
     assert str(e) == "NNBackstepping.output must be one of ('lengths', 'angles'), got 'x'"
     e = _nn_error(inversion="x")
     assert str(e) == "NNBackstepping.inversion must be one of ('rigid', 'flexible'), got 'x'"
+
+
+@pytest.mark.parametrize("cls", [wb.Backstepping, wb.NNBackstepping])
+def test_nominal_and_variant_errors_name_the_controller(cls):
+    name = cls.__name__
+    with pytest.raises(ConfigurationError) as err:
+        cls(nominal="table 1")
+    assert str(err.value) == f"{name}.nominal must be PlatformParams, got 'table 1'"
+    with pytest.raises(ConfigurationError) as err:
+        cls(variant="paper")
+    assert str(err.value) == f"{name}.variant must be a PlantVariant, got 'paper'"
+
+
+def test_nn_gains_are_floats():
+    c = wb.NNBackstepping(c1="5", c2=np.float32(2.5), eps="0.01", gamma="0.25", sigma="3")
+    assert (c.c1, c.c2, c.eps, c.gamma) == (5.0, 2.5, 0.01, 0.25)
+    assert all(type(v) is float for v in (c.c1, c.c2, c.eps, c.gamma, *c.sigma))
+    assert c.sigma == (3.0,) * 6
+
+
+def test_backstepping_defaults():
+    c = wb.Backstepping()
+    assert (c.c1, c.c2, c.output, c.inversion, c.name) == (
+        20.0,
+        20.0,
+        "lengths",
+        "rigid",
+        "backstepping",
+    )
+    assert c.nominal == wb.PlatformParams() and c.variant == wb.PlantVariant()
+    assert c.n_states == 0
