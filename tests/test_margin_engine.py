@@ -476,3 +476,29 @@ def test_report_grid_of_degenerate_loops():
     d = _loop(_tf([0.3], [1.0, -0.5], T), dt=T)
     wd = mg._report_grid(d, d.batch(), np.array([math.pi / T, 1.0]))
     assert np.all(wd < math.pi / T) and 1.0 in wd
+
+
+@pytest.mark.parametrize("fails", ["raises", "non-finite"])
+def test_frequency_data_fallback_when_the_polynomial_method_fails(monkeypatch, fails):
+    """python-control's polynomial method failing (overflowing coefficients of a stiff,
+    high-gain loop): the frequency-data method on S_ii gives the same closed forms."""
+    real = control.stability_margins
+
+    def broken(sysdata, *a, **k):
+        if isinstance(sysdata, control.StateSpace):
+            if fails == "raises":
+                raise np.linalg.LinAlgError("overflow")
+            return 2.0, 45.0, 0.0, float("nan"), 1.0, 0.0
+        return real(sysdata, *a, **k)
+
+    monkeypatch.setattr(mg.control, "stability_margins", broken)
+    c = _channel(_loop(_tf([2], [1, 3, 3, 1])))
+    assert c.gain_margin_db == pytest.approx(20 * math.log10(4.0), abs=1e-9)
+    assert c.phase_crossover_rad_s == pytest.approx(math.sqrt(3.0), rel=1e-10)
+    wgc = math.sqrt(2 ** (2 / 3) - 1)
+    assert c.gain_crossover_rad_s == pytest.approx(wgc, rel=1e-10)
+    assert c.phase_margin_deg == pytest.approx(180 - 3 * math.degrees(math.atan(wgc)), abs=1e-8)
+    u = _channel(_loop(_tf([2], [1, -1])))  # L(0) = -2: the end point omega = 0
+    assert u.gain_margin_db == pytest.approx(20 * math.log10(0.5), abs=1e-9)
+    assert u.phase_crossover_rad_s == 0.0
+    assert u.phase_margin_deg == pytest.approx(60.0, abs=1e-8)
