@@ -9,7 +9,7 @@ The load mass is uncertain; the tree has one branch per candidate load ``m_j`` (
     s.t. x_{j,k+1} = Phi_j(x_{j,k}, u_{j,k}),   x_{j,0} = x(t_k),
          u_{j,0} = u_0 for every j,   |u_{j,k}| <= input_limits
 
-with ``J_j`` the nominal NMPC's tracking cost (:mod:`.nmpc`) and ``Phi_j`` its
+with ``J_j`` the nominal NMPC's tracking cost (:mod:`~workbench.controllers.nmpc`) and ``Phi_j`` its
 exponential scheme for the model with load ``m_j`` (its own reference feedforward and
 ``Psi`` along the reference). Every branch is a :class:`~workbench.controllers.nmpc.NMPC`
 (one compiled library for all: the load is a runtime parameter). One Gauss-Newton
