@@ -564,9 +564,7 @@ def margin_report(
     klin = linearize_controller(controller, op, linearizer=lin)
     loop = loop_model(plant, op, klin, sampled=sampled)
     dt = loop.dt
-    stable = loop.stable()
     lb = loop.batch()
-    fast = evaluate_margins(lb)
     # frequencies of the frequency-data method (discrete loops, or a failed polynomial
     # method): a log grid and points resolving every closed-loop pole
     if dt is not None:
@@ -575,21 +573,47 @@ def margin_report(
         w_top = max(1e5, 10 * float(np.max(np.abs(lb.lam), initial=0.0)))
     w_grid = lb.grid(4000, 1e-4, w_top, n_pole=48)[0]
     w_grid = np.unique(w_grid[w_grid > 0])
+    err = None
+    if check_poles:
+        err = pole_consistency(controller, plant, op, loop, linearizer=lin, sampled=sampled)
+    return _loop_report(
+        controller.name,
+        theta1,
+        theta2,
+        loop,
+        lb,
+        w_grid,
+        omega,
+        linearization=klin.method,
+        fd_error=klin.fd_error,
+        pole_check_error=err,
+        operating_point=_op_summary(op),
+        plant_load_mass=float(params.load_mass),
+        nominal_load_mass=_nominal_load(controller),
+    )
+
+
+def _loop_report(name, theta1, theta2, loop, lb, w_grid, omega=None, **fields) -> MarginReport:
+    """The :class:`MarginReport` of a linearized ``loop`` (``lb = loop.batch()``).
+
+    Loop-at-a-time margins come from the frequency data on ``w_grid``; the disk margin
+    and peak sensitivity are refined on ``omega`` (default: a grid about the batch
+    engine's disk frequency). ``fields`` are the report's descriptive fields
+    (linearization, operating point, loads, checks).
+    """
+    stable = loop.stable()
     channels = tuple(_siso_margins(loop, i, lb, w_grid) for i in range(len(loop.input_names)))
     L = loop.statespace()
     if omega is None:
-        w0 = float(fast.disk_frequency[0])
+        w0 = float(evaluate_margins(lb).disk_frequency[0])
         omega = _report_grid(loop, lb, w0 * np.linspace(0.97, 1.03, 7))
     omega = np.asarray(omega, dtype=float)
     if stable:
         disk, peak, wpeak = _disk_and_peak(loop, L, omega)
     else:
         disk, peak, wpeak = DiskMargin(0.0, 0.0, 0.0), _INF, float("nan")
-    err = None
-    if check_poles:
-        err = pole_consistency(controller, plant, op, loop, linearizer=lin, sampled=sampled)
     return MarginReport(
-        controller=controller.name,
+        controller=name,
         theta1=float(theta1),
         theta2=float(theta2),
         closed_loop_stable=stable,
@@ -599,14 +623,9 @@ def margin_report(
         peak_sensitivity_frequency=float(wpeak),
         poles=tuple(complex(p) for p in loop.closed_loop_poles),
         hidden_poles=tuple(complex(p) for p in loop.hidden_poles),
-        domain="continuous" if dt is None else "discrete",
-        sample_period=dt,
-        linearization=klin.method,
-        fd_error=klin.fd_error,
-        pole_check_error=err,
-        operating_point=_op_summary(op),
-        plant_load_mass=float(params.load_mass),
-        nominal_load_mass=_nominal_load(controller),
+        domain="continuous" if loop.dt is None else "discrete",
+        sample_period=loop.dt,
         engine="python-control",
         decay_rate=loop.decay_rate(),
+        **fields,
     )

@@ -26,15 +26,10 @@ from .closed_loop import LoopLinearizer, linearize_controller, operating_point
 from .linear import linearize
 from .loop import LoopModel, _minimal, _zoh
 from .margins import (
-    _INF,
-    DiskMargin,
     MarginReport,
-    _disk_and_peak,
+    _loop_report,
     _nominal_load,
     _op_summary,
-    _report_grid,
-    _siso_margins,
-    evaluate_margins,
 )
 
 __all__ = ["output_feedback_loop", "output_feedback_margins"]
@@ -143,32 +138,16 @@ def output_feedback_margins(
     op = operating_point(inner, plant, theta1, theta2, params, linearizer=lin)
     klin = linearize_controller(inner, op, linearizer=lin)
     loop = output_feedback_loop(controller, plant, op, klin)
-    stable = loop.stable()
     lb = loop.batch()
-    fast = evaluate_margins(lb)
     w_grid = lb.grid(4000, 1e-4, math.pi / loop.dt, n_pole=48)[0]
     w_grid = np.unique(w_grid[w_grid > 0])
-    channels = tuple(_siso_margins(loop, i, lb, w_grid) for i in range(len(loop.input_names)))
-    L = loop.statespace()
-    w0 = float(fast.disk_frequency[0])
-    omega = _report_grid(loop, lb, w0 * np.linspace(0.97, 1.03, 7))
-    if stable:
-        disk, peak, wpeak = _disk_and_peak(loop, L, omega)
-    else:
-        disk, peak, wpeak = DiskMargin(0.0, 0.0, 0.0), _INF, float("nan")
-    return MarginReport(
-        controller=controller.name,
-        theta1=float(theta1),
-        theta2=float(theta2),
-        closed_loop_stable=stable,
-        channels=channels,
-        disk_margin=disk,
-        peak_sensitivity=float(peak),
-        peak_sensitivity_frequency=float(wpeak),
-        poles=tuple(complex(p) for p in loop.closed_loop_poles),
-        hidden_poles=tuple(complex(p) for p in loop.hidden_poles),
-        domain="discrete",
-        sample_period=loop.dt,
+    return _loop_report(
+        controller.name,
+        theta1,
+        theta2,
+        loop,
+        lb,
+        w_grid,
         linearization=f"observer-based ({controller.sensors.name}, steady-state Kalman); "
         f"inner: {klin.method}",
         fd_error=klin.fd_error,
@@ -176,6 +155,4 @@ def output_feedback_margins(
         operating_point=_op_summary(op),
         plant_load_mass=float(params.load_mass),
         nominal_load_mass=_nominal_load(inner),
-        engine="python-control",
-        decay_rate=loop.decay_rate(),
     )
