@@ -1,7 +1,7 @@
 """Controllers: one file per controller, one interface (:mod:`workbench.controllers.base`)."""
 
 from .backstepping import Backstepping
-from .base import Controller, ReferenceSignals, StepInfo
+from .base import CompiledStep, Controller, ReferenceSignals, StepInfo
 from .nn_backstepping import NNBackstepping, RBFNetwork, spread_centers
 from .output_feedback import OutputFeedback, output_feedback
 from .registry import CONTROLLERS, make_controller
@@ -17,6 +17,7 @@ __all__ = [
     "RBFNetwork",
     "ReferenceSignals",
     "StepInfo",
+    "CompiledStep",
     "Tunable",
     "gain_options",
     "make_controller",

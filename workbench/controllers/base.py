@@ -34,6 +34,7 @@ from ..model.variant import PlantVariant
 from ..params import ConfigurationError, PlatformParams
 
 __all__ = [
+    "CompiledStep",
     "Controller",
     "ReferenceSignals",
     "StepInfo",
@@ -369,6 +370,42 @@ class StepInfo:
     status: str = "ok"
 
 
+@dataclass(frozen=True)
+class CompiledStep:
+    """A sampled controller's step as a C function, for the compiled sampled-data loop.
+
+    The function has the signature::
+
+        int step(void *context, double t, const double *x, const double *z,
+                 double *u, double *z_next)
+
+    It writes the input to hold over the next period and the next controller state, and
+    returns 0 on success, a positive code for a step that fell back (``StepInfo.success``
+    False; :attr:`status_text` names it) and a negative code for an error that ends the run.
+    The caller keeps this object alive while it uses the pointers.
+
+    Attributes
+    ----------
+    address : int
+        Address of the C function.
+    context : int
+        Address passed as ``context`` (0 if unused).
+    status_text : dict
+        Status text of each return code.
+    keepalive : tuple
+        Objects (libraries, buffers) the pointers live in.
+    """
+
+    address: int
+    context: int = 0
+    status_text: tuple = ((0, "ok"),)
+    keepalive: tuple = ()
+
+    def status(self, code: int) -> str:
+        """The status text of return code ``code``."""
+        return dict(self.status_text).get(int(code), f"controller step returned {int(code)}")
+
+
 class Controller:
     """Base class of all controllers.
 
@@ -449,6 +486,28 @@ class Controller:
         x = np.asarray(x, dtype=float).ravel()
         u, zn = self._discrete_fn(reference, period, x.size)(t, x, z)
         return np.asarray(u).ravel(), np.asarray(zn).ravel(), StepInfo()
+
+    def step_function(self, reference, period: float, n_x: int | None = None):
+        """The sampled step ``(t, x, z) -> (u, z_next)`` as a CasADi function, or None.
+
+        The compiled sampled-data loop (:func:`workbench.simulate`) generates C for it
+        beside the plant. The default is the sampled continuous law of
+        :meth:`discrete_step` for a controller that does not override that method, and
+        None otherwise (then :meth:`compiled_step` or the Python loop is used).
+        """
+        if not self.is_continuous or type(self).discrete_step is not Controller.discrete_step:
+            return None
+        return self._discrete_fn(reference, period, n_x)
+
+    def compiled_step(self, reference, period: float, n_x: int):
+        """The sampled step as a C function (:class:`CompiledStep`), or None (default).
+
+        A controller whose step is more than one CasADi function (an NMPC's iterations)
+        returns its own compiled step here so that the sampled-data loop runs without a
+        Python call per sample. It must give the same ``u`` and ``z_next`` as
+        :meth:`discrete_step` for a measured state of ``n_x`` entries.
+        """
+        return None
 
     @property
     def nominal_boom(self):
