@@ -37,11 +37,11 @@ def test_resume_after_interruption_skips_finished_cases(tmp_path, monkeypatch):
     calls = []
     real = study_mod.run_case
 
-    def flaky(case, out=None, save=True):
+    def flaky(case, out=None, save=True, **kwargs):
         if len(calls) == 3:
             raise KeyboardInterrupt  # the process is stopped mid-study
         calls.append(case)
-        return real(case, out, save)
+        return real(case, out, save, **kwargs)
 
     monkeypatch.setattr(study_mod, "run_case", flaky)
     st = wb.Study(**SMALL)
@@ -50,7 +50,7 @@ def test_resume_after_interruption_skips_finished_cases(tmp_path, monkeypatch):
     assert len(list((tmp_path / "cases").glob("*.json"))) == 3
     calls.clear()
     monkeypatch.setattr(
-        study_mod, "run_case", lambda c, o=None, s=True: calls.append(c) or real(c, o, s)
+        study_mod, "run_case", lambda c, o=None, s=True, **k: calls.append(c) or real(c, o, s, **k)
     )
     res = st.run(tmp_path, executor="serial", progress=False)
     assert len(calls) == 3  # only the three unfinished cases ran

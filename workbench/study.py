@@ -57,6 +57,7 @@ __all__ = [
     "StudyResult",
     "StudyFileError",
     "run_case",
+    "run_batch",
     "load_case",
     "load_results",
     "SUCCESS_PLATFORM_ERROR_M",
@@ -142,23 +143,39 @@ class Case:
 
     def key(self) -> str:
         """Hash of everything that determines the result (and the workbench version)."""
-        text = json.dumps(
-            {
-                "format": FORMAT,
-                "version": __version__,
-                "code": code_fingerprint(),
-                "case": dataclasses.asdict(self),
-                "scenario": repr(get_scenario(self.scenario)),
-            },
-            sort_keys=True,
-            default=repr,
-        )
-        return hashlib.sha256(text.encode()).hexdigest()[:24]
+        # cached under the case's repr, which tells 2 from 2.0 and 1 from True as the
+        # hashed JSON does (equal dataclasses may hash to different keys)
+        ident = repr(self)
+        key = _KEYS.get(ident)
+        if key is None:
+            if len(_KEYS) >= _KEYS_SIZE:
+                _KEYS.clear()
+            key = _KEYS[ident] = _case_key(self)
+        return key
 
     def describe(self) -> dict:
         d = {"scenario": self.scenario, "controller": self.controller, "sample": self.sample}
         d.update(dict(self.overrides))
         return d
+
+
+_KEYS: dict[str, str] = {}
+_KEYS_SIZE = 1 << 16
+
+
+def _case_key(case: Case) -> str:
+    text = json.dumps(
+        {
+            "format": FORMAT,
+            "version": __version__,
+            "code": code_fingerprint(),
+            "case": dataclasses.asdict(case),
+            "scenario": repr(get_scenario(case.scenario)),
+        },
+        sort_keys=True,
+        default=repr,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
 # ---------------------------------------------------------------------- running a scenario
@@ -226,19 +243,22 @@ def run_scenario(scenario: Scenario, controller=None, **kwargs):
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     plant = kwargs.pop("plant", None) or scenario.plant_model()
-    opts = dict(
+    opts = {**_scenario_options(scenario), "params": scenario.params, **kwargs}
+    return simulate(plant, controller, **opts)
+
+
+def _scenario_options(scenario: Scenario) -> dict:
+    """The :func:`workbench.simulate` arguments of ``scenario`` but its true parameters."""
+    return dict(
         t_final=scenario.t_final,
         dt=scenario.dt,
         x0=np.array(scenario.x0),
         reference=scenario.reference,
-        params=scenario.params,
         input_limits=scenario.input_limits,
         disturbance=scenario.disturbance,
         measurement_noise=scenario.measurement_noise,
         param_change=scenario.param_change,
     )
-    opts.update(kwargs)
-    return simulate(plant, controller, **opts)
 
 
 _CONTROLLER_CACHE: dict = {}
@@ -275,19 +295,34 @@ def _controller_for(case: Case, scenario: Scenario):
 
 
 def run_case(
-    case: Case, out_dir: str | os.PathLike | None = None, save_trajectory: bool = True
+    case: Case,
+    out_dir: str | os.PathLike | None = None,
+    save_trajectory: bool = True,
+    *,
+    result=None,
+    sim_time_s: float = 0.0,
 ) -> dict:
     """Run one case; save it under ``out_dir/cases`` if given; return its record.
 
     The record holds the case, ``status``, ``message``, the metrics, timings and the
     case key. It never raises for a failing simulation: the failure is the record.
+
+    Parameters
+    ----------
+    case : Case
+    out_dir : path, optional
+    save_trajectory : bool
+    result : SimResult, optional
+        The case's simulation, already run (by :func:`run_batch`): the record is made
+        from it instead of simulating again.
+    sim_time_s : float
+        Time already spent on ``result`` (the case's share of its batch), counted in the
+        record's ``case_time_s``.
     """
     if out_dir is not None and _finished(Path(out_dir), case, save_trajectory):
         return _read_record(_case_paths(Path(out_dir), case)[0])
-    t0 = time.perf_counter()
-    scenario = get_scenario(case.scenario)
-    if case.overrides:
-        scenario = scenario.with_params(**dict(case.overrides))
+    t0 = time.perf_counter() - sim_time_s
+    scenario = _case_scenario(case)
     record = {
         "format": FORMAT,
         "key": case.key(),
@@ -296,8 +331,11 @@ def run_case(
     }
     try:
         controller = _controller_for(case, scenario)
-        kwargs = {} if case.t_final is None else {"t_final": case.t_final}
-        res = run_scenario(scenario, controller, **kwargs)
+        if result is None:
+            kwargs = {} if case.t_final is None else {"t_final": case.t_final}
+            res = run_scenario(scenario, controller, **kwargs)
+        else:
+            res = result
         metrics = tracking_metrics(res) if len(res.t) > 1 else {}
         if hasattr(controller, "estimator") and len(res.t) > 1:
             from .controllers.output_feedback import estimation_metrics
@@ -325,6 +363,135 @@ def run_case(
     if out_dir is not None:
         _save_case(Path(out_dir), case, record, res if save_trajectory else None)
     return record
+
+
+def _case_scenario(case: Case) -> Scenario:
+    """The case's scenario with its plant overrides."""
+    scenario = get_scenario(case.scenario)
+    if case.overrides:
+        scenario = scenario.with_params(**dict(case.overrides))
+    return scenario
+
+
+# ---------------------------------------------------------------------- batches
+BATCH_SIZE = 32
+"""Most cases one compiled call integrates (a batch's results are held in memory)."""
+
+
+def _group_key(case: Case) -> tuple:
+    """What the cases of one batch share: all but their plant overrides and sample."""
+    return (case.scenario, case.controller, case.controller_options, case.t_final)
+
+
+def _simulate_batch_fallback(plant, controller, *, params, **kwargs):
+    """:func:`workbench.simulate` once per sample (where ``simulate_batch`` is missing)."""
+    return [simulate(plant, controller, params=p, **kwargs) for p in params]
+
+
+def _batch_simulator():
+    from . import simulate as simulate_mod
+
+    return getattr(simulate_mod, "simulate_batch", _simulate_batch_fallback)
+
+
+def _simulate_cases(cases: Sequence[Case]) -> list | None:
+    """The simulations of ``cases`` (one group) by one ``simulate_batch`` call.
+
+    None where the cases cannot share one call: a controller object per case (the
+    sensors and estimator of output feedback read each case's own true plant).
+    """
+    scenarios = [_case_scenario(c) for c in cases]
+    controllers = [_controller_for(c, s) for c, s in zip(cases, scenarios, strict=True)]
+    if any(c is not controllers[0] for c in controllers):
+        return None
+    opts = _scenario_options(scenarios[0])
+    if cases[0].t_final is not None:
+        opts["t_final"] = cases[0].t_final
+    results = _batch_simulator()(
+        scenarios[0].plant_model(),
+        controllers[0],
+        params=[s.params for s in scenarios],
+        **opts,
+    )
+    results = list(results)
+    if len(results) != len(cases):
+        raise RuntimeError(f"simulate_batch returned {len(results)} results for {len(cases)}")
+    return results
+
+
+def run_batch(
+    cases: Sequence[Case],
+    out_dir: str | os.PathLike | None = None,
+    save_trajectory: bool = True,
+) -> list[dict]:
+    """Run cases that differ only by their plant overrides in one compiled call.
+
+    The cases (one scenario, controller, options and horizon) are simulated together by
+    ``workbench.simulate.simulate_batch``; each gets its own record (and saved files) as
+    :func:`run_case` makes them, identical to running it alone but for the timings.
+    Cases already saved under ``out_dir`` are read back, not run. An exception of the
+    batch falls back to running its cases one by one, so a failing sample is its own
+    record and never loses the others.
+
+    Returns
+    -------
+    list of dict
+        The records, in the order of ``cases``.
+    """
+    cases = list(cases)
+    if len({_group_key(c) for c in cases}) > 1:
+        raise ValueError(
+            "run_batch: the cases must share scenario, controller, options and t_final"
+        )
+    out = None if out_dir is None else Path(out_dir)
+    records: list = [None] * len(cases)
+    todo = []
+    for i, c in enumerate(cases):
+        if out is not None and _finished(out, c, save_trajectory):
+            records[i] = _read_record(_case_paths(out, c)[0])
+        else:
+            todo.append(i)
+    results = None
+    share = 0.0
+    if len(todo) > 1:
+        t0 = time.perf_counter()
+        try:
+            results = _simulate_cases([cases[i] for i in todo])
+        except Exception:  # each case alone records its own failure
+            results = None
+        share = (time.perf_counter() - t0) / len(todo)
+    for n, i in enumerate(todo):
+        if results is None:
+            records[i] = run_case(cases[i], out_dir, save_trajectory)
+        else:
+            records[i] = run_case(
+                cases[i], out_dir, save_trajectory, result=results[n], sim_time_s=share
+            )
+            results[n] = None  # its trajectory is saved: free it
+    return records
+
+
+def _plan_batches(todo: Sequence[Case], batch_size: int, workers: int) -> list[list[Case]]:
+    """The cases grouped into batches, sized so that ``workers`` processes stay busy.
+
+    Cases of one group (:func:`_group_key`) share a batch; the batches shrink towards
+    the end of the run (guided scheduling: a batch takes at most ``1/(2 workers)`` of
+    the cases left), so that no worker is left with a long batch while the others idle.
+    """
+    groups: dict = {}
+    for c in todo:
+        groups.setdefault(_group_key(c), []).append(c)
+    plan = []
+    left = len(todo)
+    for group in groups.values():
+        i = 0
+        while i < len(group):
+            size = batch_size if workers <= 1 else math.ceil(left / (2 * workers))
+            size = max(1, min(batch_size, size, len(group) - i))
+            plan.append(group[i : i + size])
+            i += size
+            left -= size
+    return plan
 
 
 def _case_paths(out: Path, case: Case) -> tuple[Path, Path]:
@@ -528,6 +695,10 @@ def _run_in_worker(case: Case, out: str | None, save_trajectory: bool) -> dict:
     return run_case(case, out, save_trajectory)
 
 
+def _run_batch_in_worker(cases: list, out: str | None, save_trajectory: bool) -> list[dict]:
+    return run_batch(cases, out, save_trajectory)
+
+
 DASK_CONNECT_TIMEOUT_S = 10.0
 """How long a study waits for a Dask scheduler to answer before giving up."""
 
@@ -663,6 +834,7 @@ class Study:
         scheduler: str | None = None,
         progress: bool = True,
         save_trajectories: bool = True,
+        batch_size: int | None = None,
     ) -> StudyResult:
         """Run the study.
 
@@ -678,7 +850,25 @@ class Study:
             Address of a Dask scheduler, or ``"local"`` to start a ``LocalCluster``.
         progress : bool
             Show a tqdm progress bar.
+        save_trajectories : bool
+            Save each case's trajectory (NetCDF) beside its record.
+        batch_size : int, optional
+            Most cases of one scenario and controller simulated by one compiled call
+            (:func:`run_batch`; default :data:`BATCH_SIZE`); 1 runs every case alone.
+            The records are the same either way but for their timings.
         """
+        if batch_size is None:
+            batch_size = BATCH_SIZE
+        if (
+            isinstance(batch_size, bool)
+            or not isinstance(batch_size, (int, np.integer))
+            or (batch_size < 1)
+        ):
+            raise ConfigurationError(
+                f"batch_size must be an integer >= 1 (or None), got {batch_size!r}",
+                "batch_size",
+                batch_size,
+            )
         cases = self.cases()
         if scheduler is not None:
             executor = "dask"
@@ -698,7 +888,9 @@ class Study:
                     records[c.key()] = _read_record(_case_paths(Path(out), c)[0])
         bar = _progress(len(cases), len(cases) - len(todo), progress)
         try:
-            for case, rec in _execute(todo, out_s, save_trajectories, executor, workers, scheduler):
+            for case, rec in _execute(
+                todo, out_s, save_trajectories, executor, workers, scheduler, int(batch_size)
+            ):
                 # filed under the key computed here: a worker never loses a record
                 records[case.key()] = _checked_worker_record(case, rec)
                 bar.update(1)
@@ -839,25 +1031,40 @@ def _execute(
     executor: str,
     workers: int | None,
     scheduler: str | None,
+    batch_size: int = BATCH_SIZE,
 ):
+    """Run ``todo`` in batches; yield ``(case, record)`` as each batch finishes."""
     if not todo:
         return
     if executor == "serial" or (executor == "pool" and (workers == 1 or len(todo) == 1)):
-        for c in todo:
-            yield c, run_case(c, out, save)
+        for batch in _plan_batches(todo, batch_size, 1):
+            if len(batch) == 1:
+                yield batch[0], run_case(batch[0], out, save)
+            else:
+                yield from zip(batch, run_batch(batch, out, save), strict=True)
         return
     n = workers or os.cpu_count() or 1
+    plan = _plan_batches(todo, batch_size, n)
     if executor == "pool":
         import multiprocessing
         from concurrent.futures.process import BrokenProcessPool
 
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-            futures = {pool.submit(_run_in_worker, c, out, save): c for c in todo}
+            futures = {
+                (
+                    pool.submit(_run_in_worker, b[0], out, save)
+                    if len(b) == 1
+                    else pool.submit(_run_batch_in_worker, b, out, save)
+                ): b
+                for b in plan
+            }
             broken = False
             for f in as_completed(futures):
+                batch = futures[f]
                 try:
-                    yield futures[f], f.result()
+                    recs = f.result()
+                    recs = [recs] if len(batch) == 1 else recs
                 except BrokenProcessPool:
                     if not broken:
                         warnings.warn(
@@ -868,12 +1075,9 @@ def _execute(
                             stacklevel=3,
                         )
                     broken = True
-                    yield (
-                        futures[f],
-                        _lost_record(
-                            futures[f], "worker process ended abruptly before the case finished"
-                        ),
-                    )
+                    why = "worker process ended abruptly before the case finished"
+                    recs = [_lost_record(c, why) for c in batch]
+                yield from zip(batch, recs, strict=True)
         return
     from dask.distributed import Client, LocalCluster
     from dask.distributed import as_completed as dask_completed
@@ -894,10 +1098,10 @@ def _execute(
                 f"{DASK_CONNECT_TIMEOUT_S:g} s ({detail or type(err).__name__})"
             ) from None
     try:
-        futures = client.map(_run_in_worker, todo, out=out, save_trajectory=save, pure=False)
-        case_of = dict(zip((f.key for f in futures), todo, strict=True))
+        futures = [client.submit(_run_batch_in_worker, b, out, save, pure=False) for b in plan]
+        batch_of = dict(zip((f.key for f in futures), plan, strict=True))
         for f in dask_completed(futures):
-            yield case_of[f.key], f.result()
+            yield from zip(batch_of[f.key], f.result(), strict=True)
     finally:
         client.close()
         if cluster is not None:
