@@ -17,8 +17,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .controllers.base import Controller, ReferenceSignals
-from .integrators import OdeProblem, SolverOptions, make_integrator
+from .controllers.base import CompiledStep, Controller, ReferenceSignals
+from .integrators import OdeProblem, SolverOptions, make_integrator, steps
+from .integrators.dopri import DopriIntegrator
 from .model.boom import FlexibleBoom, _check_vector
 from .model.saturation import saturate
 from .params import ConfigurationError, PlatformParams
@@ -111,6 +112,7 @@ def simulate(
     disturbance: Callable | None = None,
     measurement_noise: Callable | None = None,
     param_change: tuple | None = None,
+    compiled_loop: bool | None = None,
 ) -> SimResult:
     """Simulate the boom open loop or in closed loop.
 
@@ -150,6 +152,14 @@ def simulate(
     param_change : (float, PlatformParams), optional
         The plant's parameters switch to the given ones at the given time (a payload
         change in mid-motion).
+    compiled_loop : bool or None
+        Sampled-data runs only. None (default): the whole loop (controller step,
+        zero-order hold, integration between samples) runs in C when the integrator is
+        DOPRI5, the controller's step compiles (:meth:`Controller.step_function` or
+        :meth:`Controller.compiled_step`) and there is no measurement noise; otherwise
+        the controller is called from Python once per sample. False: always the Python
+        loop. True: the compiled loop or a ``ConfigurationError`` saying why not. Both
+        loops give the same result (``stats["compiled_loop"]`` tells which ran).
 
     Returns
     -------
@@ -207,8 +217,9 @@ def simulate(
         if period is None or not (np.isfinite(period) and period > 0):
             raise ValueError(f"sample_period must be finite and > 0, got {period!r}")
         return _simulate_sampled(
-            plant, controller, tgrid, x0, reference, p_true, solver, float(period), limits, extras
-        )
+            plant, controller, tgrid, x0, reference, p_true, solver, float(period), limits, extras,
+            compiled_loop,
+        )  # fmt: skip
     return _simulate_continuous(
         plant, controller, tgrid, x0, u, reference, p_true, solver, limits, extras
     )
@@ -477,8 +488,9 @@ def _make_result(
 
 # ---------------------------------------------------------------------- sampled-data
 def _simulate_sampled(
-    plant, controller, tgrid, x0, reference, p_true, solver, period, limits, extras
-):
+    plant, controller, tgrid, x0, reference, p_true, solver, period, limits, extras,
+    compiled_loop=None,
+):  # fmt: skip
     build_start = time.perf_counter()
     nx, nu = plant.n_states, plant.n_inputs
     ratio = (tgrid - tgrid[0]) / period
@@ -520,18 +532,154 @@ def _simulate_sampled(
         [ts2, xs, zs2],
         [ca.vec(ca.vertcat(ref_sig.xd))] + [ca.reshape(v, -1, 1) for v in mons.values()],
     )
+    status, message = Status.OK, "integrated to the final time"
+    stats = {"nsteps": 0, "nfevals": 0, "samples": 0, "failed_steps": 0}
+    native = None
+    if compiled_loop is not False:
+        why = None
+        if noise_fn is not None:
+            why = "measurement noise is added in Python"
+        elif not isinstance(integrator, DopriIntegrator):
+            why = f"the integrator is {integrator.name!r}, not a compiled DOPRI5"
+        elif n_samples > 0:
+            native = _native_step(controller, reference, period, nx)
+            if native is None:
+                why = f"the step of {controller.name!r} does not compile"
+        if why is not None and compiled_loop:
+            raise ConfigurationError(f"compiled_loop=True is not possible: {why}", "compiled_loop")
     build_time = time.perf_counter() - build_start
+    wall_start = time.perf_counter()
+    if native is not None:
+        run = _run_native(
+            integrator, native, controller, tgrid[0], period, n_samples, x0, z, p_true,
+            p_extra, limits, solver,
+        )  # fmt: skip
+        X, Z, U, solve_times, status, message = run["X"], run["Z"], run["U"], *run["out"]
+        stats.update(run["stats"])
+    else:
+        X, Z, U, solve_times, status, message = _python_loop(
+            integrator, controller, tgrid[0], period, n_samples, x0, z, reference, p_true,
+            p_extra, limits, solver, noise_fn, stats,
+        )  # fmt: skip
+    wall = time.perf_counter() - wall_start
+    n_done = len(X)
+    if len(U):
+        U = np.vstack([np.asarray(U, dtype=float).reshape(len(U), nu), U[-1:]])
+    else:
+        U = np.zeros((1, nu))
+    keep = idx_out[idx_out < n_done]
+    Xa = np.asarray(X)[keep]
+    Za = np.asarray(Z)[keep].reshape(len(keep), -1)
+    Ua = np.asarray(U)[keep]
+    tg = tgrid[: len(keep)]
+    stats["compiled_loop"] = int(native is not None)
+    return _sampled_result(
+        plant, controller, tg, Xa, Za, Ua, keep, mon_fn, mon_names, solve_times, stats,
+        period, status, message, wall, build_time, integrator, p_true,
+    )  # fmt: skip
 
+
+_STEP_CACHE: dict = {}
+
+
+def _native_step(controller, reference, period: float, nx: int):
+    """The controller's step as C (a :class:`CompiledStep`), or None: the Python loop."""
+    step = controller.compiled_step(reference, period, nx)
+    if step is not None:
+        return step
+    fn = controller.step_function(reference, period, nx)
+    if fn is None:
+        return None
+    entry = _STEP_CACHE.get(id(fn))
+    if entry is None or entry[0] is not fn:
+        native = steps.compile_step(fn, f"{controller.name.replace('-', '_')}")
+        if len(_STEP_CACHE) >= _BUILD_CACHE_SIZE:
+            _STEP_CACHE.pop(next(iter(_STEP_CACHE)))
+        entry = _STEP_CACHE[id(fn)] = (fn, native)
+    native = entry[1]
+    if native is None:
+        return None
+    return CompiledStep(native.address, native.context, keepalive=(native,))
+
+
+def _run_native(
+    integrator, native, controller, t0, period, n, x0, z0, p_true, p_extra, limits, solver
+):
+    """The sampled loop in C: the same arrays, statuses and messages as :func:`_python_loop`."""
+    nu = integrator.problem.n_params - p_true.size - 1 - p_extra.size
+    pz = np.concatenate([p_true, [0.0], np.zeros(nu), p_extra])
+    r = integrator.lib.run_sampled(
+        pz, p_true.size, nu, t0, period, n, x0, z0, native.address, native.context, limits,
+        rtol=solver.rtol, atol=solver.atol, max_step=solver.max_step,
+        max_steps=int(solver.max_num_steps), bound=solver.divergence_bound,
+    )  # fmt: skip
+    n_done, calls, result = r["n_done"], int(r["counts"][4]), r["result"]
+    status, message = Status.OK, "integrated to the final time"
+    if result == 3:
+        k = calls - 1
+        raise RuntimeError(
+            f"{controller.name}: the compiled controller step failed at t = {t0 + k * period:g}"
+            f" s: {native.status(r['codes'][k])}"
+        )
+    if result == 1:
+        # the failing integration once more, for the integrator's own status and reason
+        k = calls - 1
+        tk = t0 + k * period
+        u = r["U"][k]
+        step = integrator.integrate(r["X"][k], np.concatenate([p_true, [tk], u, p_extra]))
+        status = Status(step.status.value) if not step.success else Status.FAILED
+        message = (
+            f"integrator {'diverged' if status is Status.DIVERGED else 'failed'} between "
+            f"samples at t = {tk:g} s: {step.reason}. The loop may be diverging; check the "
+            "gains, period and input limits."
+        )
+    elif result == 2:
+        status = Status.DIVERGED
+        tk = t0 + (calls - 1) * period
+        bound = solver.divergence_bound
+        message = f"state left the divergence bound {bound:g} at t = {tk + period:g} s"
+    counts = r["counts"]
+    stats = {
+        "samples": int(counts[0]),
+        "nsteps": int(counts[1]),
+        "nfevals": int(counts[2]),
+        "failed_steps": int(counts[3]),
+    }
+    return {
+        "X": r["X"][:n_done],
+        "Z": r["Z"][:n_done],
+        "U": r["U"][:calls],
+        "out": (r["solve_times"][:calls], status, message),
+        "stats": stats,
+    }
+
+
+def _python_loop(
+    integrator,
+    controller,
+    t0,
+    period,
+    n_samples,
+    x0,
+    z,
+    reference,
+    p_true,
+    p_extra,
+    limits,
+    solver,
+    noise_fn,
+    stats,
+):
+    """The sampled loop with one Python call of the controller per sample."""
     X = [x0.copy()]
     Z = [z.copy()]
     U = []
     infos = []
     x = x0.copy()
     status, message = Status.OK, "integrated to the final time"
-    stats = {"nsteps": 0, "nfevals": 0, "samples": 0, "failed_steps": 0}
-    wall_start = time.perf_counter()
+    tgrid0 = t0
     for k in range(n_samples):
-        tk = tgrid[0] + k * period
+        tk = tgrid0 + k * period
         x_meas = x if noise_fn is None else x + np.asarray(noise_fn(tk)).ravel()
         uk, zn, info = controller.discrete_step(tk, x_meas, z, reference, period)
         uk = np.asarray(uk, dtype=float).ravel()
@@ -566,17 +714,32 @@ def _simulate_sampled(
             X.pop()
             Z.pop()
             break
-    wall = time.perf_counter() - wall_start
-    n_done = len(X)
-    if U:
-        U.append(U[-1])
-    else:
-        U.append(np.zeros(nu))
-    keep = idx_out[idx_out < n_done]
-    Xa = np.array(X)[keep]
-    Za = np.array(Z)[keep].reshape(len(keep), -1)
-    Ua = np.array(U)[keep]
-    tg = tgrid[: len(keep)]
+    solve_times = [i.solve_time_s for i in infos]
+    Uarr = np.array(U) if U else np.zeros((0, 0))
+    return np.array(X), np.array(Z).reshape(len(X), -1), Uarr, solve_times, status, message
+
+
+def _sampled_result(
+    plant,
+    controller,
+    tg,
+    Xa,
+    Za,
+    Ua,
+    keep,
+    mon_fn,
+    mon_names,
+    solve_times,
+    stats,
+    period,
+    status,
+    message,
+    wall,
+    build_time,
+    integrator,
+    p_true,
+):
+    """Outputs, monitors and timing statistics of a sampled run, packed as a SimResult."""
     outs = {
         "u": Ua,
         "platform": plant.platform_position(Xa, p_true) if len(Xa) else np.zeros((0, 2)),
@@ -588,8 +751,7 @@ def _simulate_sampled(
         outs["reference"] = np.asarray(mres[0]).T
         for name, v in zip(mon_names, mres[1:], strict=True):
             outs[name] = np.asarray(v).T
-    solve_times = [i.solve_time_s for i in infos]
-    if solve_times:
+    if len(solve_times):
         stats["solve_time_median_s"] = float(np.median(solve_times))
         stats["solve_time_max_s"] = float(np.max(solve_times))
     stats["sample_period"] = period

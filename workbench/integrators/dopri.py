@@ -186,6 +186,90 @@ int wb_dopri5(const double* p, double t0, const double* tout, int nout, const do
   free(arg); free(res); free(iw); free(w); free(buf);
   return status;
 }
+
+/* integrate nb problems over the same output grid, one after the other */
+void wb_dopri5_batch(int nb, const double* P, int np, double t0, const double* tout, int nout,
+                     const double* X0, double* XOUT, double rtol, double atol,
+                     double max_step, long max_steps, double bound, long* STATS,
+                     double* T_REACHED, int* STATUS) {
+  for (int b = 0; b < nb; b++)
+    STATUS[b] = wb_dopri5(P + (size_t)b * np, t0, tout, nout, X0 + (size_t)b * NX,
+                          XOUT + (size_t)b * nout * NX, rtol, atol, max_step, max_steps,
+                          bound, STATS + 5 * b, T_REACHED + b);
+}
+"""
+
+
+_SAMPLED_DRIVER = r"""
+#include <time.h>
+
+typedef int (*wb_ctrl_fn)(void*, double, const double*, const double*, double*, double*);
+
+static double wb_now(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* The sampled-data loop: at t_k = t0 + k period the controller step gives u_k (clipped
+   to lim if given), held while DOPRI5 integrates the plant over [t_k, t_k + period].
+   pz: the ODE parameters [p_plant (np_plant), t_offset, u (nu), extra]; the time offset
+   and u are written here. X (n+1 rows of NX), Z (n+1 rows of nz), U (n rows of nu).
+   Returns 0 (all samples), 1 (integrator failed at sample *n_done - 1; its DOPRI5 code in
+   *int_code), 2 (state left the bound after a step), 3 (controller error, code in
+   codes[k]). counts: [samples, nsteps, nfevals, failed_steps, controller calls]. */
+int wb_sampled(const double* pz_in, int npz, int np_plant, int nu, int nz, double t0,
+               double period, int n, const double* x0, const double* z0, wb_ctrl_fn step,
+               void* ctx, const double* lim, double rtol, double atol, double max_step,
+               long max_steps, double bound, double* X, double* Z, double* U, int* codes,
+               double* solve_times, long* counts, int* n_done, int* int_code) {
+  double* pz = malloc(sizeof(double) * (npz > 0 ? npz : 1));
+  double* zn = malloc(sizeof(double) * (nz > 0 ? nz : 1));
+  double xo[2 * NX];
+  const double tout[2] = {0.0, period};
+  long st[5];
+  double t_reached;
+  int result = 0, k, i;
+  memcpy(pz, pz_in, sizeof(double) * npz);
+  memcpy(X, x0, sizeof(double) * NX);
+  if (nz) memcpy(Z, z0, sizeof(double) * nz);
+  *n_done = 1;
+  for (i = 0; i < 5; i++) counts[i] = 0;
+  for (k = 0; k < n; k++) {
+    double tk = t0 + k * period;
+    double* x = X + (size_t)k * NX;
+    double* u = U + (size_t)k * nu;
+    double ts = wb_now();
+    int c = step(ctx, tk, x, Z + (size_t)k * nz, u, zn);
+    solve_times[k] = wb_now() - ts;
+    codes[k] = c;
+    counts[4]++;
+    if (c < 0) { result = 3; break; }
+    if (lim)
+      for (i = 0; i < nu; i++) {
+        if (u[i] < -lim[i]) u[i] = -lim[i];
+        if (u[i] > lim[i]) u[i] = lim[i];
+      }
+    if (c > 0) counts[3]++;
+    pz[np_plant] = tk;
+    for (i = 0; i < nu; i++) pz[np_plant + 1 + i] = u[i];
+    int s = wb_dopri5(pz, 0.0, tout, 2, x, xo, rtol, atol, max_step, max_steps, bound, st,
+                      &t_reached);
+    if (s != 0 || st[4] < 2) { *int_code = s; result = 1; break; }
+    counts[1] += st[0];
+    counts[2] += st[3];
+    double* xn = X + (size_t)(k + 1) * NX;
+    memcpy(xn, xo + NX, sizeof(double) * NX);
+    if (nz) memcpy(Z + (size_t)(k + 1) * nz, zn, sizeof(double) * nz);
+    counts[0]++;
+    int bad = 0;
+    for (i = 0; i < NX; i++) if (!isfinite(xn[i]) || fabs(xn[i]) > bound) bad = 1;
+    if (bad) { result = 2; break; }
+    *n_done = k + 2;
+  }
+  free(pz); free(zn);
+  return result;
+}
 """
 
 
@@ -220,6 +304,15 @@ class CompiledDopri:
         ]
         fn.restype = ctypes.c_int
         self._lib, self._fn = lib, fn
+        i, d, lg, vp = ctypes.c_int, ctypes.c_double, ctypes.c_long, ctypes.c_void_p
+        batch = lib.wb_dopri5_batch
+        batch.argtypes = [i, vp, i, d, vp, i, vp, vp, d, d, d, lg, d, vp, vp, vp]
+        batch.restype = None
+        sampled = lib.wb_sampled
+        sampled.argtypes = [vp, i, i, i, i, d, d, i, vp, vp, vp, vp, vp, d, d, d, lg, d]
+        sampled.argtypes += [vp] * 8
+        sampled.restype = ctypes.c_int
+        self._batch, self._sampled = batch, sampled
 
     def __reduce__(self):
         return (CompiledDopri, (self.path, self.nx, self.np))
@@ -282,13 +375,109 @@ class CompiledDopri:
         }
         return out[:n_out], int(status), float(t_reached.value), st
 
+    def integrate_batch(
+        self,
+        X0,
+        P,
+        tout,
+        *,
+        t0=None,
+        rtol=1e-7,
+        atol=1e-10,
+        max_step=None,
+        max_steps=100_000,
+        bound=1e6,
+    ):
+        """:meth:`integrate` for ``B`` problems in one C call (rows of ``X0`` and ``P``).
+
+        Returns ``(X, n_out, status, t_reached, stats)``: ``X`` (B, len(tout), nx) with
+        the first ``n_out[b]`` rows of problem ``b`` valid; ``status`` and ``t_reached``
+        per problem; ``stats`` (B, 4) of ``nsteps, naccepted, nrejected, nfevals``.
+        Each problem gives exactly what :meth:`integrate` gives for it alone.
+        """
+        X0 = np.ascontiguousarray(X0, dtype=float)
+        P = np.ascontiguousarray(P, dtype=float)
+        tout = np.ascontiguousarray(tout, dtype=float).ravel()
+        nb = X0.shape[0]
+        if X0.shape != (nb, self.nx) or P.shape != (nb, self.np):
+            raise ValueError(
+                f"expected X0 (B, {self.nx}) and P (B, {self.np}), got {X0.shape}, {P.shape}"
+            )
+        out = np.zeros((nb, tout.size, self.nx))
+        stats = np.zeros((nb, 5), dtype=np.int_)
+        t_reached = np.zeros(nb)
+        status = np.zeros(nb, dtype=np.intc)
+        self._batch(
+            nb, P.ctypes.data, self.np, float(tout[0] if t0 is None else t0), tout.ctypes.data,
+            int(tout.size), X0.ctypes.data, out.ctypes.data, float(rtol), float(atol),
+            float(max_step or 0.0), int(max_steps), float(bound), stats.ctypes.data,
+            t_reached.ctypes.data, status.ctypes.data,
+        )  # fmt: skip
+        return out, stats[:, 4].copy(), status, t_reached, stats[:, :4].copy()
+
+    def run_sampled(
+        self,
+        pz,
+        n_plant: int,
+        nu: int,
+        t0: float,
+        period: float,
+        n: int,
+        x0,
+        z0,
+        step_address: int,
+        context: int,
+        limits,
+        *,
+        rtol,
+        atol,
+        max_step,
+        max_steps,
+        bound,
+    ):
+        """The sampled-data loop in C (see ``wb_sampled`` in this module's driver).
+
+        ``step_address`` and ``context`` are a :class:`~workbench.controllers.base.CompiledStep`'s.
+        Returns a dict of the arrays ``X, Z, U, codes, solve_times`` (the first rows
+        valid), ``counts`` (samples, nsteps, nfevals, failed_steps, calls), ``n_done``,
+        ``result`` (0 all samples, 1 integrator failure, 2 bound left, 3 controller
+        error) and ``int_code`` (the DOPRI5 code of a failure).
+        """
+        pz = np.ascontiguousarray(pz, dtype=float).ravel()
+        x0 = np.ascontiguousarray(x0, dtype=float).ravel()
+        z0 = np.ascontiguousarray(z0, dtype=float).ravel()
+        nz = z0.size
+        if x0.size != self.nx or pz.size != self.np:
+            raise ValueError(f"expected x0 ({self.nx}) and p ({self.np}), got {x0.size}, {pz.size}")
+        X = np.zeros((n + 1, self.nx))
+        Z = np.zeros((n + 1, nz))
+        U = np.zeros((max(n, 1), nu))
+        codes = np.zeros(max(n, 1), dtype=np.intc)
+        times = np.zeros(max(n, 1))
+        counts = np.zeros(5, dtype=np.int_)
+        n_done = ctypes.c_int(0)
+        int_code = ctypes.c_int(0)
+        lim = None if limits is None else np.ascontiguousarray(limits, dtype=float).ravel()
+        result = self._sampled(
+            pz.ctypes.data, pz.size, int(n_plant), int(nu), nz, float(t0), float(period),
+            int(n), x0.ctypes.data, z0.ctypes.data, step_address, context or None,
+            None if lim is None else lim.ctypes.data, float(rtol), float(atol),
+            float(max_step or 0.0), int(max_steps), float(bound), X.ctypes.data,
+            Z.ctypes.data, U.ctypes.data, codes.ctypes.data, times.ctypes.data,
+            counts.ctypes.data, ctypes.addressof(n_done), ctypes.addressof(int_code),
+        )  # fmt: skip
+        return {
+            "X": X, "Z": Z, "U": U, "codes": codes, "solve_times": times, "counts": counts,
+            "n_done": int(n_done.value), "result": int(result), "int_code": int(int_code.value),
+        }  # fmt: skip
+
 
 def dopri_source(t, x, p, ode, *, name: str = "dopri") -> str:
     """The C source of DOPRI5 around the SX right-hand side ``ode(t, x, p)``."""
     f = ca.Function("wb_rhs", [t, x, p], [ode])
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     gen.add(f)
-    return gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER
+    return gen.dump() + f"\n#define NX {x.numel()}\n" + _DRIVER + _SAMPLED_DRIVER
 
 
 def compile_dopri(t, x, p, ode, *, name: str = "dopri") -> CompiledDopri | None:
