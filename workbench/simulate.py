@@ -26,7 +26,7 @@ from .params import ConfigurationError, PlatformParams
 from .reference import PaperReference, Reference
 from .result import SimResult, Status
 
-__all__ = ["simulate", "SolverOptions"]
+__all__ = ["simulate", "simulate_batch", "SolverOptions"]
 
 
 def _time_grid(t) -> np.ndarray:
@@ -165,6 +165,33 @@ def simulate(
     -------
     SimResult
     """
+    spec = _run_spec(
+        plant, controller, t, t_final, dt, x0, u, reference, params, solver, sample_period,
+        input_limits, disturbance, measurement_noise, param_change,
+    )  # fmt: skip
+    return _dispatch(plant, controller, spec, spec.p_true, compiled_loop)
+
+
+@dataclass(frozen=True)
+class _RunSpec:
+    """The validated arguments of one run (shared by the samples of a batch)."""
+
+    tgrid: np.ndarray
+    x0: np.ndarray
+    u: object
+    reference: Reference
+    p_true: np.ndarray
+    solver: SolverOptions
+    limits: object
+    extras: object
+    period: float | None
+
+
+def _run_spec(
+    plant, controller, t, t_final, dt, x0, u, reference, params, solver, sample_period,
+    input_limits, disturbance, measurement_noise, param_change,
+) -> _RunSpec:  # fmt: skip
+    """Check every argument of :func:`simulate` and normalize it."""
     if not isinstance(plant, FlexibleBoom):
         raise TypeError(f"plant must be a FlexibleBoom, got {type(plant).__name__}")
     if controller is not None and not isinstance(controller, Controller):
@@ -212,17 +239,96 @@ def simulate(
             )
     extras = _Extras(disturbance, measurement_noise, param_change)
     sampled = controller is not None and (sample_period is not None or not controller.is_continuous)
+    period = None
     if sampled:
         period = sample_period if sample_period is not None else controller.sample_period
         if period is None or not (np.isfinite(period) and period > 0):
             raise ValueError(f"sample_period must be finite and > 0, got {period!r}")
+        period = float(period)
+    return _RunSpec(tgrid, x0, u, reference, p_true, solver, limits, extras, period)
+
+
+def _dispatch(plant, controller, spec: _RunSpec, p_true, compiled_loop):
+    s = spec
+    if s.period is not None:
         return _simulate_sampled(
-            plant, controller, tgrid, x0, reference, p_true, solver, float(period), limits, extras,
-            compiled_loop,
+            plant, controller, s.tgrid, s.x0, s.reference, p_true, s.solver, s.period, s.limits,
+            s.extras, compiled_loop,
         )  # fmt: skip
     return _simulate_continuous(
-        plant, controller, tgrid, x0, u, reference, p_true, solver, limits, extras
+        plant, controller, s.tgrid, s.x0, s.u, s.reference, p_true, s.solver, s.limits, s.extras
     )
+
+
+_DEFAULTS = {
+    "t": None,
+    "t_final": 10.0,
+    "dt": 0.01,
+    "x0": None,
+    "u": None,
+    "reference": None,
+    "solver": None,
+    "sample_period": None,
+    "input_limits": None,
+    "disturbance": None,
+    "measurement_noise": None,
+    "param_change": None,
+}
+
+
+def simulate_batch(
+    plant: FlexibleBoom,
+    controller: Controller | None = None,
+    *,
+    params,
+    compiled_loop: bool | None = None,
+    **kwargs,
+) -> list[SimResult]:
+    """Simulate one configuration for several sets of true plant parameters.
+
+    Result ``i`` is what ``simulate(plant, controller, params=params[i], **kwargs)``
+    gives (the same arrays, status and message; only the timings differ): the closed
+    loop is built once and all samples are integrated by one compiled call (DOPRI5; the
+    sampled-data loops of all samples in C where :func:`simulate` would run one in C).
+    Otherwise the samples run one after the other.
+
+    Parameters
+    ----------
+    plant, controller, compiled_loop
+        As in :func:`simulate`.
+    params : sequence of PlatformParams
+        True plant parameters, one per sample (at least one).
+    **kwargs
+        Any other argument of :func:`simulate`, shared by all samples.
+
+    Returns
+    -------
+    list of SimResult
+        One per sample, in order. ``wall_time_s`` is the sample's share of the batch.
+    """
+    if isinstance(params, (PlatformParams, str)) or not hasattr(params, "__len__"):
+        raise ConfigurationError(
+            f"params must be a sequence of PlatformParams, got {type(params).__name__}", "params"
+        )
+    params = list(params)
+    if not params:
+        raise ConfigurationError("params must hold at least one PlatformParams, got none", "params")
+    for i, prm in enumerate(params):
+        if not isinstance(prm, PlatformParams):
+            raise ConfigurationError(
+                f"params[{i}] must be PlatformParams, got {type(prm).__name__}", "params"
+            )
+    unknown = sorted(set(kwargs) - set(_DEFAULTS))
+    if unknown:
+        raise TypeError(f"simulate_batch got unexpected keyword arguments {unknown}")
+    args = {n: kwargs.get(n, v) for n, v in _DEFAULTS.items()}
+    spec = _run_spec(plant, controller, params=params[0], **args)
+    p_all = [plant.param_vector(prm) for prm in params]
+    if spec.period is None and controller is not None:
+        return _continuous_batch(plant, controller, spec, p_all)
+    if spec.period is not None:
+        return _sampled_batch(plant, controller, spec, p_all, compiled_loop)
+    return [_dispatch(plant, controller, spec, p, compiled_loop) for p in p_all]
 
 
 # ---------------------------------------------------------------------- continuous
@@ -249,7 +355,44 @@ def _simulate_continuous(
     plant, controller, tgrid, x0, u, reference, p_true, solver, limits, extras
 ):
     build_start = time.perf_counter()
-    nx = plant.n_states
+    built, w0 = _continuous_setup(
+        plant, controller, tgrid, x0, u, reference, solver, limits, extras
+    )
+    pnum = np.concatenate([p_true, [tgrid[0]], extras.param_values(p_true)])
+    build_time = time.perf_counter() - build_start
+    wall_start = time.perf_counter()
+    run = built[0].integrate(w0, pnum)
+    wall = time.perf_counter() - wall_start
+    return _continuous_result(plant, controller, built, tgrid, run, pnum, p_true, solver, wall,
+                              build_time)  # fmt: skip
+
+
+def _continuous_batch(plant, controller, spec, p_all):
+    """:func:`simulate_batch` of a continuous closed loop: one DOPRI5 call for all samples."""
+    s = spec
+    build_start = time.perf_counter()
+    built, w0 = _continuous_setup(
+        plant, controller, s.tgrid, s.x0, s.u, s.reference, s.solver, s.limits, s.extras
+    )
+    P = np.array([np.concatenate([p, [s.tgrid[0]], s.extras.param_values(p)]) for p in p_all])
+    build_time = time.perf_counter() - build_start
+    integrator = built[0]
+    wall_start = time.perf_counter()
+    if isinstance(integrator, DopriIntegrator):
+        runs = integrator.integrate_batch(np.tile(w0, (len(p_all), 1)), P)
+    else:
+        runs = [integrator.integrate(w0, pn) for pn in P]
+    wall = (time.perf_counter() - wall_start) / len(p_all)
+    return [
+        _continuous_result(
+            plant, controller, built, s.tgrid, run, pn, p, s.solver, wall, build_time
+        )  # fmt: skip
+        for run, pn, p in zip(runs, P, p_all, strict=True)
+    ]
+
+
+def _continuous_setup(plant, controller, tgrid, x0, u, reference, solver, limits, extras):
+    """The built closed loop (cached) and the initial state ``[x0; z0]``."""
     nz = controller.n_states if controller is not None else 0
     rel = tgrid - tgrid[0]
     key = None
@@ -272,20 +415,21 @@ def _simulate_continuous(
             _BUILD_CACHE[key] = built
     else:
         built = cached
-    integrator, out_fn, out_names = built
     if controller is None:
         z0 = np.zeros(0)
     else:
         z0 = np.asarray(controller.initial_state(x0), dtype=float).ravel()
         if z0.shape != (nz,):
             raise ValueError(f"{controller.name}: initial_state must have {nz} entries")
-    w0 = np.concatenate([x0, z0])
-    build_time = time.perf_counter() - build_start
+    return built, np.concatenate([x0, z0])
 
-    pnum = np.concatenate([p_true, [tgrid[0]], extras.param_values(p_true)])
-    wall_start = time.perf_counter()
-    run = integrator.integrate(w0, pnum)
-    wall = time.perf_counter() - wall_start
+
+def _continuous_result(plant, controller, built, tgrid, run, pnum, p_true, solver, wall,
+                       build_time):  # fmt: skip
+    """Pack one integration of the continuous closed loop as a SimResult."""
+    integrator, out_fn, out_names = built
+    nx = plant.n_states
+    rel = tgrid - tgrid[0]
     W, status, message = _check_divergence(
         run.x.T, tgrid, Status(run.status.value), run.message, solver.divergence_bound
     )
@@ -492,6 +636,47 @@ def _simulate_sampled(
     compiled_loop=None,
 ):  # fmt: skip
     build_start = time.perf_counter()
+    setup = _sampled_setup(
+        plant, controller, tgrid, reference, solver, period, limits, extras, compiled_loop
+    )
+    build_time = time.perf_counter() - build_start
+    return _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time)
+
+
+def _sampled_batch(plant, controller, spec, p_all, compiled_loop):
+    """:func:`simulate_batch` of a sampled loop: built once, each sample's loop one C call."""
+    s = spec
+    build_start = time.perf_counter()
+    setup = _sampled_setup(
+        plant, controller, s.tgrid, s.reference, s.solver, s.period, s.limits, s.extras,
+        compiled_loop,
+    )  # fmt: skip
+    build_time = time.perf_counter() - build_start
+    return [_sampled_run(plant, controller, setup, s.tgrid, s.x0, p, build_time) for p in p_all]
+
+
+@dataclass(frozen=True)
+class _SampledSetup:
+    integrator: object
+    noise_fn: object
+    mon_fn: object
+    mon_names: list
+    idx_out: np.ndarray
+    n_samples: int
+    native: object
+    reference: Reference
+    solver: SolverOptions
+    period: float
+    limits: object
+    extras: object
+
+
+_SAMPLED_CACHE: dict = {}
+
+
+def _sampled_setup(plant, controller, tgrid, reference, solver, period, limits, extras,
+                   compiled_loop):  # fmt: skip
+    """Everything of a sampled run that does not depend on ``x0`` and the true parameters."""
     nx, nu = plant.n_states, plant.n_inputs
     ratio = (tgrid - tgrid[0]) / period
     if np.any(np.abs(ratio - np.round(ratio)) > 1e-6):
@@ -499,6 +684,14 @@ def _simulate_sampled(
             f"with sample_period={period:g} every output time must be a sample instant "
             f"(t - t[0] a multiple of the period)"
         )
+    key = _build_key(
+        plant.variant, controller, reference, solver, period,
+        None if limits is None else tuple(limits), extras.key(), (tgrid - tgrid[0]).tobytes(),
+        compiled_loop,
+    )  # fmt: skip
+    cached = _SAMPLED_CACHE.get(key) if key is not None else None
+    if cached is not None:
+        return cached
     idx_out = np.round(ratio).astype(int)
     n_samples = int(idx_out[-1])
     xs = ca.SX.sym("x", nx)
@@ -512,7 +705,6 @@ def _simulate_sampled(
         plant, xs, us, p_plant, extras.disturbance_forces(ts + t_off, xs, p_plant, plant)
     )
     pz = ca.vertcat(ps, t_off, us, pe)
-    p_extra = extras.param_values(p_true)
     problem = OdeProblem(ts, xs, pz, ode, name="plant_zoh", time_offset_index=plant.n_params)
     integrator = make_integrator(problem, solver, [0.0, period])
     noise_fn = None
@@ -521,8 +713,6 @@ def _simulate_sampled(
         noise_fn = ca.Function(
             "noise", [tn], [ca.reshape(ca.vertcat(extras.measurement_noise(tn)), -1, 1)]
         )
-    z = np.asarray(controller.initial_state(x0), dtype=float).ravel()
-    mon_fn = None
     ts2, zs2 = ca.SX.sym("t"), ca.SX.sym("z", controller.n_states)
     ref_sig = ReferenceSignals(*reference.signals(ts2))
     mons = controller.monitors(ts2, xs, zs2, ref_sig) if controller.is_continuous else {}
@@ -532,8 +722,6 @@ def _simulate_sampled(
         [ts2, xs, zs2],
         [ca.vec(ca.vertcat(ref_sig.xd))] + [ca.reshape(v, -1, 1) for v in mons.values()],
     )
-    status, message = Status.OK, "integrated to the final time"
-    stats = {"nsteps": 0, "nfevals": 0, "samples": 0, "failed_steps": 0}
     native = None
     if compiled_loop is not False:
         why = None
@@ -547,19 +735,36 @@ def _simulate_sampled(
                 why = f"the step of {controller.name!r} does not compile"
         if why is not None and compiled_loop:
             raise ConfigurationError(f"compiled_loop=True is not possible: {why}", "compiled_loop")
-    build_time = time.perf_counter() - build_start
+    setup = _SampledSetup(
+        integrator, noise_fn, mon_fn, mon_names, idx_out, n_samples, native, reference, solver,
+        period, limits, extras,
+    )  # fmt: skip
+    if key is not None:
+        if len(_SAMPLED_CACHE) >= _BUILD_CACHE_SIZE:
+            _SAMPLED_CACHE.pop(next(iter(_SAMPLED_CACHE)))
+        _SAMPLED_CACHE[key] = setup
+    return setup
+
+
+def _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time):
+    """One sampled run from ``x0`` with the true parameters ``p_true``."""
+    s = setup
+    nu = plant.n_inputs
+    z = np.asarray(controller.initial_state(x0), dtype=float).ravel()
+    p_extra = s.extras.param_values(p_true)
+    stats = {"nsteps": 0, "nfevals": 0, "samples": 0, "failed_steps": 0}
     wall_start = time.perf_counter()
-    if native is not None:
+    if s.native is not None:
         run = _run_native(
-            integrator, native, controller, tgrid[0], period, n_samples, x0, z, p_true,
-            p_extra, limits, solver,
+            s.integrator, s.native, controller, tgrid[0], s.period, s.n_samples, x0, z, p_true,
+            p_extra, s.limits, s.solver,
         )  # fmt: skip
         X, Z, U, solve_times, status, message = run["X"], run["Z"], run["U"], *run["out"]
         stats.update(run["stats"])
     else:
         X, Z, U, solve_times, status, message = _python_loop(
-            integrator, controller, tgrid[0], period, n_samples, x0, z, reference, p_true,
-            p_extra, limits, solver, noise_fn, stats,
+            s.integrator, controller, tgrid[0], s.period, s.n_samples, x0, z, s.reference,
+            p_true, p_extra, s.limits, s.solver, s.noise_fn, stats,
         )  # fmt: skip
     wall = time.perf_counter() - wall_start
     n_done = len(X)
@@ -567,15 +772,15 @@ def _simulate_sampled(
         U = np.vstack([np.asarray(U, dtype=float).reshape(len(U), nu), U[-1:]])
     else:
         U = np.zeros((1, nu))
-    keep = idx_out[idx_out < n_done]
+    keep = s.idx_out[s.idx_out < n_done]
     Xa = np.asarray(X)[keep]
     Za = np.asarray(Z)[keep].reshape(len(keep), -1)
     Ua = np.asarray(U)[keep]
     tg = tgrid[: len(keep)]
-    stats["compiled_loop"] = int(native is not None)
+    stats["compiled_loop"] = int(s.native is not None)
     return _sampled_result(
-        plant, controller, tg, Xa, Za, Ua, keep, mon_fn, mon_names, solve_times, stats,
-        period, status, message, wall, build_time, integrator, p_true,
+        plant, controller, tg, Xa, Za, Ua, keep, s.mon_fn, s.mon_names, solve_times, stats,
+        s.period, status, message, wall, build_time, s.integrator, p_true,
     )  # fmt: skip
 
 

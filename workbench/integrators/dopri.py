@@ -510,6 +510,34 @@ class DopriIntegrator:
             max_steps=int(s.max_num_steps),
             bound=s.divergence_bound,
         )
+        return self._integration(X, code, t_reached, stats, p)
+
+    def integrate_batch(self, X0, P) -> list[Integration]:
+        """:meth:`integrate` of every row of ``X0`` and ``P`` in one C call."""
+        s = self.options
+        X, n_out, codes, t_reached, st = self.lib.integrate_batch(
+            X0,
+            P,
+            self.grid,
+            rtol=s.rtol,
+            atol=s.atol,
+            max_step=s.max_step,
+            max_steps=int(s.max_num_steps),
+            bound=s.divergence_bound,
+        )
+        names = ("nsteps", "naccepted", "nrejected", "nfevals")
+        return [
+            self._integration(
+                X[b, : n_out[b]],
+                int(codes[b]),
+                float(t_reached[b]),
+                dict(zip(names, map(int, st[b]), strict=True)),
+                P[b],
+            )  # fmt: skip
+            for b in range(len(codes))
+        ]
+
+    def _integration(self, X, code, t_reached, stats, p) -> Integration:
         if code == 0:
             return Integration(X, IntegrationStatus.OK, "integrated to the final time", "", stats)
         t0 = self.problem.time_offset(p)
