@@ -1,13 +1,21 @@
-"""Benchmark: throughput of 10 s NN-backstepping runs of the ``paper`` scenario.
+"""Benchmark: Monte Carlo throughput of 10 s runs of the ``paper`` scenario, batched or not.
 
-Monte Carlo samples of the uncertain plant (``workbench.Study``), run serially and in the
-local process pool (one worker per core), side by side in one process. Each worker builds
-and compiles its closed loop once (the compiled code is also cached on disk) and reuses it
-for every case. The pool time includes starting the workers.
+``workbench.Study`` over samples of the uncertain plant, run four ways side by side in one
+process: serially and in the local process pool (one worker per core), each unbatched
+(``batch_size=1``: every case simulated alone, the runner's old path) and batched (the
+cases of one controller share one compiled ``simulate_batch`` call). The pool time
+includes starting the workers. Every way must give the same table. Beside them, the
+single-run time of each controller (median of warm runs) gives the throughput bound of the
+machine: ``cores / sum of single-run times`` samples per second.
 
 Usage::
 
-    python benchmarks/bench_throughput.py [--samples 200] [--workers 2] [--json]
+    python benchmarks/bench_throughput.py [--samples 40] [--controllers nn-backstepping]
+        [--workers 2] [--repeat 1] [--trajectories] [--json]
+
+``--controllers paper`` is the four controllers of the paper (backstepping, NN
+backstepping, fuzzy PID, NMPC) in one study. The 1000-sample figures are extrapolated
+from the measured rates (said so in the output) unless ``--samples 1000`` is given.
 """
 
 from __future__ import annotations
@@ -19,64 +27,190 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 import workbench as wb
 
+PAPER_CONTROLLERS = ("backstepping", "nn-backstepping", "fuzzy-pid", "nmpc")
+TARGETS_S = {("nn-backstepping",): 15.0, PAPER_CONTROLLERS: 120.0}
+"""The 1000-sample sweep times to reach on this two-core machine."""
+MODES = (
+    ("serial unbatched", dict(executor="serial", batch_size=1)),
+    ("serial batched", dict(executor="serial")),
+    ("pool unbatched", dict(executor="pool", batch_size=1)),
+    ("pool batched", dict(executor="pool")),
+)
 
-def run(samples: int = 200, workers: int | None = None, save: bool = True) -> dict:
+
+def single_run_times(controllers, repeat: int = 3) -> dict:
+    """Median warm wall time of one 10 s run of each controller (``paper``, nominal)."""
+    sc = wb.get_scenario("paper")
+    out = {}
+    for name in controllers:
+        c = wb.scenario_controller(sc, name)
+        wb.run_scenario(sc, c)  # build, compile or load the cached library
+        times, integration = [], []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            r = wb.run_scenario(sc, c)
+            times.append(time.perf_counter() - t0)
+            integration.append(r.wall_time_s)
+        out[name] = {
+            "run_s": float(np.median(times)),
+            "integration_s": float(np.median(integration)),
+        }
+    return out
+
+
+def _percentiles(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"median": float(np.median(v)), "p99": float(np.percentile(v, 99))}
+
+
+def run(
+    samples: int = 40,
+    controllers=("nn-backstepping",),
+    workers: int | None = None,
+    repeat: int = 1,
+    trajectories: bool = False,
+    modes=MODES,
+) -> dict:
     workers = workers or os.cpu_count() or 1
-    study = wb.Study(
-        scenarios=("paper",), controllers=("nn-backstepping",), samples=samples, seed=123
-    )
-    wb.Study(scenarios=("paper",), controllers=("nn-backstepping",), samples=1).run(
+    controllers = tuple(controllers)
+    study = wb.Study(scenarios=("paper",), controllers=controllers, samples=samples, seed=123)
+    wb.Study(scenarios=("paper",), controllers=controllers, samples=2, seed=1).run(
         None, executor="serial", progress=False
-    )  # warm the on-disk compile cache
+    )  # warm the on-disk compile cache (and this process's builds)
     out = {}
     tables = {}
-    for name, kw in (
-        ("serial", dict(executor="serial")),
-        ("pool", dict(executor="pool", workers=workers)),
-    ):
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            res = study.run(tmp if save else None, progress=False, save_trajectories=False, **kw)
-            wall = time.perf_counter() - t0
-        tables[name] = res.table
-        out[name] = {
-            "wall_time_s": wall,
-            "runs": res.counts["cases"],
-            "runs_per_second": res.counts["cases"] / wall,
-            "completed": res.counts["ok"],
-        }
-    identical = tables["serial"].equals(tables["pool"])
-    return {
-        "problem": "10 s NN backstepping, paper scenario, Monte Carlo over load/EI/masses",
+    for _ in range(repeat):  # interleaved, so that the machine's load hits all ways alike
+        for name, kw in modes:
+            kw = dict(kw)
+            if kw["executor"] == "pool":
+                kw["workers"] = workers
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                res = study.run(tmp, progress=False, save_trajectories=trajectories, **kw)
+                wall = time.perf_counter() - t0
+            tables.setdefault(name, res.table)
+            per_case = {}
+            for c in controllers:
+                per_case[c] = _percentiles(
+                    [r["case_time_s"] for r in res.records if r["controller"] == c]
+                )
+            entry = out.setdefault(name, {"wall_time_s": [], "case_time_s": per_case})
+            entry["wall_time_s"].append(wall)
+            entry.update(runs=res.counts["cases"], completed=res.counts["ok"])
+    first = next(iter(tables.values()))
+    for name, entry in out.items():
+        walls = entry["wall_time_s"]
+        entry["wall_time_s"] = float(np.median(walls))
+        entry["wall_time_s_all"] = walls
+        entry["runs_per_second"] = entry["runs"] / entry["wall_time_s"]
+        entry["samples_per_second"] = samples / entry["wall_time_s"]
+        entry["table_identical"] = bool(tables[name].equals(first))
+    single = single_run_times(controllers)
+    sum_run = sum(s["run_s"] for s in single.values())
+    sum_int = sum(s["integration_s"] for s in single.values())
+    cores = os.cpu_count() or 1
+    best = min(out, key=lambda k: out[k]["wall_time_s"])
+    measured = samples == 1000
+    projected = {k: 1000 / v["samples_per_second"] for k, v in out.items()}
+    target = TARGETS_S.get(controllers)
+    result = {
+        "problem": "10 s runs, paper scenario, Monte Carlo over load/EI/masses",
+        "controllers": list(controllers),
         "samples": samples,
+        "runs": samples * len(controllers),
         "workers": workers,
-        "cores": os.cpu_count(),
-        "saved_records": save,
+        "cores": cores,
+        "repeat": repeat,
+        "saved_records": True,
+        "saved_trajectories": trajectories,
         **out,
-        "pool_speedup": out["serial"]["wall_time_s"] / out["pool"]["wall_time_s"],
-        "tables_identical": bool(identical),
-        "target_runs_per_second": 20.0,
-        "projected_1000_sample_sweep_s": 1000 / out["pool"]["runs_per_second"],
+        "ratios": {
+            "serial batched / unbatched": out["serial unbatched"]["wall_time_s"]
+            / out["serial batched"]["wall_time_s"],
+            "pool batched / unbatched": out["pool unbatched"]["wall_time_s"]
+            / out["pool batched"]["wall_time_s"],
+            "pool batched / serial unbatched": out["serial unbatched"]["wall_time_s"]
+            / out["pool batched"]["wall_time_s"],
+        }
+        if len(out) == len(MODES)
+        else {},
+        "tables_identical": all(v["table_identical"] for v in out.values()),
+        "single_run": single,
+        "bound_1000_sample_sweep_s": {
+            "from single-run time": 1000 * sum_run / min(cores, workers),
+            "from integration time": 1000 * sum_int / min(cores, workers),
+        },
+        "sweep_1000_s": projected,
+        "sweep_1000_measured": measured,
+        "best": best,
+        "target_1000_sample_sweep_s": target,
     }
+    if target is not None:
+        result["target_met"] = bool(projected[best] <= target)
+    return result
+
+
+def _report(r: dict) -> str:
+    lines = [
+        f"{', '.join(r['controllers'])}: {r['samples']} samples ({r['runs']} runs), "
+        f"{r['workers']} workers, {r['cores']} cores, median of {r['repeat']}"
+    ]
+    for name in (m for m, _ in MODES if m in r):
+        e = r[name]
+        times = ", ".join(
+            f"{c} {v['median'] * 1e3:.1f}/{v['p99'] * 1e3:.1f} ms"
+            for c, v in e["case_time_s"].items()
+        )
+        lines.append(
+            f"  {name:17s} {e['wall_time_s']:7.2f} s  {e['runs_per_second']:6.1f} runs/s  "
+            f"case median/p99: {times}"
+        )
+    for k, v in r["ratios"].items():
+        lines.append(f"  ratio {k}: {v:.2f}x")
+    lines.append(f"  tables identical: {r['tables_identical']}")
+    single = ", ".join(
+        f"{c} {v['run_s'] * 1e3:.1f} ms ({v['integration_s'] * 1e3:.1f} integration)"
+        for c, v in r["single_run"].items()
+    )
+    lines.append(f"  single 10 s run: {single}")
+    b = r["bound_1000_sample_sweep_s"]
+    lines.append(
+        f"  1000-sample bound on {min(r['cores'], r['workers'])} cores: "
+        f"{b['from single-run time']:.1f} s from the single-run times, "
+        f"{b['from integration time']:.1f} s from the integration alone"
+    )
+    how = "measured" if r["sweep_1000_measured"] else "extrapolated from the rates above"
+    sweep = ", ".join(f"{k} {v:.1f} s" for k, v in r["sweep_1000_s"].items())
+    lines.append(f"  1000-sample sweep ({how}): {sweep}")
+    if r["target_1000_sample_sweep_s"] is not None:
+        best = r["sweep_1000_s"][r["best"]]
+        verdict = "met" if r["target_met"] else "missed"
+        lines.append(
+            f"  target {r['target_1000_sample_sweep_s']:g} s: {verdict} ({r['best']}: {best:.1f} s)"
+        )
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=200)
+    ap.add_argument("--samples", type=int, default=40)
+    ap.add_argument(
+        "--controllers",
+        default="nn-backstepping",
+        help="comma-separated controller names, or 'paper' for the four of the paper",
+    )
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--trajectories", action="store_true", help="save NetCDF trajectories too")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    r = run(a.samples, a.workers)
-    if a.json:
-        print(json.dumps(r, indent=2))
-    else:
-        print(
-            f"serial {r['serial']['runs_per_second']:.1f} runs/s, pool ({r['workers']} "
-            f"workers) {r['pool']['runs_per_second']:.1f} runs/s, speed-up "
-            f"{r['pool_speedup']:.2f}x, tables identical: {r['tables_identical']}"
-        )
+    names = PAPER_CONTROLLERS if a.controllers == "paper" else tuple(a.controllers.split(","))
+    r = run(a.samples, names, a.workers, a.repeat, a.trajectories)
+    print(json.dumps(r, indent=2) if a.json else _report(r))
     return 0
 
 

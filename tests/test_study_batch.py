@@ -61,13 +61,13 @@ def _same_trajectories(out_a, out_b, keys) -> None:
 def count_batches(monkeypatch):
     """Count the batch simulator's calls and the samples of each."""
     calls = []
-    real = study_mod._batch_simulator()
+    real = study_mod.simulate_batch
 
     def counting(plant, controller, *, params, **kwargs):
         calls.append(len(params))
         return real(plant, controller, params=params, **kwargs)
 
-    monkeypatch.setattr(study_mod, "_batch_simulator", lambda: counting)
+    monkeypatch.setattr(study_mod, "simulate_batch", counting)
     return calls
 
 
@@ -105,15 +105,20 @@ def test_a_failing_sample_is_its_own_record_and_the_others_are_kept(tmp_path, mo
     st = wb.Study(**{**MIXED, "controllers": ("nn-backstepping",), "samples": 3})
     victim = st.cases()[1]
     bad_load = dict(victim.overrides)["load_mass"]
-    real = study_mod.simulate
+    real, real_batch = study_mod.simulate, study_mod.simulate_batch
 
     def simulate(plant, controller, *, params=None, **kwargs):
         if params is not None and params.load_mass == bad_load:
             raise RuntimeError("this sample breaks")
         return real(plant, controller, params=params, **kwargs)
 
+    def simulate_batch(plant, controller, *, params, **kwargs):
+        if any(p.load_mass == bad_load for p in params):
+            raise RuntimeError("this sample breaks")
+        return real_batch(plant, controller, params=params, **kwargs)
+
     monkeypatch.setattr(study_mod, "simulate", simulate)
-    monkeypatch.setattr(study_mod, "_batch_simulator", lambda: study_mod._simulate_batch_fallback)
+    monkeypatch.setattr(study_mod, "simulate_batch", simulate_batch)
     alone = st.run(tmp_path / "a", executor="serial", progress=False, batch_size=1)
     batched = st.run(tmp_path / "b", executor="serial", progress=False)
     _same_records(alone, batched)
@@ -131,7 +136,7 @@ def test_a_batch_that_raises_runs_its_cases_one_by_one(tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise MemoryError("the batch does not fit")
 
-    monkeypatch.setattr(study_mod, "_batch_simulator", lambda: broken)
+    monkeypatch.setattr(study_mod, "simulate_batch", broken)
     calls = []
     real = study_mod.run_case
     monkeypatch.setattr(
@@ -209,3 +214,28 @@ def test_pool_and_dask_batches_give_the_serial_unbatched_table(tmp_path):
     _same_records(alone, pool)
     _same_records(alone, dask)
     _same_trajectories(tmp_path / "a", tmp_path / "p", [r["key"] for r in alone.records])
+
+
+@pytest.mark.parametrize(
+    ("scenario", "controller", "t_final"),
+    [
+        ("paper", "backstepping", 0.3),
+        ("paper", "fuzzy-pid", 0.2),  # three monitor signals
+        ("paper", "nmpc", 0.05),  # sampled, 373 controller states
+        ("mismatch-corner", "backstepping", 1.0),  # diverged: a partial trajectory
+        ("wind-gust", "nn-backstepping", 0.2),
+    ],
+)
+def test_trajectory_files_are_the_bytes_xarray_writes(scenario, controller, t_final):
+    from workbench.io import result_netcdf_bytes, result_to_xarray
+
+    sc = wb.get_scenario(scenario)
+    res = wb.run_scenario(sc, wb.scenario_controller(sc, controller), t_final=t_final)
+    attrs = {"format": "workbench-case/1", "record": '{"message": "δ21 ≥ 1 mm"}', "n": 2.5}
+    reference = bytes(result_to_xarray(res, attrs).to_netcdf(engine="scipy"))
+    assert result_netcdf_bytes(res, attrs) == reference
+    # what the fast writer does not cover goes through xarray: an integer attribute
+    odd = {**attrs, "count": 3}
+    assert result_netcdf_bytes(res, odd) == bytes(
+        result_to_xarray(res, odd).to_netcdf(engine="scipy")
+    )

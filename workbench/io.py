@@ -31,6 +31,7 @@ __all__ = [
     "atomic_write_text",
     "file_sha256",
     "result_to_xarray",
+    "result_netcdf_bytes",
     "read_netcdf",
 ]
 
@@ -105,17 +106,8 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def result_to_xarray(res, attrs: dict | None = None):
-    """A :class:`~workbench.SimResult` as an ``xarray.Dataset`` (for NetCDF).
-
-    Parameters
-    ----------
-    res : SimResult
-    attrs : dict, optional
-        Extra global attributes (strings or numbers), e.g. a study's format tag and record.
-    """
-    import xarray as xr
-
+def _result_fields(res, attrs: dict | None) -> tuple[dict, dict, dict]:
+    """A result's data variables, coordinates and attributes, in the order they are saved."""
     t = np.asarray(res.t)
     data = {
         "x": (("t", "state"), np.asarray(res.x)),
@@ -147,7 +139,91 @@ def result_to_xarray(res, attrs: dict | None = None):
         "controller": res.controller,
         "integrator": res.integrator,
     }
-    return xr.Dataset(data, coords=coords, attrs={**base, **(attrs or {})})
+    return data, coords, {**base, **(attrs or {})}
+
+
+def result_to_xarray(res, attrs: dict | None = None):
+    """A :class:`~workbench.SimResult` as an ``xarray.Dataset`` (for NetCDF).
+
+    Parameters
+    ----------
+    res : SimResult
+    attrs : dict, optional
+        Extra global attributes (strings or numbers), e.g. a study's format tag and record.
+    """
+    import xarray as xr
+
+    data, coords, attrs = _result_fields(res, attrs)
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def result_netcdf_bytes(res, attrs: dict | None = None) -> bytes:
+    """The NetCDF file of :func:`result_to_xarray` (``to_netcdf(engine="scipy")``), fast.
+
+    The same bytes as xarray writes, by :class:`scipy.io.netcdf_file` without building
+    the dataset: floats as big-endian doubles with a NaN ``_FillValue``, names as UTF-8
+    character arrays over ``string<n>`` dimensions, the dimensions and variables created
+    in xarray's order. What this writer does not cover (other data types, empty names,
+    attributes that are not strings or floats) goes through xarray.
+    """
+    import io as _io
+
+    from scipy.io import netcdf_file
+
+    data, coords, attrs = _result_fields(res, attrs)
+    variables = [(k, dims, a) for k, (dims, a) in data.items()]
+    variables += [(k, (k,), np.asarray(v) if k == "t" else v) for k, v in coords.items()]
+    sizes: dict = {}
+    encoded = []
+    for name, dims, value in variables:
+        if isinstance(value, list):  # names: UTF-8 characters, one row per name
+            raw = [str(v).encode("utf-8") for v in value]
+            width = max((len(b) for b in raw), default=0)
+            if width == 0:
+                return _xarray_netcdf_bytes(res, attrs)
+            chars = np.array(raw, dtype=f"S{width}").view("S1").reshape(len(raw), width)
+            encoded.append((name, dims, chars, f"string{width}"))
+            shape = (len(raw),)
+        else:
+            if value.dtype != np.float64:
+                return _xarray_netcdf_bytes(res, attrs)
+            encoded.append((name, dims, value, None))
+            shape = value.shape
+        for d, n in zip(dims, shape, strict=True):
+            if sizes.setdefault(d, n) != n:
+                return _xarray_netcdf_bytes(res, attrs)
+    if not all(isinstance(v, (str, float)) for v in attrs.values()):
+        return _xarray_netcdf_bytes(res, attrs)
+    buf = _io.BytesIO()
+    f = netcdf_file(buf, "w", version=2)
+    for d, n in sizes.items():
+        f.createDimension(d, n)
+    for name, dims, value, char_dim in encoded:
+        if char_dim is None:
+            v = f.createVariable(name, ">f8", dims)
+            v._attributes["_FillValue"] = np.atleast_1d(np.nan)
+        else:
+            if char_dim not in f.dimensions:
+                f.createDimension(char_dim, value.shape[1])
+            v = f.createVariable(name, "S1", (*dims, char_dim))
+            v._attributes["_Encoding"] = b"utf-8"
+        v[...] = value
+    for k, v in attrs.items():  # as xarray encodes them: UTF-8 bytes, 1-d numbers
+        f._attributes[k] = v.encode("utf-8") if isinstance(v, str) else np.atleast_1d(v)
+    try:
+        f.flush()
+        return buf.getvalue()
+    finally:
+        # written once: a closed stand-in keeps netcdf_file from writing it again
+        f.fp = _io.BytesIO()
+        f.fp.close()
+
+
+def _xarray_netcdf_bytes(res, attrs: dict) -> bytes:
+    import xarray as xr
+
+    data, coords, attrs = _result_fields(res, attrs)
+    return bytes(xr.Dataset(data, coords=coords, attrs=attrs).to_netcdf(engine="scipy"))
 
 
 def read_netcdf(path: str | os.PathLike):

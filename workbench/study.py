@@ -41,12 +41,12 @@ from .io import (
     file_sha256,
     loads_json,
     read_netcdf,
-    result_to_xarray,
+    result_netcdf_bytes,
 )
 from .metrics import tracking_metrics
 from .params import ConfigurationError, PlatformParams
 from .scenarios import Scenario, get_scenario
-from .simulate import simulate
+from .simulate import simulate, simulate_batch
 
 __all__ = [
     "run_scenario",
@@ -383,17 +383,6 @@ def _group_key(case: Case) -> tuple:
     return (case.scenario, case.controller, case.controller_options, case.t_final)
 
 
-def _simulate_batch_fallback(plant, controller, *, params, **kwargs):
-    """:func:`workbench.simulate` once per sample (where ``simulate_batch`` is missing)."""
-    return [simulate(plant, controller, params=p, **kwargs) for p in params]
-
-
-def _batch_simulator():
-    from . import simulate as simulate_mod
-
-    return getattr(simulate_mod, "simulate_batch", _simulate_batch_fallback)
-
-
 def _simulate_cases(cases: Sequence[Case]) -> list | None:
     """The simulations of ``cases`` (one group) by one ``simulate_batch`` call.
 
@@ -407,7 +396,7 @@ def _simulate_cases(cases: Sequence[Case]) -> list | None:
     opts = _scenario_options(scenarios[0])
     if cases[0].t_final is not None:
         opts["t_final"] = cases[0].t_final
-    results = _batch_simulator()(
+    results = simulate_batch(
         scenarios[0].plant_model(),
         controllers[0],
         params=[s.params for s in scenarios],
@@ -516,20 +505,15 @@ def _save_case(out: Path, case: Case, record: dict, res) -> None:
     record = dict(record)
     if res is not None:
         attrs = {"format": FORMAT, "record": dumps_json(record, indent=None)}
-        ds = result_to_xarray(res, attrs)
-        digest = []
-
-        def write(tmp):
-            ds.to_netcdf(tmp, engine="scipy")
-            digest.append(file_sha256(tmp))
-
+        # the bytes xarray would write (result_to_xarray + to_netcdf), hashed in memory
+        data = result_netcdf_bytes(res, attrs)
         try:
-            atomic_write(nc, write)
+            atomic_write(nc, lambda tmp: Path(tmp).write_bytes(data))
         except OSError as err:
             raise OSError(
                 err.errno, f"cannot save a trajectory ({err.strerror})", str(nc)
             ) from None
-        record["trajectory_sha256"] = digest[0]
+        record["trajectory_sha256"] = hashlib.sha256(data).hexdigest()
     record["checksum"] = _checksum(record)
     try:
         # the JSON is written last: it marks the case as finished
