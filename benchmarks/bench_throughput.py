@@ -11,7 +11,7 @@ machine: ``cores / sum of single-run times`` samples per second.
 Usage::
 
     python benchmarks/bench_throughput.py [--samples 40] [--controllers nn-backstepping]
-        [--workers 2] [--repeat 1] [--trajectories] [--json]
+        [--workers 2] [--repeat 1] [--trajectories] [--modes "pool batched"] [--json]
 
 ``--controllers paper`` is the four controllers of the paper (backstepping, NN
 backstepping, fuzzy PID, NMPC) in one study. The 1000-sample figures are extrapolated
@@ -40,6 +40,14 @@ MODES = (
     ("pool unbatched", dict(executor="pool", batch_size=1)),
     ("pool batched", dict(executor="pool")),
 )
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its finished children (the pool's workers)."""
+    import resource
+
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 def single_run_times(controllers, repeat: int = 3) -> dict:
@@ -89,22 +97,27 @@ def run(
             if kw["executor"] == "pool":
                 kw["workers"] = workers
             with tempfile.TemporaryDirectory() as tmp:
+                c0 = _cpu_s()
                 t0 = time.perf_counter()
                 res = study.run(tmp, progress=False, save_trajectories=trajectories, **kw)
                 wall = time.perf_counter() - t0
+                cpu = _cpu_s() - c0
             tables.setdefault(name, res.table)
             per_case = {}
             for c in controllers:
                 per_case[c] = _percentiles(
                     [r["case_time_s"] for r in res.records if r["controller"] == c]
                 )
-            entry = out.setdefault(name, {"wall_time_s": [], "case_time_s": per_case})
+            entry = out.setdefault(name, {"wall_time_s": [], "cpu_s": [], "case_time_s": per_case})
             entry["wall_time_s"].append(wall)
+            entry["cpu_s"].append(cpu)
             entry.update(runs=res.counts["cases"], completed=res.counts["ok"])
     first = next(iter(tables.values()))
     for name, entry in out.items():
         walls = entry["wall_time_s"]
         entry["wall_time_s"] = float(np.median(walls))
+        entry["cpu_s"] = float(np.median(entry["cpu_s"]))
+        entry["cpu_ms_per_run"] = 1e3 * entry["cpu_s"] / entry["runs"]
         entry["wall_time_s_all"] = walls
         entry["runs_per_second"] = entry["runs"] / entry["wall_time_s"]
         entry["samples_per_second"] = samples / entry["wall_time_s"]
@@ -129,11 +142,11 @@ def run(
         "saved_trajectories": trajectories,
         **out,
         "ratios": {
-            "serial batched / unbatched": out["serial unbatched"]["wall_time_s"]
+            "speed-up serial batched vs unbatched": out["serial unbatched"]["wall_time_s"]
             / out["serial batched"]["wall_time_s"],
-            "pool batched / unbatched": out["pool unbatched"]["wall_time_s"]
+            "speed-up pool batched vs unbatched": out["pool unbatched"]["wall_time_s"]
             / out["pool batched"]["wall_time_s"],
-            "pool batched / serial unbatched": out["serial unbatched"]["wall_time_s"]
+            "speed-up pool batched vs serial unbatched": out["serial unbatched"]["wall_time_s"]
             / out["pool batched"]["wall_time_s"],
         }
         if len(out) == len(MODES)
@@ -167,10 +180,10 @@ def _report(r: dict) -> str:
         )
         lines.append(
             f"  {name:17s} {e['wall_time_s']:7.2f} s  {e['runs_per_second']:6.1f} runs/s  "
-            f"case median/p99: {times}"
+            f"cpu {e['cpu_ms_per_run']:6.1f} ms/run  case median/p99: {times}"
         )
     for k, v in r["ratios"].items():
-        lines.append(f"  ratio {k}: {v:.2f}x")
+        lines.append(f"  {k}: {v:.2f}x")
     lines.append(f"  tables identical: {r['tables_identical']}")
     single = ", ".join(
         f"{c} {v['run_s'] * 1e3:.1f} ms ({v['integration_s'] * 1e3:.1f} integration)"
@@ -206,10 +219,21 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--trajectories", action="store_true", help="save NetCDF trajectories too")
+    ap.add_argument(
+        "--modes",
+        default=",".join(m for m, _ in MODES),
+        help="comma-separated subset of: " + ", ".join(m for m, _ in MODES),
+    )
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     names = PAPER_CONTROLLERS if a.controllers == "paper" else tuple(a.controllers.split(","))
-    r = run(a.samples, names, a.workers, a.repeat, a.trajectories)
+    known = dict(MODES)
+    chosen = [m.strip() for m in a.modes.split(",")]
+    unknown = [m for m in chosen if m not in known]
+    if unknown:
+        ap.error(f"--modes: unknown {unknown}; choose from {list(known)}")
+    modes = tuple((m, known[m]) for m in chosen)
+    r = run(a.samples, names, a.workers, a.repeat, a.trajectories, modes)
     print(json.dumps(r, indent=2) if a.json else _report(r))
     return 0
 
