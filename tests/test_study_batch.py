@@ -120,7 +120,8 @@ def test_a_failing_sample_is_its_own_record_and_the_others_are_kept(tmp_path, mo
     monkeypatch.setattr(study_mod, "simulate", simulate)
     monkeypatch.setattr(study_mod, "simulate_batch", simulate_batch)
     alone = st.run(tmp_path / "a", executor="serial", progress=False, batch_size=1)
-    batched = st.run(tmp_path / "b", executor="serial", progress=False)
+    with pytest.warns(RuntimeWarning, match="batch of 3 'nn-backstepping'.*one by one"):
+        batched = st.run(tmp_path / "b", executor="serial", progress=False)
     _same_records(alone, batched)
     status = {r["sample"]: r["status"] for r in batched.records}
     assert status == {0: "ok", 1: "error", 2: "ok"}
@@ -142,7 +143,8 @@ def test_a_batch_that_raises_runs_its_cases_one_by_one(tmp_path, monkeypatch):
     monkeypatch.setattr(
         study_mod, "run_case", lambda c, *a, **k: calls.append(k) or real(c, *a, **k)
     )
-    res = st.run(tmp_path, executor="serial", progress=False)
+    with pytest.warns(RuntimeWarning, match="MemoryError: the batch does not fit"):
+        res = st.run(tmp_path, executor="serial", progress=False)
     assert calls == [{}, {}, {}]  # each case simulated alone
     _same_records(reference, res)
 

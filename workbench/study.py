@@ -446,7 +446,14 @@ def run_batch(
         t0 = time.perf_counter()
         try:
             results = _simulate_cases([cases[i] for i in todo])
-        except Exception:  # each case alone records its own failure
+        except Exception as err:  # each case alone records its own failure
+            warnings.warn(
+                f"a batch of {len(todo)} {cases[0].controller!r} cases on "
+                f"{cases[0].scenario!r} failed ({type(err).__name__}: {err}); running them "
+                "one by one",
+                RuntimeWarning,
+                stacklevel=2,
+            )
             results = None
         share = (time.perf_counter() - t0) / len(todo)
     for n, i in enumerate(todo):
@@ -838,7 +845,8 @@ class Study:
             Save each case's trajectory (NetCDF) beside its record.
         batch_size : int, optional
             Most cases of one scenario and controller simulated by one compiled call
-            (:func:`run_batch`; default :data:`BATCH_SIZE`); 1 runs every case alone.
+            (:func:`run_batch`; default ``workbench.study.BATCH_SIZE``); 1 runs every
+            case alone.
             The records are the same either way but for their timings.
         """
         if batch_size is None:
