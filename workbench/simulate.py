@@ -725,14 +725,14 @@ def _sampled_setup(plant, controller, tgrid, reference, solver, period, limits, 
     native = None
     if compiled_loop is not False:
         why = None
-        if noise_fn is not None:
-            why = "measurement noise is added in Python"
-        elif not isinstance(integrator, DopriIntegrator):
+        if not isinstance(integrator, DopriIntegrator):
             why = f"the integrator is {integrator.name!r}, not a compiled DOPRI5"
         elif n_samples > 0:
-            native = _native_step(controller, reference, period, nx)
+            native = _native_step(controller, reference, period, nx, noise_fn)
             if native is None:
                 why = f"the step of {controller.name!r} does not compile"
+                if noise_fn is not None:
+                    why += " with measurement noise"
         if why is not None and compiled_loop:
             raise ConfigurationError(f"compiled_loop=True is not possible: {why}", "compiled_loop")
     setup = _SampledSetup(
@@ -787,21 +787,31 @@ def _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time):
 _STEP_CACHE: dict = {}
 
 
-def _native_step(controller, reference, period: float, nx: int):
-    """The controller's step as C (a :class:`CompiledStep`), or None: the Python loop."""
-    step = controller.compiled_step(reference, period, nx)
-    if step is not None:
-        return step
+def _native_step(controller, reference, period: float, nx: int, noise_fn=None):
+    """The controller's step as C (a :class:`CompiledStep`), or None: the Python loop.
+
+    With measurement noise only a CasADi step function compiles: the noise is composed
+    into it, ``step(t, x + noise(t), z)``, as the Python loop adds it.
+    """
+    if noise_fn is None:
+        step = controller.compiled_step(reference, period, nx)
+        if step is not None:
+            return step
     fn = controller.step_function(reference, period, nx)
     if fn is None:
         return None
-    entry = _STEP_CACHE.get(id(fn))
-    if entry is None or entry[0] is not fn:
+    base = fn
+    if noise_fn is not None:
+        ts, xs, zs = ca.SX.sym("t"), ca.SX.sym("x", nx), ca.SX.sym("z", controller.n_states)
+        fn = ca.Function("noisy_step", [ts, xs, zs], base(ts, xs + noise_fn(ts), zs))
+    key = (id(base), id(noise_fn))
+    entry = _STEP_CACHE.get(key)
+    if entry is None or entry[0] is not base or entry[1] is not noise_fn:
         native = steps.compile_step(fn, f"{controller.name.replace('-', '_')}")
         if len(_STEP_CACHE) >= _BUILD_CACHE_SIZE:
             _STEP_CACHE.pop(next(iter(_STEP_CACHE)))
-        entry = _STEP_CACHE[id(fn)] = (fn, native)
-    native = entry[1]
+        entry = _STEP_CACHE[key] = (base, noise_fn, native)
+    native = entry[2]
     if native is None:
         return None
     return CompiledStep(native.address, native.context, keepalive=(native,))
