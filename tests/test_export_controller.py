@@ -115,6 +115,22 @@ def test_ctypes_closed_loop_matches_python(exported):
         )
 
 
+def test_compiled_loop_runs_the_exported_step_as_the_python_loop_does(exported):
+    """The exported step in the C sampled loop gives exactly the ctypes-per-sample loop."""
+    name, folder, sc, ctrl, *_ = exported
+    c = ExportedController(folder)
+    period = c.sample_period
+    py = wb.run_scenario(sc, c, t_final=0.2, dt=period, compiled_loop=False)
+    cc = wb.run_scenario(sc, c, t_final=0.2, dt=period, compiled_loop=True)
+    assert py.stats["compiled_loop"] == 0 and cc.stats["compiled_loop"] == 1
+    assert cc.status is py.status is wb.Status.OK
+    np.testing.assert_array_equal(cc.x, py.x)
+    np.testing.assert_array_equal(cc.u, py.u)
+    np.testing.assert_array_equal(cc.z, py.z)
+    assert cc.stats["failed_steps"] == py.stats["failed_steps"]
+    assert c.compiled_step(sc.reference, 2 * period, 12) is None  # another period: Python
+
+
 def test_wrong_period_is_refused(exported):
     _, folder, sc, *_ = exported
     c = ExportedController(folder)

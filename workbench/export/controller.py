@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 
 from .._version import __version__
-from ..controllers.base import Controller, ReferenceSignals, StepInfo
+from ..controllers.base import CompiledStep, Controller, ReferenceSignals, StepInfo
 from ..io import atomic_write_text, dumps_json, loads_json
 from .csource import fill, generate, template
 from .errors import configuration_error
@@ -369,6 +369,89 @@ def build(folder, *, cflags: str = "-std=c99 -Wall -O2", target: str = "all") ->
     return proc.stdout + proc.stderr
 
 
+_GLUE = r"""
+#include <stdlib.h>
+
+typedef int (*wb_work_step)(void*, const double*, const double*, double*, double*);
+
+typedef struct {
+  wb_work_step fn;
+  void* work;
+  int n_state;
+  double* r;
+  double* state;
+  const casadi_real** arg;
+  casadi_real** res;
+  casadi_int* iw;
+  casadi_real* w;
+} wb_glue;
+
+void* wb_glue_new(void* fn, void* work, int n_state, int n_ref) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  wb_ref_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  wb_glue* c = malloc(sizeof(wb_glue));
+  if (!c) return 0;
+  c->fn = (wb_work_step)fn;
+  c->work = work;
+  c->n_state = n_state;
+  c->r = malloc(sizeof(double) * (n_ref > 0 ? n_ref : 1));
+  c->state = malloc(sizeof(double) * (n_state > 0 ? n_state : 1));
+  c->arg = malloc(sizeof(casadi_real*) * (sz_arg > 1 ? sz_arg : 1));
+  c->res = malloc(sizeof(casadi_real*) * (sz_res > 1 ? sz_res : 1));
+  c->iw = malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
+  c->w = malloc(sizeof(casadi_real) * (sz_w > 0 ? sz_w : 1));
+  return c;
+}
+
+void wb_glue_free(void* vc) {
+  wb_glue* c = vc;
+  if (!c) return;
+  free(c->r); free(c->state); free(c->arg); free(c->res); free(c->iw); free(c->w); free(c);
+}
+
+/* the step of ExportedController.discrete_step: reference at t, then the library's step */
+int wb_glue_step(void* vc, double t, const double* x, const double* z, double* u, double* zn) {
+  wb_glue* c = vc;
+  int i;
+  c->arg[0] = &t; c->res[0] = c->r;
+  if (wb_ref(c->arg, c->res, c->iw, c->w, 0)) return -1;
+  for (i = 0; i < c->n_state; i++) c->state[i] = z[i];
+  if (!c->n_state) c->state[0] = 0.0;
+  int rc = c->fn(c->work, x, c->r, c->state, u);
+  for (i = 0; i < c->n_state; i++) zn[i] = c->state[i];
+  if (rc == 0 || rc == 1) return rc;
+  return -2;
+}
+"""
+
+
+class _Glue:
+    """The loaded glue library of :meth:`ExportedController.compiled_step` and its context."""
+
+    def __init__(self, path, fn_address, work_address, n_state, n_ref):
+        from ..integrators.cache import verify_library
+
+        why = verify_library(path)
+        if why is not None:  # never load an unverified library (its code would run)
+            raise OSError(f"compiled library {path} {why}")
+        lib = ctypes.CDLL(str(path))
+        vp = ctypes.c_void_p
+        lib.wb_glue_new.argtypes = [vp, vp, ctypes.c_int, ctypes.c_int]
+        lib.wb_glue_new.restype = vp
+        lib.wb_glue_free.argtypes = [vp]
+        lib.wb_glue_free.restype = None
+        ctx = lib.wb_glue_new(fn_address, work_address, int(n_state), int(n_ref))
+        if not ctx:
+            raise MemoryError("cannot allocate the glue of an exported controller")
+        self._lib, self._free, self.context = lib, lib.wb_glue_free, int(ctx)
+        self.address = int(ctypes.cast(lib.wb_glue_step, vp).value)
+
+    def __del__(self):
+        ctx, self.context = getattr(self, "context", 0), 0
+        if ctx:
+            self._free(ctx)
+
+
 class ExportedController(Controller):
     """An exported controller library, loaded through :mod:`ctypes`, as a sampled controller.
 
@@ -441,6 +524,41 @@ class ExportedController(Controller):
             fn = reference_vector(reference, self.manifest["reference_offsets"])
             self._ref_fns[reference] = fn
         return np.asarray(fn(float(t))).ravel()
+
+    def compiled_step(self, reference, period, n_x):
+        """The library's step with the reference evaluated in C, for the compiled loop.
+
+        A small glue library (the reference vector's generated C and a call of the
+        exported ``*_step_work``) does what :meth:`discrete_step` does, so
+        :func:`workbench.simulate` runs the exported controller without a Python call per
+        sample. None for another period or measurement size, or without a compiler.
+        """
+        from ..integrators.cache import load_library
+
+        m = self.manifest
+        if abs(float(period) - self.sample_period) > 1e-12 * self.sample_period:
+            return None
+        if int(n_x) != int(m["n_measurement"]):
+            return None
+        key = reference
+        glue = self.__dict__.setdefault("_glues", {}).get(key)
+        if glue is None:
+            fn = reference_vector(reference, m["reference_offsets"])
+            gen = ca.CodeGenerator("wb_glue.c", {"with_header": False})
+            gen.add(_renamed(fn, "wb_ref"))
+            step = ctypes.cast(self._step, ctypes.c_void_p).value
+            work = ctypes.cast(self._work, ctypes.c_void_p).value
+            glue = load_library(
+                gen.dump() + _GLUE,
+                f"{self.prefix}_glue",
+                lambda path: _Glue(path, step, work, m["n_state"], m["n_reference"]),
+            )
+            if glue is None:
+                return None
+            self._glues[key] = glue
+        codes = ((0, "ok"), (1, "fallback to the shifted previous plan"), (-1, "reference failed"))
+        codes += ((-2, "the C step failed"),)
+        return CompiledStep(glue.address, glue.context, codes, (glue, self))
 
     def discrete_step(self, t, x, z, reference, period):
         if abs(float(period) - self.sample_period) > 1e-12 * self.sample_period:
