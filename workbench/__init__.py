@@ -46,7 +46,7 @@ from .reference import *
 from .result import *
 from .scenarios import *
 from .sensors import *
-from .simulate import SolverOptions, simulate
+from .simulate import SolverOptions, simulate, simulate_batch
 from .study import *
 from .tuning import *
 
@@ -65,7 +65,7 @@ _FROM_MODULES = (
 __all__ = sorted(
     {name for m in _FROM_MODULES for name in m.__all__}
     | set(analysis.__all__)
-    | {"SolverOptions", "simulate", "to_jsonable"}
+    | {"SolverOptions", "simulate", "simulate_batch", "to_jsonable"}
     | {"analysis", "estimators", "integrators", "io", "studies"}
 )
 
