@@ -41,8 +41,10 @@ __all__ = [
     "RECORD_FORMAT",
 ]
 
-FLAGS = ("-O1",)
-"""Compiler flags (-O1: see docs/design/integrators.md)."""
+FLAGS = ("-O1", "-fno-semantic-interposition")
+"""Compiler flags (see docs/design/integrators.md): -O1, and calls inside the library bound
+directly instead of through the PLT (CasADi's helpers such as ``casadi_sq`` are exported
+functions; the same arithmetic, 1.2-1.8x faster)."""
 
 RECORD_FORMAT = "workbench-library/1"
 """The ``format`` field of a library's JSON record."""
