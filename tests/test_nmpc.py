@@ -186,7 +186,7 @@ def test_psi_is_the_integral_of_the_matrix_exponential(nmpc_exact):
     aug[:12, :12] = A * h
     aug[:12, 12:] = np.eye(12) * h
     expected = scipy.linalg.expm(aug)[:12, 12:]
-    got = np.asarray(nmpc_exact._fns["psi"](x, x, u, boom.param_vector(), h, nmpc_exact._balance))
+    got = nmpc_exact._psi_block(x, x, u)
     np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12 * np.abs(expected).max())
 
 
@@ -198,9 +198,7 @@ def test_exponential_scheme_is_exact_for_the_linearized_boom(nmpc_exact):
     h = nmpc_exact.sample_period
     A, B = boom.jacobians(eq.x, eq.u)
     du = np.array([10.0, -10.0, 1.0, 1.0, -1.0, 1.0])
-    psi = np.asarray(
-        nmpc_exact._fns["psi"](eq.x, eq.x, eq.u, boom.param_vector(), h, nmpc_exact._balance)
-    )
+    psi = nmpc_exact._psi_block(eq.x, eq.x, eq.u)
     step = psi @ boom.rhs(eq.x, eq.u + du)
     np.testing.assert_allclose(step, psi @ B @ du, rtol=1e-6, atol=1e-14)
     # the one-step map of the linearization is exp(A h): each undamped 60-300 Hz

@@ -35,9 +35,10 @@ import numpy as np
 
 from ..model.variant import PlantVariant
 from ..params import PlatformParams
-from . import nmpc_build
+from . import nmpc_build, nmpc_kernel
 from .base import (
     CollocatedModel,
+    CompiledStep,
     Controller,
     ReferenceSignals,
     StepInfo,
@@ -200,6 +201,11 @@ class NMPC(Controller):
     compile : bool
         Generate C for the per-sample functions and compile it with gcc (cached,
         default True). False: CasADi's virtual machine (slower).
+    kernel : bool
+        With ``compile``, the Riccati solver and the exponential scheme: run each sample
+        through the fixed-size C kernel (:mod:`.nmpc_kernel`, default True). False: the
+        CasADi-generated Riccati function of :mod:`.nmpc_build` (the same iterate to
+        round-off, slower; kept as the reference implementation).
     cache_dir : str or None
         Directory of the compiled libraries (default
         :func:`workbench.controllers.nmpc_build.default_cache_dir`).
@@ -219,6 +225,8 @@ class NMPC(Controller):
         Wall time of building (and compiling or loading) the functions.
     compiled : bool
         Whether the per-sample functions run as compiled C.
+    kernel_active : bool
+        Whether the samples run through the C kernel (:mod:`.nmpc_kernel`).
 
     Examples
     --------
@@ -243,6 +251,7 @@ class NMPC(Controller):
     tolerance: float = 1e-6
     qp_solver: str = "auto"
     compile: bool = True
+    kernel: bool = True
     cache_dir: str | None = None
     variant: PlantVariant = field(default_factory=PlantVariant)
     name = "nmpc"
@@ -291,6 +300,10 @@ class NMPC(Controller):
         set_(self, "terminal_weight", _number(own, "terminal_weight", self.terminal_weight))
         set_(self, "max_iterations", _number(own, "max_iterations", self.max_iterations, True))
         set_(self, "tolerance", _number(own, "tolerance", self.tolerance))
+        for flag in ("compile", "kernel"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise ValueError(f"{own}.{flag} must be a bool, got {getattr(self, flag)!r}")
+            set_(self, flag, bool(getattr(self, flag)))
         if self.qp_solver == "riccati" and self.input_limits is not None:
             raise ValueError(
                 f"{own}.qp_solver 'riccati' cannot impose input_limits; use 'auto' or 'daqp'"
@@ -326,21 +339,28 @@ class NMPC(Controller):
         norm = float(np.max(np.sum(np.abs(Ab), axis=1))) * h
         squarings = max(0, int(math.ceil(math.log2(max(norm, 1e-300) / 0.5)))) + 1
 
-        stage = nmpc_build.stage_function(self._plant.dynamics, self.scheme, nx, nu, npar)
+        kernel = None
+        if self.kernel and self.compile and solver == "riccati" and self.scheme == "exponential":
+            folder = self.cache_dir
+            if folder is None:
+                folder = nmpc_build.default_cache_dir()
+            kernel = nmpc_kernel.load_kernel(self._plant, N, folder)
         fns = {}
-        if solver == "riccati":
-            fns["riccati"] = nmpc_build.riccati_function(stage, N, nx, nu, npar)
-        else:
-            fns["prepare"] = nmpc_build.prepare_function(stage, N, nx, nu, npar)
-            fns["expand"] = nmpc_build.expand_function(N, nx, nu)
-        if self.scheme == "exponential":
-            fns["psi"] = nmpc_build.psi_function(self._plant.dynamics, nx, nu, npar, squarings)
         compiled = None
-        if self.compile:
-            tag = f"nmpc_{self.scheme.replace('-', '_')}_{solver}_N{N}"
-            compiled = nmpc_build.compile_functions(list(fns.values()), tag, self.cache_dir)
-        if compiled is not None:
-            fns = dict(zip(fns, compiled, strict=True))
+        if kernel is None:
+            stage = nmpc_build.stage_function(self._plant.dynamics, self.scheme, nx, nu, npar)
+            if solver == "riccati":
+                fns["riccati"] = nmpc_build.riccati_function(stage, N, nx, nu, npar)
+            else:
+                fns["prepare"] = nmpc_build.prepare_function(stage, N, nx, nu, npar)
+                fns["expand"] = nmpc_build.expand_function(N, nx, nu)
+            if self.scheme == "exponential":
+                fns["psi"] = nmpc_build.psi_function(self._plant.dynamics, nx, nu, npar, squarings)
+            if self.compile:
+                tag = f"nmpc_{self.scheme.replace('-', '_')}_{solver}_N{N}"
+                compiled = nmpc_build.compile_functions(list(fns.values()), tag, self.cache_dir)
+            if compiled is not None:
+                fns = dict(zip(fns, compiled, strict=True))
 
         qp = None
         if solver != "riccati":
@@ -351,7 +371,10 @@ class NMPC(Controller):
             _fns=fns,
             _qp=qp,
             _solver=solver,
-            compiled=compiled is not None,
+            _kernel=kernel,
+            _squarings=squarings,
+            kernel_active=kernel is not None,
+            compiled=compiled is not None or kernel is not None,
             _p=p,
             _wx=1.0 / np.asarray(self.state_scales),
             _us=np.asarray(self.input_scales),
@@ -360,14 +383,17 @@ class NMPC(Controller):
             _balance=bal,
             _ref_cache={},
             _psi_cache=OrderedDict(),
+            _runs={},
         )
+        if kernel is not None:
+            d["_scratch"] = self._kernel_context(None)
         # warm up: the first call of a loaded library or QP solver allocates memory
         x0 = eq.x
         X = np.tile(x0[:, None], (1, N + 1))
         U = np.tile(eq.u[:, None], (1, N))
         psi = np.zeros((nx, nx * N))
-        if "psi" in fns:
-            psi = np.tile(np.asarray(fns["psi"](x0, x0, eq.u, p, h, bal)), (1, N))
+        if self.scheme == "exponential":
+            psi = np.tile(self._psi_block(x0, x0, eq.u), (1, N))
         self._gn_step(x0, X, U, X, U, psi)
         d["setup_time_s"] = time.perf_counter() - t0
 
@@ -471,20 +497,112 @@ class NMPC(Controller):
             nx = self._plant.n_states
             return np.zeros((nx, nx * N))
         cache = self.__dict__["_psi_cache"]
-        fn = self._fns["psi"]
         blocks = []
         for k in range(N):
             key = (reference, round((t + k * h) / h, 6))
             P = cache.get(key)
             if P is None:
-                P = np.asarray(
-                    fn(Xref[:, k], Xref[:, k + 1], Uref[:, k], self._p, h, self._balance)
-                )
+                P = self._psi_block(Xref[:, k], Xref[:, k + 1], Uref[:, k])
                 cache[key] = P
                 if len(cache) > 4 * N:
                     cache.popitem(last=False)
             blocks.append(P)
         return np.hstack(blocks)
+
+    def _psi_block(self, xa, xb, u) -> np.ndarray:
+        """``Psi`` of one step (:func:`.nmpc_build.psi_function`): the kernel's, or the
+        CasADi function's."""
+        kernel = self.__dict__.get("_kernel")
+        if kernel is not None:
+            return kernel.psi(self._scratch, xa, xb, u)
+        fn = self._fns["psi"]
+        return np.asarray(fn(xa, xb, u, self._p, self.sample_period, self._balance))
+
+    # ------------------------------------------------------------------ C kernel
+    def _kernel_context(self, ref_lib):
+        """A new kernel context with this controller's weights and settings."""
+        return self._kernel.context(
+            self._p,
+            self._wx,
+            self.terminal_weight,
+            self._us,
+            self.sample_period,
+            self._balance,
+            self.tolerance,
+            self.max_iterations,
+            self.mode == "sqp",
+            self._squarings,
+            ref_lib,
+        )
+
+    def _reference_library(self, reference):
+        """The compiled reference function of ``reference`` (:func:`.nmpc_kernel.load_reference`),
+        or None."""
+        libs = self.__dict__.setdefault("_ref_libs", {})
+        if reference not in libs:
+            folder = self.cache_dir
+            if folder is None:
+                folder = nmpc_build.default_cache_dir()
+            libs[reference] = nmpc_kernel.load_reference(self._reference_fn(reference), folder)
+        return libs[reference]
+
+    def _kernel_usable(self) -> bool:
+        return (
+            self.__dict__.get("_kernel") is not None
+            and self._qp is None
+            and self.mode in ("rti", "sqp")
+        )
+
+    def _kernel_run(self, reference):
+        """The per-reference context and buffers of :meth:`discrete_step`, or None."""
+        runs = self.__dict__["_runs"]
+        run = runs.get(reference)
+        if run is None and reference not in runs:
+            lib = self._reference_library(reference)
+            run = None if lib is None else _KernelRun(self, lib)
+            runs[reference] = run
+        return run
+
+    def compiled_step(self, reference, period: float, n_x: int):
+        """The sample as one C function (:class:`~workbench.controllers.base.CompiledStep`).
+
+        ``nmpc_step`` of :mod:`.nmpc_kernel` with a new context of its own (its ``Psi``
+        memo starts empty): the same numbers as :meth:`discrete_step`, which calls it.
+        None for the IPOPT mode, input limits (the DAQP path), a scheme other than the
+        exponential one, a measured state of another size than the model's, a subclass
+        with its own step, ``kernel=False`` or when nothing can be compiled.
+
+        Raises
+        ------
+        ValueError
+            ``period`` is not :attr:`sample_period`.
+        """
+        self._check_period(period)
+        if type(self).discrete_step is not NMPC.discrete_step or not self._kernel_usable():
+            return None
+        if int(n_x) != self._plant.n_states:
+            return None
+        lib = self._reference_library(reference)
+        if lib is None:
+            return None
+        ctx = self._kernel_context(lib)
+        return CompiledStep(
+            address=self._kernel.step_address,
+            context=ctx.ctypes.data,
+            status_text=self._status_text(),
+            keepalive=(self._kernel, lib, ctx),
+        )
+
+    def _status_text(self) -> tuple:
+        fallback = "fallback to the shifted previous plan: "
+        return (
+            (nmpc_kernel.STATUS_OK, "ok"),
+            (
+                nmpc_kernel.STATUS_NOT_CONVERGED,
+                f"{fallback}not converged in {self.max_iterations} iterations",
+            ),
+            (nmpc_kernel.STATUS_NON_FINITE, f"{fallback}riccati failed: non-finite step"),
+        )
 
     # ------------------------------------------------------------------ one iteration
     def _step_args(self, x0, X, U, Xref, Uref, psi, lbu=None, ubu=None) -> tuple:
@@ -514,6 +632,12 @@ class NMPC(Controller):
         args = self._step_args(x0, X, U, Xref, Uref, psi, lbu, ubu)
         lbu, ubu = args[10], args[11]
         fns = self._fns
+        kernel = self.__dict__.get("_kernel")
+        if self._qp is None and kernel is not None:
+            Xn, Un, step, defect, code = kernel.gn_step(self._scratch, x0, X, U, Xref, Uref, psi)
+            if code:
+                return X, U, _INF, defect, False, "riccati failed: non-finite step"
+            return Xn, Un, step, defect, True, "ok"
         if self._qp is None:
             Xn, Un, step, defect = fns["riccati"](*args)
             Xn, Un = np.asarray(Xn), np.asarray(Un)
@@ -598,6 +722,10 @@ class NMPC(Controller):
             step (reference, linearization, solve, shift), excluding one-off builds.
         """
         self._check_period(period)
+        if self._kernel_usable():
+            run = self._kernel_run(reference)
+            if run is not None:
+                return run(t, x, z)
         ref_fn = self._reference_fn(reference)
         if self.mode == "ipopt" and "_ipopt" not in self.__dict__:
             self.__dict__["_ipopt"] = self._build_ipopt()
@@ -706,7 +834,53 @@ class NMPC(Controller):
         super().reset()
         self.__dict__["_ref_cache"] = {}
         self.__dict__["_psi_cache"] = OrderedDict()
+        self.__dict__["_runs"] = {}
+        self.__dict__.pop("_ref_libs", None)
         self.__dict__.pop("_ipopt", None)
+
+
+class _KernelRun:
+    """:meth:`NMPC.discrete_step` through the kernel: one context and preallocated
+    buffers per reference; a call copies ``x`` and ``z`` in, calls ``nmpc_step`` once and
+    copies ``u`` and ``z_next`` out."""
+
+    def __init__(self, nmpc: NMPC, ref_lib):
+        plant = nmpc._plant
+        self.nmpc = nmpc
+        self.ref_lib = ref_lib
+        self.ctx = nmpc._kernel_context(ref_lib)
+        self.modes = plant.modes
+        self.nz = NMPC.n_states.fget(nmpc)
+        self.x = np.zeros(plant.n_states)
+        self.z = np.zeros(self.nz)
+        self.u = np.zeros(plant.n_inputs)
+        self.zn = np.zeros(self.nz)
+        self.fn = nmpc._kernel._step
+        self.addr = [a.ctypes.data for a in (self.ctx, self.x, self.z, self.u, self.zn)]
+        self.rti = nmpc.mode == "rti"
+        self.texts = dict(nmpc._status_text())
+
+    def __call__(self, t, x, z):
+        start = time.perf_counter()
+        x0 = project_state(np.asarray(x, dtype=float).ravel(), self.modes)
+        z = np.asarray(z, dtype=float).ravel()
+        if z.shape != (self.nz,):
+            raise ValueError(f"NMPC state must have {self.nz} entries, got {z.shape}")
+        self.x[:] = x0
+        self.z[:] = z
+        ctx, xa, za, ua, zna = self.addr
+        code = self.fn(ctx, float(t), xa, za, ua, zna)
+        u = self.u.copy()
+        z_next = self.zn.copy()
+        if code == nmpc_kernel.STATUS_OK:
+            if self.rti and z[0] > 0.5:
+                status = "ok (real-time iteration)"
+            else:
+                status = f"converged in {self.nmpc._kernel.iterations(self.ctx)} iterations"
+        else:
+            status = self.texts[code]
+        elapsed = time.perf_counter() - start
+        return u, z_next, StepInfo(success=code == 0, solve_time_s=elapsed, status=status)
 
 
 class _ScaledNLP:
