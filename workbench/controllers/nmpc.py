@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from ..model.variant import PlantVariant
-from ..params import PlatformParams
+from ..params import ConfigurationError, PlatformParams
 from . import nmpc_build, nmpc_kernel
 from .base import (
     CollocatedModel,
@@ -301,9 +301,10 @@ class NMPC(Controller):
         set_(self, "max_iterations", _number(own, "max_iterations", self.max_iterations, True))
         set_(self, "tolerance", _number(own, "tolerance", self.tolerance))
         for flag in ("compile", "kernel"):
-            if not isinstance(getattr(self, flag), (bool, np.bool_)):
-                raise ValueError(f"{own}.{flag} must be a bool, got {getattr(self, flag)!r}")
-            set_(self, flag, bool(getattr(self, flag)))
+            value = getattr(self, flag)
+            if not isinstance(value, (bool, np.bool_)):
+                raise ConfigurationError(f"{own}.{flag} must be a bool, got {value!r}", flag, value)
+            set_(self, flag, bool(value))
         if self.qp_solver == "riccati" and self.input_limits is not None:
             raise ValueError(
                 f"{own}.qp_solver 'riccati' cannot impose input_limits; use 'auto' or 'daqp'"
