@@ -8,8 +8,11 @@ Ts = 10 ms) and cost. The cost is the workbench NMPC's defaults: state errors ov
 its own way:
 
 * **workbench**: :class:`workbench.controllers.nmpc.NMPC` with its defaults: one
-  Gauss-Newton real-time iteration per sample, exponential (exact-ZOH) scheme,
-  Riccati step compiled with gcc.
+  Gauss-Newton real-time iteration per sample, exponential (exact-ZOH) scheme, the
+  whole sample in the fixed-size C kernel (:mod:`workbench.controllers.nmpc_kernel`).
+* **workbench-casadi**: the same controller with ``kernel=False``: the CasADi-generated
+  Riccati and ``Psi`` functions (:mod:`workbench.controllers.nmpc_build`), the previous
+  implementation, same iterate to round-off.
 * **plain**: CasADi ``Opti`` + IPOPT (default options, output silenced), backward
   Euler multiple shooting, warm started with the shifted previous solution; a
   failed solve applies the shifted previous plan. **plain-cold** is the same without
@@ -32,15 +35,23 @@ Each one runs in closed loop through :func:`workbench.simulate` on the full flex
 plant (sampled at 100 Hz with a zero-order hold, integrated in between) on the
 ``paper-exact`` and ``paper`` scenarios. Reported per formulation: setup time (build,
 compile or cache load), the first step (IPOPT's first call, the RTI's initializing
-solve) apart, then the median and max of the per-step solve times over the remaining
-steps, the failed steps, and the tracking errors. Not a timed test: the machine is
-shared, so compare medians and ratios.
+solve) apart, then the median, p90, p99 and max of the per-step solve times over the
+remaining steps, the failed steps, and the tracking errors. Not a timed test: the machine
+is shared, so compare medians and ratios.
+
+**Replay** (kernel against CasADi path on identical inputs): the measured states and
+plans of the workbench's closed loop are fed, step by step and interleaved, to
+``NMPC(kernel=False).discrete_step``, ``NMPC().discrete_step`` and the bare C step of
+``NMPC().compiled_step`` (called through ctypes; its time includes one ctypes call),
+each with its own fresh memo, all three timed the same way around the call; per path the
+first step and the median, p90, p99 and max of the others, and the ratios CasADi / kernel.
 
 Usage::
 
     python benchmarks/bench_nmpc.py [--t-final 2] [--scenarios paper-exact,paper]
                                     [--skip do-mpc] [--only workbench-multistage,...]
-                                    [--multistage-t-final 1] [--json]
+                                    [--multistage-t-final 1] [--replay-repeats 3]
+                                    [--no-replay] [--json]
 
 do-mpc's multi-stage problem (three collocated 12-state branches) takes a few hundred ms
 per step, so the multi-stage formulations run for ``--multistage-t-final`` (default 1 s).
@@ -49,6 +60,7 @@ per step, so the multi-stage formulations run for ``--multistage-t-final`` (defa
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import math
 import os
@@ -71,6 +83,7 @@ from workbench.params import PARAM_NAMES  # noqa: E402
 
 FORMULATIONS = (
     "workbench",
+    "workbench-casadi",
     "plain",
     "plain-cold",
     "do-mpc",
@@ -396,6 +409,7 @@ class Recorder(Controller):
         self.name = inner.name
         self.sample_period = inner.sample_period
         self.infos: list[StepInfo] = []
+        self.inputs: list[tuple] = []
 
     @property
     def state_names(self):
@@ -405,6 +419,7 @@ class Recorder(Controller):
         return self.inner.initial_state(x0)
 
     def discrete_step(self, t, x, z, reference, period):
+        self.inputs.append((float(t), np.array(x, dtype=float), np.array(z, dtype=float)))
         u, zn, info = self.inner.discrete_step(t, x, z, reference, period)
         self.infos.append(info)
         return u, zn, info
@@ -416,6 +431,8 @@ def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) 
     t0 = time.perf_counter()
     if formulation == "workbench":
         inner = NMPC(sc.nominal, **problem_kw)
+    elif formulation == "workbench-casadi":
+        inner = NMPC(sc.nominal, kernel=False, **problem_kw)
     elif formulation == "workbench-multistage":
         inner = NMPCMultistage(sc.nominal, branch_loads=BRANCH_LOADS, **problem_kw)
     else:
@@ -452,6 +469,7 @@ def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) 
         "first_step_s": float(times[0]) if times.size else math.nan,
         "median_s": float(np.median(rest)) if rest.size else math.nan,
         "p90_s": float(np.percentile(rest, 90)) if rest.size else math.nan,
+        "p99_s": float(np.percentile(rest, 99)) if rest.size else math.nan,
         "max_s": float(np.max(rest)) if rest.size else math.nan,
         "steps": int(times.size),
         "failed_steps": int(sum(not i.success for i in rec.infos)),
@@ -460,7 +478,69 @@ def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) 
         "max_platform_error_m": m.get("max_platform_error_m", math.nan),
         "max_abs_delta_m": float(np.max(np.abs(res.x[:, 2:6]))) if len(res.t) else math.nan,
         "closed_loop_wall_s": wall,
+        "_inputs": rec.inputs if formulation == "workbench" else None,
     }
+
+
+def _stats(times) -> dict:
+    rest = np.asarray(times[1:])
+    return {
+        "first_step_s": float(times[0]),
+        "median_s": float(np.median(rest)),
+        "p90_s": float(np.percentile(rest, 90)),
+        "p99_s": float(np.percentile(rest, 99)),
+        "max_s": float(np.max(rest)),
+        "steps": len(times),
+    }
+
+
+def replay(scenario_name: str, inputs, problem_kw: dict, repeats: int) -> dict:
+    """The recorded closed-loop inputs through the three paths, interleaved per step.
+
+    Each repeat starts every path afresh (new memos); the per-step time of a path is its
+    smallest over the repeats (the least disturbed by other processes) and the largest
+    deviation of its ``u`` from the CasADi path's is reported too.
+    """
+    sc = get_scenario(scenario_name)
+    ref = sc.reference
+    old = NMPC(sc.nominal, kernel=False, **problem_kw)
+    new = NMPC(sc.nominal, **problem_kw)
+    nx, nu, nz = new.nominal_boom.n_states, new.nominal_boom.n_inputs, new.n_states
+    sig = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, *[ctypes.c_void_p] * 4)
+    h = new.sample_period
+    n = len(inputs)
+    best = {k: np.full(n, np.inf) for k in ("casadi", "kernel", "compiled_step")}
+    dev = {"kernel": 0.0, "compiled_step": 0.0}
+    for _ in range(repeats):
+        old.reset()
+        new.reset()
+        cs = new.compiled_step(ref, h, nx)
+        fn = sig(cs.address)
+        xb, zb, ub, znb = np.zeros(nx), np.zeros(nz), np.zeros(nu), np.zeros(nz)
+        addr = [a.ctypes.data for a in (xb, zb, ub, znb)]
+        for k, (t, x, z) in enumerate(inputs):
+            s = time.perf_counter()
+            ua, _, _ = old.discrete_step(t, x, z, ref, h)
+            best["casadi"][k] = min(best["casadi"][k], time.perf_counter() - s)
+            s = time.perf_counter()
+            ub_, _, _ = new.discrete_step(t, x, z, ref, h)
+            best["kernel"][k] = min(best["kernel"][k], time.perf_counter() - s)
+            s = time.perf_counter()
+            xb[:] = x
+            zb[:] = z
+            fn(cs.context, t, *addr)
+            best["compiled_step"][k] = min(best["compiled_step"][k], time.perf_counter() - s)
+            scale = max(1.0, float(np.max(np.abs(ua))))
+            dev["kernel"] = max(dev["kernel"], float(np.max(np.abs(ub_ - ua))) / scale)
+            dev["compiled_step"] = max(dev["compiled_step"], float(np.max(np.abs(ub - ua))) / scale)
+    out = {k: _stats(v) for k, v in best.items()}
+    for k in ("kernel", "compiled_step"):
+        out[k]["max_rel_u_deviation_from_casadi"] = dev[k]
+        out[f"casadi/{k}"] = {
+            q: out["casadi"][f"{q}_s"] / out[k][f"{q}_s"] for q in ("median", "p90", "p99", "max")
+        }
+    out["repeats"] = repeats
+    return out
 
 
 def cold_compile_time(problem_kw: dict) -> float:
@@ -475,10 +555,10 @@ def _fmt_ms(v):
     return f"{v * 1e3:9.2f}" if math.isfinite(v) else f"{'-':>9}"
 
 
-def table(rows, ratios, compile_s) -> str:
+def table(rows, ratios, compile_s, replays=None) -> str:
     head = (
         f"{'scenario':<12}{'formulation':<22}{'status':<9}{'setup s':>8}{'first ms':>9}"
-        f"{'median ms':>10}{'p90 ms':>9}{'max ms':>9}{'failed':>8}"
+        f"{'median ms':>10}{'p90 ms':>9}{'p99 ms':>9}{'max ms':>9}{'failed':>8}"
         f"{'|e_th2| rad':>12}{'platform m':>11}{'|delta| m':>10}"
     )
     lines = [head, "-" * len(head)]
@@ -486,7 +566,7 @@ def table(rows, ratios, compile_s) -> str:
         lines.append(
             f"{r['scenario']:<12}{r['formulation']:<22}{r['status']:<9}{r['setup_s']:8.2f}"
             f"{_fmt_ms(r['first_step_s'])}{_fmt_ms(r['median_s']):>10}{_fmt_ms(r['p90_s'])}"
-            f"{_fmt_ms(r['max_s'])}{r['failed_steps']:>5}/{r['steps']:<3}"
+            f"{_fmt_ms(r['p99_s'])}{_fmt_ms(r['max_s'])}{r['failed_steps']:>5}/{r['steps']:<3}"
             f"{r['max_abs_error_theta2_rad']:11.2e} {r['max_platform_error_m']:10.2e}"
             f"{r['max_abs_delta_m']:10.1e}"
         )
@@ -494,13 +574,37 @@ def table(rows, ratios, compile_s) -> str:
     lines.append("ratios (per-step solve time, other / workbench):")
     for key, v in ratios.items():
         lines.append(
-            f"  {key:<45} median {v['median']:6.1f}x   p90 {v['p90']:6.1f}x   max {v['max']:6.1f}x"
+            f"  {key:<45} median {v['median']:6.1f}x   p90 {v['p90']:6.1f}x   "
+            f"p99 {v['p99']:6.1f}x   max {v['max']:6.1f}x"
         )
     if compile_s is not None:
         lines.append(
             f"workbench cold compile (empty cache): {compile_s:.1f} s, once per "
             "configuration; 'setup s' above loads the cached library"
         )
+    for scn, rp in (replays or {}).items():
+        lines.append("")
+        lines.append(
+            f"replay on {scn} (identical inputs, interleaved, best of {rp['repeats']} per step):"
+        )
+        lines.append(
+            f"  {'path':<16}{'first ms':>9}{'median ms':>10}{'p90 ms':>9}{'p99 ms':>9}"
+            f"{'max ms':>9}{'max rel du':>12}"
+        )
+        for k in ("casadi", "kernel", "compiled_step"):
+            v = rp[k]
+            dev = v.get("max_rel_u_deviation_from_casadi")
+            lines.append(
+                f"  {k:<16}{_fmt_ms(v['first_step_s'])}{_fmt_ms(v['median_s']):>10}"
+                f"{_fmt_ms(v['p90_s'])}{_fmt_ms(v['p99_s'])}{_fmt_ms(v['max_s'])}"
+                + (f"{dev:12.1e}" if dev is not None else f"{'-':>12}")
+            )
+        for k in ("kernel", "compiled_step"):
+            v = rp[f"casadi/{k}"]
+            lines.append(
+                f"  casadi/{k:<14} median {v['median']:6.1f}x   p90 {v['p90']:6.1f}x   "
+                f"p99 {v['p99']:6.1f}x   max {v['max']:6.1f}x"
+            )
     return "\n".join(lines)
 
 
@@ -522,6 +626,10 @@ def main(argv=None) -> int:
         action="store_true",
         help="do not measure a compile into an empty cache",
     )
+    ap.add_argument(
+        "--replay-repeats", type=int, default=3, help="repeats of the replay (3; best per step)"
+    )
+    ap.add_argument("--no-replay", action="store_true", help="skip the kernel/CasADi replay")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     skip = {s for s in args.skip.split(",") if s}
@@ -558,8 +666,19 @@ def main(argv=None) -> int:
             if ref is None:
                 continue
             ratios[f"{r['formulation']}/{ref_name} {scn}"] = {
-                k: r[f"{k}_s"] / ref[f"{k}_s"] for k in ("median", "p90", "max")
+                k: r[f"{k}_s"] / ref[f"{k}_s"] for k in ("median", "p90", "p99", "max")
             }
+    replays = {}
+    if not args.no_replay:
+        for r in rows:
+            if r["formulation"] == "workbench" and r["_inputs"]:
+                replays[r["scenario"]] = replay(
+                    r["scenario"], r["_inputs"], problem_kw, args.replay_repeats
+                )
+                if not args.json:
+                    print(f"  done: replay on {r['scenario']}", file=sys.stderr, flush=True)
+    for r in rows:
+        r.pop("_inputs", None)
     out = {
         "problem": {
             "horizon": args.horizon,
@@ -574,11 +693,12 @@ def main(argv=None) -> int:
         "cold_compile_s": compile_s,
         "results": rows,
         "ratios": ratios,
+        "replay": replays,
     }
     if args.json:
         print(json.dumps(out, indent=2, default=float))
     else:
-        print(table(rows, ratios, compile_s))
+        print(table(rows, ratios, compile_s, replays))
     return 0
 
 

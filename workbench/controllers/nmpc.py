@@ -13,11 +13,12 @@ along the reference (eq. 5), so effort is penalized relative to the gravity-hold
 input. ``Phi`` is one step of the nominal model (``FlexibleBoom.dynamics``) by the
 ``"exponential"`` scheme (exponential Euler with the Jacobian frozen along the
 reference, which keeps the 60-300 Hz modes' true phase; implicit rules are options).
-The solver is a Gauss-Newton SQP on the lifted problem with compiled steps
-(:mod:`.nmpc_build`): a Riccati recursion without input limits, a condensed box QP
-(DAQP) with them. ``mode`` is ``"rti"`` (default, one iteration per sample), ``"sqp"``
-or ``"ipopt"``. The controller state is the shifted plan; a failed step applies the
-previous plan and reports ``StepInfo(success=False)``.
+The solver is a Gauss-Newton SQP on the lifted problem: without input limits a Riccati
+recursion, the whole sample one call of a C kernel (:mod:`.nmpc_kernel`, also
+:meth:`NMPC.compiled_step`); with them a condensed box QP (DAQP) on compiled CasADi
+functions (:mod:`.nmpc_build`). ``mode`` is ``"rti"`` (default, one iteration per
+sample), ``"sqp"`` or ``"ipopt"``. The controller state is the shifted plan; a failed
+step applies the previous plan and reports ``StepInfo(success=False)``.
 
 The choice of scheme (with the measured prediction errors), the solver, the weights
 and the cylinder variant's numbers are in docs/design/controllers.md.
