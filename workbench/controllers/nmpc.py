@@ -572,7 +572,9 @@ class NMPC(Controller):
         memo starts empty): the same numbers as :meth:`discrete_step`, which calls it.
         None for the IPOPT mode, input limits (the DAQP path), a scheme other than the
         exponential one, a measured state of another size than the model's, a subclass
-        with its own step, ``kernel=False`` or when nothing can be compiled.
+        with its own step, ``kernel=False`` or when nothing can be compiled. Return codes
+        (:data:`.nmpc_kernel.STATUS_OK` ...): 0 ``"ok"``, 1 and 2 the two fallbacks, with
+        the status texts of :meth:`discrete_step`.
 
         Raises
         ------

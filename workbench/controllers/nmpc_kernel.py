@@ -466,9 +466,12 @@ def _load(src: str, name: str, cache_dir):
     if codegen.compiler() is None:
         return None
     key = (hashlib.sha256(src.encode()).hexdigest(), None if cache_dir is None else str(cache_dir))
-    if key not in _LOADED:
-        _LOADED[key] = codegen.load_library(src, name, ctypes.PyDLL, flags=FLAGS, folder=cache_dir)
-    return _LOADED[key]
+    lib = _LOADED.get(key)
+    if lib is None:  # a failure is not remembered: the environment may change
+        lib = codegen.load_library(src, name, ctypes.PyDLL, flags=FLAGS, folder=cache_dir)
+        if lib is not None:
+            _LOADED[key] = lib
+    return lib
 
 
 _dp = ctypes.c_void_p
