@@ -229,3 +229,22 @@ def test_a_projected_measurement_steps_like_the_casadi_path(pair):
 def test_flags_must_be_bools(field):
     with pytest.raises(ConfigurationError, match=field):
         NMPC(PAPER.nominal, **{field: "yes"})
+
+
+def test_a_reference_without_a_library_steps_in_python_on_the_kernel(monkeypatch):
+    # no C for the reference: discrete_step keeps the Python loop around the kernel's
+    # Gauss-Newton step and Psi, and compiled_step is None
+    from workbench.controllers import nmpc_kernel
+
+    monkeypatch.setattr(nmpc_kernel, "load_reference", lambda fn, cache_dir=None: None)
+    c = NMPC(PAPER.nominal, horizon=8)
+    old = NMPC(PAPER.nominal, horizon=8, kernel=False)
+    assert c.kernel_active and c.compiled_step(PAPER.reference, 0.01, 12) is None
+    x = np.array(PAPER.x0)
+    z = old.initial_state(x)
+    for k in range(3):
+        a = c.discrete_step(0.01 * k, x, z, PAPER.reference, 0.01)
+        b = old.discrete_step(0.01 * k, x, z, PAPER.reference, 0.01)
+        assert a[2].success and a[2].status == b[2].status
+        _close(a[0], b[0], 1e-10)
+        z = b[1]
