@@ -199,3 +199,43 @@ def test_simulate_batch_rejects_bad_params(params, match):
 def test_simulate_batch_rejects_unknown_arguments():
     with pytest.raises(TypeError, match="t_finale"):
         simulate_batch(SC.plant_model(), None, params=[SC.params], t_finale=1.0)
+
+
+# ---------------------------------------------------------------- compiled outputs
+def _outputs(a, b):
+    for name in ("u", "platform", "reference", "reference_platform"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.signals.keys() == b.signals.keys() and a.signals
+    for k in a.signals:
+        np.testing.assert_array_equal(a.signals[k], b.signals[k], err_msg=k)
+
+
+@pytest.mark.parametrize("sample_period", [None, 0.002])
+def test_compiled_outputs_equal_casadi_map(sample_period):
+    """The outputs evaluated by one C call equal those of CasADi's mapped function."""
+    import dataclasses
+    import sys
+
+    sim = sys.modules["workbench.simulate"]
+    c = wb.scenario_controller(SC, "nn-backstepping")
+    kw = dict(t_final=1.0, sample_period=sample_period)
+    fast = wb.run_scenario(SC, c, **kw)
+    if sample_period is None:
+        key = next(k for k in sim._BUILD_CACHE if k[1] is c)
+        built = sim._BUILD_CACHE[key]
+        assert built[3] is not None
+        sim._BUILD_CACHE[key] = (*built[:3], None)
+        try:
+            slow = wb.run_scenario(SC, c, **kw)
+        finally:
+            sim._BUILD_CACHE[key] = built
+    else:
+        key = next(k for k in sim._SAMPLED_CACHE if k[1] is c)
+        setup = sim._SAMPLED_CACHE[key]
+        assert setup.points is not None
+        sim._SAMPLED_CACHE[key] = dataclasses.replace(setup, points=None)
+        try:
+            slow = wb.run_scenario(SC, c, **kw)
+        finally:
+            sim._SAMPLED_CACHE[key] = setup
+    _outputs(slow, fast)

@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from .controllers.base import CompiledStep, Controller, ReferenceSignals
-from .integrators import OdeProblem, SolverOptions, make_integrator, steps
+from .integrators import OdeProblem, SolverOptions, make_integrator, pointwise, steps
 from .integrators.dopri import DopriIntegrator
 from .model.boom import FlexibleBoom, _check_vector
 from .model.saturation import saturate
@@ -427,7 +427,7 @@ def _continuous_setup(plant, controller, tgrid, x0, u, reference, solver, limits
 def _continuous_result(plant, controller, built, tgrid, run, pnum, p_true, solver, wall,
                        build_time):  # fmt: skip
     """Pack one integration of the continuous closed loop as a SimResult."""
-    integrator, out_fn, out_names = built
+    integrator, out_fn, out_names, points = built
     nx = plant.n_states
     rel = tgrid - tgrid[0]
     W, status, message = _check_divergence(
@@ -435,14 +435,18 @@ def _continuous_result(plant, controller, built, tgrid, run, pnum, p_true, solve
     )
     n_ok = W.shape[1]
     tg = tgrid[:n_ok]
-    outs = out_fn(
-        np.concatenate([rel[:n_ok], np.zeros(len(tgrid) - n_ok)]).reshape(1, -1),
-        np.hstack([W, np.zeros((W.shape[0], len(tgrid) - n_ok))]),
-        pnum,
-    )
-    if not isinstance(outs, (list, tuple)):
-        outs = [outs]
-    outs = {name: np.asarray(o)[:, :n_ok].T for name, o in zip(out_names, outs, strict=True)}
+    if points is not None:
+        vals = points(rel[:n_ok], W.T, pnum)
+        outs = dict(zip(out_names + ["reference_platform"], vals, strict=False))
+    else:
+        outs = out_fn(
+            np.concatenate([rel[:n_ok], np.zeros(len(tgrid) - n_ok)]).reshape(1, -1),
+            np.hstack([W, np.zeros((W.shape[0], len(tgrid) - n_ok))]),
+            pnum,
+        )
+        if not isinstance(outs, (list, tuple)):
+            outs = [outs]
+        outs = {name: np.asarray(o)[:, :n_ok].T for name, o in zip(out_names, outs, strict=True)}
     return _make_result(
         plant=plant,
         controller=controller,
@@ -500,7 +504,22 @@ def _build_continuous(plant, controller, rel, u, reference, solver, limits, extr
         out_list.append(ca.reshape(v, -1, 1))
         out_names.append(k)
     out_fn = ca.Function("outputs", [ts, w, pw], out_list).map(len(rel))
-    return integrator, out_fn, out_names
+    points = None
+    if solver.compiled:
+        extra = []
+        if ref_expr is not None:
+            extra.append(plant.platform(_reference_state(plant, ref_expr), ps))
+        points = pointwise.compile_pointwise(
+            ca.Function("outputs", [ts, w, pw], out_list + extra), "closed_loop"
+        )
+    return integrator, out_fn, out_names, points
+
+
+def _reference_state(plant, ref_xd):
+    """The plant state of the reference coordinates (rates and missing modes zero), as in
+    :func:`_make_result`'s reference platform."""
+    nref = min(int(ref_xd.numel()), plant.n_coordinates)
+    return ca.vertcat(ref_xd[:nref], ca.SX.zeros(plant.n_states - nref))
 
 
 @dataclass(frozen=True)
@@ -598,13 +617,14 @@ def _make_result(
     """
     nz = z.shape[1] if z.ndim == 2 else 0
     ref = outputs.get("reference")
-    ref_platform = None
-    if ref is not None:
+    ref_platform = outputs.get("reference_platform")
+    if ref is not None and ref_platform is None:
         xr = np.zeros((ref.shape[0], plant.n_states))
         nref = min(ref.shape[1], plant.n_coordinates)
         xr[:, :nref] = ref[:, :nref]
         ref_platform = plant.platform_position(xr, p_true) if len(xr) else np.zeros((0, 2))
-    signals = {k: v for k, v in outputs.items() if k not in ("u", "platform", "reference")}
+    fixed = ("u", "platform", "reference", "reference_platform")
+    signals = {k: v for k, v in outputs.items() if k not in fixed}
     t_reached = float(t[-1]) if len(t) else float("nan")
     return SimResult(
         t=t,
@@ -669,6 +689,7 @@ class _SampledSetup:
     period: float
     limits: object
     extras: object
+    points: object = None
 
 
 _SAMPLED_CACHE: dict = {}
@@ -735,9 +756,16 @@ def _sampled_setup(plant, controller, tgrid, reference, solver, period, limits, 
                     why += " with measurement noise"
         if why is not None and compiled_loop:
             raise ConfigurationError(f"compiled_loop=True is not possible: {why}", "compiled_loop")
+    points = None
+    if solver.compiled:
+        outs = [plant.platform(xs, ps), ca.vec(ca.vertcat(ref_sig.xd))]
+        outs += [ca.reshape(v, -1, 1) for v in mons.values()]
+        outs.append(plant.platform(_reference_state(plant, outs[1]), ps))
+        fn = ca.Function("sampled_outputs", [ts2, ca.vertcat(xs, zs2), ps], outs)
+        points = pointwise.compile_pointwise(fn, "sampled")
     setup = _SampledSetup(
         integrator, noise_fn, mon_fn, mon_names, idx_out, n_samples, native, reference, solver,
-        period, limits, extras,
+        period, limits, extras, points,
     )  # fmt: skip
     if key is not None:
         if len(_SAMPLED_CACHE) >= _BUILD_CACHE_SIZE:
@@ -780,7 +808,7 @@ def _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time):
     stats["compiled_loop"] = int(s.native is not None)
     return _sampled_result(
         plant, controller, tg, Xa, Za, Ua, keep, s.mon_fn, s.mon_names, solve_times, stats,
-        s.period, status, message, wall, build_time, s.integrator, p_true,
+        s.period, status, message, wall, build_time, s.integrator, p_true, s.points,
     )  # fmt: skip
 
 
@@ -953,12 +981,20 @@ def _sampled_result(
     build_time,
     integrator,
     p_true,
+    points=None,
 ):
     """Outputs, monitors and timing statistics of a sampled run, packed as a SimResult."""
-    outs = {
-        "u": Ua,
-        "platform": plant.platform_position(Xa, p_true) if len(Xa) else np.zeros((0, 2)),
-    }
+    if points is not None and len(tg):
+        vals = points(tg, np.hstack([Xa, Za]), p_true)
+        outs = {"u": Ua, "platform": vals[0], "reference": vals[1]}
+        outs.update(zip(mon_names, vals[2:-1], strict=True))
+        outs["reference_platform"] = vals[-1]
+        mon_fn, keep = None, ()
+    else:
+        outs = {
+            "u": Ua,
+            "platform": plant.platform_position(Xa, p_true) if len(Xa) else np.zeros((0, 2)),
+        }
     if len(keep):
         mres = mon_fn.map(len(keep))(tg.reshape(1, -1), Xa.T, Za.T)
         if not isinstance(mres, (list, tuple)):

@@ -5,7 +5,7 @@
 :func:`register_integrator` call (see :mod:`workbench.integrators.base`).
 """
 
-from . import cache, dopri, steps, sundials
+from . import cache, dopri, pointwise, steps, sundials
 from .base import (
     Integration,
     IntegrationStatus,
@@ -29,6 +29,7 @@ __all__ = [
     "SolverOptions",
     "UnusedOptionWarning",
     "cache",
+    "pointwise",
     "steps",
     "integrator_names",
     "integrator_spec",
