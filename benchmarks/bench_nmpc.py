@@ -75,6 +75,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+import workbench as wb  # noqa: E402
 from workbench import FlexibleBoom, get_scenario, run_scenario, tracking_metrics  # noqa: E402
 from workbench.controllers.base import Controller, StepInfo  # noqa: E402
 from workbench.controllers.nmpc import NMPC  # noqa: E402
@@ -543,6 +544,33 @@ def replay(scenario_name: str, inputs, problem_kw: dict, repeats: int) -> dict:
     return out
 
 
+def whole_run(problem_kw: dict, t_final: float = 10.0, repeats: int = 5) -> dict:
+    """A whole ``t_final`` s NMPC run at 100 Hz on ``paper`` (plant, hold and controller):
+    the compiled sampled-data loop against the Python loop (one call per sample), in one
+    process, medians of ``repeats`` warm runs; and whether both give the same trajectory."""
+    sc = wb.get_scenario("paper")
+    ctrl = wb.scenario_controller(sc, "nmpc", **problem_kw)
+    out, res = {}, {}
+    for label, flag in (("python_loop", False), ("compiled_loop", None)):
+        wb.run_scenario(sc, ctrl, t_final=t_final, compiled_loop=flag)  # warm
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            res[label] = wb.run_scenario(sc, ctrl, t_final=t_final, compiled_loop=flag)
+            times.append(time.perf_counter() - t0)
+        out[label] = {
+            "median_s": float(np.median(times)),
+            "max_s": float(np.max(times)),
+            "compiled": bool(res[label].stats.get("compiled_loop")),
+            "status": res[label].status.value,
+        }
+    out["ratio"] = out["python_loop"]["median_s"] / out["compiled_loop"]["median_s"]
+    out["identical"] = bool(np.array_equal(res["python_loop"].x, res["compiled_loop"].x))
+    out["t_final_s"] = t_final
+    out["target_s"] = 0.3
+    return out
+
+
 def cold_compile_time(problem_kw: dict) -> float:
     """Construction time of the workbench NMPC with an empty cache (a real compile)."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -630,6 +658,9 @@ def main(argv=None) -> int:
         "--replay-repeats", type=int, default=3, help="repeats of the replay (3; best per step)"
     )
     ap.add_argument("--no-replay", action="store_true", help="skip the kernel/CasADi replay")
+    ap.add_argument(
+        "--no-whole-run", action="store_true", help="skip the whole 10 s run (both loops)"
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     skip = {s for s in args.skip.split(",") if s}
@@ -679,6 +710,7 @@ def main(argv=None) -> int:
                     print(f"  done: replay on {r['scenario']}", file=sys.stderr, flush=True)
     for r in rows:
         r.pop("_inputs", None)
+    run10 = None if args.no_whole_run else whole_run(problem_kw)
     out = {
         "problem": {
             "horizon": args.horizon,
@@ -694,11 +726,20 @@ def main(argv=None) -> int:
         "results": rows,
         "ratios": ratios,
         "replay": replays,
+        "whole_run": run10,
     }
     if args.json:
         print(json.dumps(out, indent=2, default=float))
     else:
         print(table(rows, ratios, compile_s, replays))
+        if run10 is not None:
+            py, cc = run10["python_loop"], run10["compiled_loop"]
+            print(
+                f"\nwhole 10 s run at 100 Hz on paper: compiled loop {cc['median_s']:.3f} s "
+                f"(max {cc['max_s']:.3f}, target {run10['target_s']} s), Python loop "
+                f"{py['median_s']:.3f} s, ratio {run10['ratio']:.2f}x, identical "
+                f"trajectories: {run10['identical']}"
+            )
     return 0
 
 
