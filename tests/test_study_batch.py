@@ -6,6 +6,8 @@ depends on them (the trajectory file carries its record, hence its SHA-256 and t
 record's checksum).
 """
 
+import os
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -241,3 +243,27 @@ def test_trajectory_files_are_the_bytes_xarray_writes(scenario, controller, t_fi
     assert result_netcdf_bytes(res, odd) == bytes(
         result_to_xarray(res, odd).to_netcdf(engine="scipy")
     )
+
+
+def _die_in_a_batch_with_sample_0(cases, out, save):
+    if any(c.sample == 0 for c in cases):
+        os._exit(3)  # a worker killed in the middle of a batch
+    from workbench.study import run_batch
+
+    return run_batch(cases, out, save)
+
+
+def test_a_pool_worker_that_dies_in_a_batch_loses_no_record(tmp_path, monkeypatch):
+    st = wb.Study(**{**MIXED, "controllers": ("nn-backstepping",), "samples": 8, "t_final": 0.2})
+    plan = study_mod._plan_batches(st.cases(), study_mod.BATCH_SIZE, 2)
+    assert [len(b) for b in plan] == [2, 2, 1, 1, 1, 1] and plan[0][0].sample == 0
+    monkeypatch.setattr(study_mod, "_run_batch_in_worker", _die_in_a_batch_with_sample_0)
+    with pytest.warns(RuntimeWarning, match="worker process ended abruptly"):
+        res = st.run(tmp_path, executor="pool", workers=2, progress=False)
+    assert res.counts["cases"] == 8  # every case has a record
+    lost = [r for r in res.records if r["status"] == "error"]
+    assert {0, 1} <= {r["sample"] for r in lost}
+    assert all("ended abruptly" in r["message"] for r in lost)
+    monkeypatch.undo()
+    again = st.run(tmp_path, executor="serial", progress=False)  # the lost ones run now
+    _same_records(st.run(None, executor="serial", progress=False, batch_size=1), again)
