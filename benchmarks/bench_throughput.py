@@ -6,7 +6,9 @@ process: serially and in the local process pool (one worker per core), each unba
 cases of one controller share one compiled ``simulate_batch`` call). The pool time
 includes starting the workers. Every way must give the same table. Beside them, the
 single-run time of each controller (median of warm runs) gives the throughput bound of the
-machine: ``cores / sum of single-run times`` samples per second.
+machine: ``cores / sum of single-run times`` samples per second. On a shared machine the
+wall times stretch with the others' load; the CPU time of this process and of the pool's
+workers, spread over the cores, is reported beside as the wall time of an idle machine.
 
 Usage::
 
@@ -129,6 +131,14 @@ def run(
     best = min(out, key=lambda k: out[k]["wall_time_s"])
     measured = samples == 1000
     projected = {k: 1000 / v["samples_per_second"] for k, v in out.items()}
+    # the wall time the same CPU work takes on an otherwise idle machine: CPU seconds
+    # spread over the processes' cores (the machine is shared: others' load stretches
+    # the wall time, not the CPU time)
+    for k, v in out.items():
+        par = min(cores, workers) if k.startswith("pool") else 1
+        v["idle_machine_wall_s"] = v["cpu_s"] / par
+    idle = {k: 1000 / samples * v["idle_machine_wall_s"] for k, v in out.items()}
+    best_idle = min(idle, key=idle.get)
     target = TARGETS_S.get(controllers)
     result = {
         "problem": "10 s runs, paper scenario, Monte Carlo over load/EI/masses",
@@ -160,10 +170,13 @@ def run(
         "sweep_1000_s": projected,
         "sweep_1000_measured": measured,
         "best": best,
+        "sweep_1000_idle_machine_s": idle,
+        "best_idle_machine": best_idle,
         "target_1000_sample_sweep_s": target,
     }
     if target is not None:
         result["target_met"] = bool(projected[best] <= target)
+        result["target_met_idle_machine"] = bool(idle[best_idle] <= target)
     return result
 
 
@@ -199,11 +212,17 @@ def _report(r: dict) -> str:
     how = "measured" if r["sweep_1000_measured"] else "extrapolated from the rates above"
     sweep = ", ".join(f"{k} {v:.1f} s" for k, v in r["sweep_1000_s"].items())
     lines.append(f"  1000-sample sweep ({how}): {sweep}")
+    idle = ", ".join(f"{k} {v:.1f} s" for k, v in r["sweep_1000_idle_machine_s"].items())
+    lines.append(f"  the same from the CPU time, on an idle machine: {idle}")
     if r["target_1000_sample_sweep_s"] is not None:
         best = r["sweep_1000_s"][r["best"]]
         verdict = "met" if r["target_met"] else "missed"
+        idle = r["sweep_1000_idle_machine_s"][r["best_idle_machine"]]
+        idle_verdict = "met" if r["target_met_idle_machine"] else "missed"
         lines.append(
-            f"  target {r['target_1000_sample_sweep_s']:g} s: {verdict} ({r['best']}: {best:.1f} s)"
+            f"  target {r['target_1000_sample_sweep_s']:g} s: {verdict} by the wall time "
+            f"({r['best']}: {best:.1f} s); {idle_verdict} by the CPU time on an idle "
+            f"machine ({r['best_idle_machine']}: {idle:.1f} s)"
         )
     return "\n".join(lines)
 
