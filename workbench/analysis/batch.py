@@ -18,12 +18,15 @@ import numpy as np
 from ..controllers.base import Controller
 from ..model.boom import FlexibleBoom
 from ..params import PlatformParams
+from ..reference import ConstantReference
 from .closed_loop import (
     ControllerLinearization,
     LoopLinearizer,
     OperatingPoint,
+    _sampled_linearization,
     _sampled_operating_point,
-    linearize_controller,
+    _SetPointSchedule,
+    loop_state_indices,
     set_point,
     solve_steady_states,
 )
@@ -34,6 +37,9 @@ from .margins import MARGINAL_DECAY_RATE, ChannelMargins, DiskMargin, MarginRepo
 __all__ = ["MarginBatch", "MarginMap", "margin_batch", "margin_map"]
 
 _INF = float("inf")
+
+#: points per set-point schedule of a sampled controller (one reference preparation each)
+_SCHEDULE_POINTS = 20
 
 
 @dataclass(frozen=True)
@@ -179,6 +185,77 @@ def _as_params(params, G: int, plant: FlexibleBoom) -> list:
     return params
 
 
+def _schedule_agrees(lin, xd, schedule, j) -> bool:
+    """One step from the initial plan on ``ConstantReference(xd)`` at 0 and on the
+    schedule at its time ``j``: the same input and plan (to round-off)?"""
+    c = lin.controller
+    x = np.zeros(lin.plant.n_states)
+    x[:2] = xd[:2]
+    z0 = c.initial_state(x)
+    ua, za = lin.sampled_map(x, z0, ConstantReference(tuple(float(v) for v in xd)))
+    ub, zb = lin.sampled_map(x, z0, schedule, t=schedule.time(j))
+    return bool(
+        np.allclose(ua, ub, rtol=1e-10, atol=0.0) and np.allclose(za, zb, rtol=1e-10, atol=1e-12)
+    )
+
+
+def _sampled_points(lin, th1, th2, xd, plist, P, warm_start: bool):
+    """Operating points and finite-difference gains of a sampled controller, point by
+    point; each warm started from the nearest solved point with the same parameters.
+
+    With ``warm_start`` the controller is stepped on set-point schedules of
+    ``_SCHEDULE_POINTS`` consecutive points (``_SetPointSchedule``; one reference
+    preparation per schedule instead of per point) once a step on a schedule has been
+    checked against the constant reference. Returns the operating points, the
+    controller linearizations, the checked finite-difference error at the first point
+    (central differences with steps ``h`` and ``h / 4`` there, and the forward
+    differences used at every point against them) and the time spent on the gains.
+    """
+    G = th1.size
+    ops, klins = [None] * G, [None] * G
+    done = np.zeros(G, dtype=bool)
+    fd_error, gain, t_gain = None, None, 0.0
+    if loop_state_indices(lin.controller).size:
+        warm_start = False  # the loop-state Newton iteration starts from the initial state
+    use_schedule = False
+    if warm_start and G > 1:
+        probe = _SetPointSchedule(tuple(tuple(v) for v in xd[:_SCHEDULE_POINTS]))
+        use_schedule = _schedule_agrees(lin, xd[1], probe, 1)
+    schedule = None
+    for k in range(G):
+        start = None
+        if warm_start and done.any():
+            cand = np.flatnonzero(done & np.all(P == P[k], axis=1))
+            if cand.size:
+                d = np.hypot(th1[cand] - th1[k], th2[cand] - th2[k])
+                nb = int(cand[np.argmin(d)])
+                start = (ops[nb].offset, ops[nb].z)
+                gain = klins[nb].D
+        t = 0.0
+        if use_schedule:
+            j = k % _SCHEDULE_POINTS
+            if j == 0:
+                schedule = _SetPointSchedule(tuple(tuple(v) for v in xd[k : k + _SCHEDULE_POINTS]))
+            t = schedule.time(j)
+        x, u, z, ref, r, it, gain = _sampled_operating_point(
+            lin, xd[k], plist[k], gain=gain, start=start, schedule=schedule, t=t
+        )
+        op = OperatingPoint(th1[k], th2[k], x, u, np.asarray(z), ref, plist[k], r, it)
+        sref = ref if schedule is None else schedule
+        t0 = time.perf_counter()
+        fwd = _sampled_linearization(lin, x, op.z, sref, check=False, scheme="forward", t=t)
+        if fd_error is None:
+            # checked central differences at the first point, and there the forward
+            # differences used at every point (one solve per state instead of two)
+            first = _sampled_linearization(lin, x, op.z, sref, check=True, scheme="central", t=t)
+            scale = max(float(np.max(np.abs(first.D))), 1e-300)
+            fd_error = max(first.fd_error, float(np.max(np.abs(fwd.D - first.D))) / scale)
+            fwd = first
+        t_gain += time.perf_counter() - t0
+        ops[k], klins[k], done[k] = op, fwd, True
+    return ops, klins, fd_error, t_gain
+
+
 def margin_batch(
     controller: Controller,
     plant: FlexibleBoom,
@@ -190,6 +267,7 @@ def margin_batch(
     linearizer: LoopLinearizer | None = None,
     n_dense: int = 400,
     n_coarse: int = 60,
+    warm_start: bool = True,
 ) -> MarginBatch:
     """Margins of one controller over a batch of configurations and plant parameters.
 
@@ -210,6 +288,11 @@ def margin_batch(
     linearizer : LoopLinearizer, optional
     n_dense, n_coarse : int
         Frequency grids of the engine (:func:`.frequency.evaluate_margins`).
+    warm_start : bool
+        Sampled controllers: start each point's operating point from the nearest point
+        already solved (same plant parameters): its offset, plan and gain. False: every
+        point from the controller's initial state (the per-point path). Both find the
+        same fixed points (to the iterations' tolerances).
 
     Returns
     -------
@@ -227,31 +310,15 @@ def margin_batch(
     xd = np.array([set_point(a, b) for a, b in zip(th1, th2, strict=True)])
     # ---- operating points
     t0 = time.perf_counter()
+    fd_error, t_gain = None, 0.0
     if lin.continuous:
         X, U, Z, res, _ = solve_steady_states(lin, xd, P)
     else:
-        ops, gain = [], None
-        for k in range(G):
-            # the chord Newton reuses the gain of the previous point
-            x, u, z, ref, r, it, gain = _sampled_operating_point(lin, xd[k], plist[k], gain=gain)
-            ops.append(OperatingPoint(th1[k], th2[k], x, u, np.asarray(z), ref, plist[k], r, it))
+        ops, klins, fd_error, t_gain = _sampled_points(lin, th1, th2, xd, plist, P, warm_start)
         X = np.array([op.x for op in ops])
         U = np.array([op.u for op in ops])
         res = np.array([op.residual for op in ops])
     t1 = time.perf_counter()
-    fd_error = None
-    if not lin.continuous:
-        # checked central differences at the first point, and there the forward
-        # differences used at the others (one solve per state instead of two)
-        first = linearize_controller(controller, ops[0], linearizer=lin, check=True)
-        fwd = linearize_controller(controller, ops[0], linearizer=lin, check=False,
-                                   scheme="forward")  # fmt: skip
-        scale = max(float(np.max(np.abs(first.D))), 1e-300)
-        fd_error = max(first.fd_error, float(np.max(np.abs(fwd.D - first.D))) / scale)
-        klins = [first] + [
-            linearize_controller(controller, op, linearizer=lin, check=False, scheme="forward")
-            for op in ops[1:]
-        ]
     # ---- Jacobians (mapped)
     nx, nu = plant.n_states, plant.n_inputs
     Aj, Bj = _jacobian_map(plant, G)(X.T, U.T, P.T)
@@ -327,8 +394,8 @@ def margin_batch(
         input_names=tuple(plant.input_names),
         domain="continuous" if dt is None else "discrete",
         timings={
-            "operating_points": t1 - t0,
-            "linearization": t2 - t1,
+            "operating_points": t1 - t0 - t_gain,
+            "linearization": t2 - t1 + t_gain,
             "margins": t3 - t2,
             "total": t3 - t_start,
         },

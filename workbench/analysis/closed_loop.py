@@ -27,7 +27,7 @@ import scipy.linalg
 from ..controllers.base import Controller, ReferenceSignals
 from ..model.boom import FlexibleBoom
 from ..params import PlatformParams
-from ..reference import ConstantReference
+from ..reference import ConstantReference, Reference
 
 __all__ = [
     "OperatingPoint",
@@ -158,6 +158,43 @@ class ControllerLinearization:
         )
 
 
+@dataclass(frozen=True)
+class _SetPointSchedule(Reference):
+    """Constant set points one after another: ``values[j]`` over ``[j W, (j + 1) W)``.
+
+    A sampled controller that prepares something per reference (the NMPC builds its
+    reference function) prepares it once for the whole schedule; stepped at
+    :meth:`time` ``(j)``, the middle of window ``j``, a controller whose horizon is
+    shorter than ``W / 2`` sees the constant reference ``values[j]`` exactly (the values
+    are selected, not interpolated). ``margin_batch`` checks that on one point against
+    :class:`~workbench.reference.ConstantReference` before using it.
+    """
+
+    values: tuple
+    window: float = 10.0
+
+    def time(self, j: int) -> float:
+        """The middle of window ``j``."""
+        return (j + 0.5) * self.window
+
+    def signals(self, t):
+        fn = self.__dict__.get("_fn")
+        if fn is None:
+            V = np.asarray(self.values, dtype=float)
+            ts = ca.SX.sym("t")
+            rows = []
+            for col in V.T:
+                e = ca.SX(col[-1])
+                if not np.all(col == col[0]):
+                    for j in range(col.size - 2, -1, -1):
+                        e = ca.if_else(ts < (j + 1) * self.window, col[j], e)
+                rows.append(e)
+            fn = ca.Function("set_point_schedule", [ts], [ca.vertcat(*rows)])
+            object.__setattr__(self, "_fn", fn)
+        z = ca.DM.zeros(6)
+        return fn(t), z + 0 * t, z + 0 * t
+
+
 class LoopLinearizer:
     """Compiled functions of one controller in closed loop with one plant model.
 
@@ -230,16 +267,16 @@ class LoopLinearizer:
         return self._maps[key]
 
     # ------------------------------------------------------------------ sampled law
-    def sampled_law(self, x, z, reference) -> np.ndarray:
-        """``u = kappa(x; z)`` of a sampled controller (one ``discrete_step`` at t = 0)."""
+    def sampled_law(self, x, z, reference, *, t: float = 0.0) -> np.ndarray:
+        """``u = kappa(x; z)`` of a sampled controller (one ``discrete_step`` at ``t``)."""
         c = self.controller
-        u, _, _ = c.discrete_step(0.0, np.asarray(x, float), z, reference, c.sample_period)
+        u, _, _ = c.discrete_step(t, np.asarray(x, float), z, reference, c.sample_period)
         return np.asarray(u, dtype=float).ravel()
 
-    def sampled_map(self, x, z, reference):
-        """``(u, z_next)`` of one ``discrete_step`` at t = 0 (NumPy)."""
+    def sampled_map(self, x, z, reference, *, t: float = 0.0):
+        """``(u, z_next)`` of one ``discrete_step`` at ``t`` (NumPy)."""
         c = self.controller
-        u, zn, _ = c.discrete_step(0.0, np.asarray(x, float), z, reference, c.sample_period)
+        u, zn, _ = c.discrete_step(t, np.asarray(x, float), z, reference, c.sample_period)
         return np.asarray(u, dtype=float).ravel(), np.asarray(zn, dtype=float).ravel()
 
     def sampled_dynamics(self, x, z, reference, *, rel_step: float = 1e-6):
@@ -270,15 +307,21 @@ class LoopLinearizer:
             C[:, i] = (up - um) / (2 * h)
         return A, B, C
 
-    def sampled_fixed_point(self, x, z, reference, *, max_steps: int = 50, tol: float = 1e-9):
+    def sampled_fixed_point(
+        self, x, z, reference, *, max_steps: int = 50, tol: float = 1e-9, u_prev=None, t=0.0
+    ):
         """Iterate a sampled controller's state to its fixed point with ``x`` held (its
-        loop states, :func:`loop_state_indices`, held too)."""
+        loop states, :func:`loop_state_indices`, held too).
+
+        ``u_prev``: the input of the step that produced ``z`` at this ``x``, if known (the
+        iteration may then stop after one step). Stops when two successive inputs agree
+        to ``tol`` relative.
+        """
         c = self.controller
         idx = loop_state_indices(c)
         held = np.asarray(z, dtype=float)[idx].copy()
-        u_prev = None
         for _ in range(max_steps):
-            u, z, _ = c.discrete_step(0.0, np.asarray(x, float), z, reference, c.sample_period)
+            u, z, _ = c.discrete_step(t, np.asarray(x, float), z, reference, c.sample_period)
             if idx.size:
                 z = np.asarray(z, dtype=float).copy()
                 z[idx] = held
@@ -298,6 +341,7 @@ class LoopLinearizer:
         columns=None,
         check: bool = True,
         scheme: str = "central",
+        t: float = 0.0,
     ):
         """Checked finite differences ``d kappa / dx`` (nu x nx) and their discrepancy.
 
@@ -316,6 +360,9 @@ class LoopLinearizer:
             Central differences (2 solves per column) or forward ones (1 per column,
             plus one at ``x``): exact for a law affine in ``x`` such as one real-time
             Gauss-Newton iteration.
+        t : float
+            Time of the steps (0; a window's time with a set-point schedule,
+            ``_SetPointSchedule``).
 
         Returns
         -------
@@ -330,7 +377,7 @@ class LoopLinearizer:
         nx, nu = self.plant.n_states, self.plant.n_inputs
         typical = _state_typical(self.plant)
         cols = range(nx) if columns is None else columns
-        u0 = self.sampled_law(x, z, reference) if scheme == "forward" else None
+        u0 = self.sampled_law(x, z, reference, t=t) if scheme == "forward" else None
         K = np.zeros((nu, nx))
         K4 = np.zeros((nu, nx))
         for j in cols:
@@ -339,11 +386,11 @@ class LoopLinearizer:
                 xp, xm = x.copy(), x.copy()
                 xp[j] += step
                 xm[j] -= step
-                up = self.sampled_law(xp, z, reference)
+                up = self.sampled_law(xp, z, reference, t=t)
                 if scheme == "forward":
                     out[:, j] = (up - u0) / step
                 else:
-                    out[:, j] = (up - self.sampled_law(xm, z, reference)) / (2 * step)
+                    out[:, j] = (up - self.sampled_law(xm, z, reference, t=t)) / (2 * step)
         if not check:
             return K, None
         scale = max(float(np.max(np.abs(K))), 1e-300)
@@ -437,7 +484,17 @@ def solve_steady_states(
     return x, np.asarray(u).T.reshape(n, nu), z, np.asarray(res).ravel(), it
 
 
-def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, gain=None, max_iter: int = 25):
+def _sampled_operating_point(
+    lin: LoopLinearizer,
+    xd,
+    params,
+    *,
+    gain=None,
+    start=None,
+    schedule=None,
+    t: float = 0.0,
+    max_iter: int = 25,
+):
     """Steady state of a sampled controller: Broyden iteration on ``x1`` and the plan.
 
     Each iteration takes one ``discrete_step`` at the current coordinates (the plan warm
@@ -448,23 +505,38 @@ def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, gain=None, max_
     A final plan fixed point confirms the solution. Only needed when the controller's
     model differs from the plant (otherwise ``x1 = x_d`` holds at once).
 
+    ``start = (offset, z)``, from a solved neighbouring point: the coordinates start at
+    ``x_d`` plus its offset ``x1 - x_d`` and the plan at its plan, instead of the plan
+    iterated to its fixed point from ``controller.initial_state`` at ``x_d`` (the first
+    solve of an uninitialized NMPC plan iterates to convergence). The fixed point found
+    is the same; only the iterations to reach it differ. ``schedule``, ``t``: step the
+    controller on this reference at time ``t`` (a ``_SetPointSchedule`` whose set point
+    at ``t`` is ``xd``) instead of on ``ConstantReference(xd)`` at 0.
+
     Returns the state, input, plan, reference, residual, iterations and the gain used.
     """
     plant = lin.plant
     pv = plant.param_vector(params)
     ref = ConstantReference(tuple(float(v) for v in xd))
+    sref = ref if schedule is None else schedule
     nc = plant.n_coordinates
+    c = lin.controller
     x = np.zeros(plant.n_states)
     x[:2] = xd[:2]
-    z = lin.controller.initial_state(x)
-    if loop_state_indices(lin.controller).size:
-        return _sampled_dynamic_operating_point(lin, x, z, ref, pv, max_iter)
-    u, z = lin.sampled_fixed_point(x, z, ref)
+    tol = 1e-9 * (
+        1.0 + float(np.max(np.abs(np.asarray(plant.dynamics(x, np.zeros(plant.n_inputs), pv)))))
+    )
+    if loop_state_indices(c).size:
+        return _sampled_dynamic_operating_point(lin, x, c.initial_state(x), ref, pv, max_iter)
+    if start is None:
+        u, z = lin.sampled_fixed_point(x, c.initial_state(x), sref, t=t)
+    else:
+        x[:nc] += np.asarray(start[0], dtype=float)
+        u, z = lin.sampled_map(x, start[1], sref, t=t)
 
     def accel(u):
         return np.asarray(plant.dynamics(x, u, pv)).ravel()[nc:]
 
-    tol = 1e-9 * (1.0 + float(np.max(np.abs(np.asarray(plant.dynamics(x, 0 * u, pv))))))
     r = accel(u)
     J = None
     fresh = gain is None
@@ -474,17 +546,18 @@ def _sampled_operating_point(lin: LoopLinearizer, xd, params, *, gain=None, max_
         if J is None:
             A, B = plant.jacobians(x, u, params)
             if gain is None:
-                gain, _ = lin.sampled_gain(x, z, ref, columns=range(nc), check=False)
+                gain, _ = lin.sampled_gain(x, z, sref, columns=range(nc), check=False, t=t)
             J = A[nc:, :nc] + B[nc:, :] @ gain[:, :nc]
         dx = -np.linalg.lstsq(J, r, rcond=None)[0]
         x[:nc] += dx
-        u, z, _ = lin.controller.discrete_step(0.0, x, z, ref, lin.controller.sample_period)
-        r_new = accel(np.asarray(u, dtype=float).ravel())
+        u, z = lin.sampled_map(x, z, sref, t=t)
+        r_new = accel(u)
         J = J + np.outer(r_new - r - J @ dx, dx) / max(float(dx @ dx), 1e-300)
         r = r_new
         if it == max_iter // 2 and not fresh and np.max(np.abs(r)) > tol:
             gain, J, fresh = None, None, True  # a stale gain: start again from a fresh one
-    u, z = lin.sampled_fixed_point(x, z, ref)
+    # u is the input of the step that produced z at this x
+    u, z = lin.sampled_fixed_point(x, z, sref, u_prev=u, t=t)
     r = accel(u)
     return x, u, z, ref, float(np.max(np.abs(r))), it, gain
 
@@ -645,11 +718,19 @@ def linearize_controller(
             measurement_names=names,
             input_names=tuple(lin.plant.input_names),
         )
-    K, err = lin.sampled_gain(op.x, op.z, op.reference, check=check, scheme=scheme)
+    return _sampled_linearization(lin, op.x, op.z, op.reference, check=check, scheme=scheme)
+
+
+def _sampled_linearization(lin, x, z, reference, *, check, scheme, t: float = 0.0):
+    """:func:`linearize_controller` of a sampled controller at ``(x, z)``, stepped on
+    ``reference`` at time ``t``."""
+    controller = lin.controller
+    nx, nu = lin.plant.n_states, lin.plant.n_inputs
+    K, err = lin.sampled_gain(x, z, reference, check=check, scheme=scheme, t=t)
     idx = loop_state_indices(controller)
     A, B, C = np.zeros((0, 0)), np.zeros((0, nx)), np.zeros((nu, 0))
     if idx.size:
-        A, B, C = lin.sampled_dynamics(op.x, op.z, op.reference)
+        A, B, C = lin.sampled_dynamics(x, z, reference)
     return ControllerLinearization(
         A=A,
         B=B,
@@ -659,7 +740,7 @@ def linearize_controller(
         method="finite-difference",
         fd_error=err,
         sample_period=controller.sample_period,
-        measurement_names=names,
+        measurement_names=tuple(lin.plant.state_names),
         input_names=tuple(lin.plant.input_names),
     )
 
