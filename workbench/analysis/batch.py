@@ -201,7 +201,8 @@ def _schedule_agrees(lin, xd, schedule, j) -> bool:
 
 def _sampled_points(lin, th1, th2, xd, plist, P, warm_start: bool):
     """Operating points and finite-difference gains of a sampled controller, point by
-    point; each warm started from the nearest solved point with the same parameters.
+    point; each warm started from the nearest solved point with the same parameters
+    (extrapolated linearly from it and the next solved point on the same line, if any).
 
     With ``warm_start`` the controller is stepped on set-point schedules of
     ``_SCHEDULE_POINTS`` consecutive points (``_SetPointSchedule``; one reference
@@ -231,6 +232,12 @@ def _sampled_points(lin, th1, th2, xd, plist, P, warm_start: bool):
                 nb = int(cand[np.argmin(d)])
                 start = (ops[nb].offset, ops[nb].z)
                 gain = klins[nb].D
+                # a second solved point beyond it on the same line, equally spaced:
+                # extrapolate the offset and the plan linearly
+                e = np.hypot(th1[cand] - (2 * th1[nb] - th1[k]), th2[cand] - (2 * th2[nb] - th2[k]))
+                if np.min(e) <= 1e-9 * np.min(d):
+                    far = ops[int(cand[np.argmin(e)])]
+                    start = (2 * start[0] - far.offset, 2 * start[1] - far.z)
         t = 0.0
         if use_schedule:
             j = k % _SCHEDULE_POINTS
