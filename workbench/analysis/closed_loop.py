@@ -162,12 +162,16 @@ class ControllerLinearization:
 class _SetPointSchedule(Reference):
     """Constant set points one after another: ``values[j]`` over ``[j W, (j + 1) W)``.
 
-    A sampled controller that prepares something per reference (the NMPC builds its
-    reference function) prepares it once for the whole schedule; stepped at
-    :meth:`time` ``(j)``, the middle of window ``j``, a controller whose horizon is
-    shorter than ``W / 2`` sees the constant reference ``values[j]`` exactly (the values
-    are selected, not interpolated). ``margin_batch`` checks that on one point against
-    :class:`~workbench.reference.ConstantReference` before using it.
+    A sampled controller that prepares something per reference (the NMPC builds, and
+    compiles, its reference function) prepares it once for the whole schedule; stepped
+    at :meth:`time` ``(j)``, the middle of window ``j``, a controller that looks less
+    than ``W / 2`` ahead or back sees the constant reference ``values[j]`` exactly (the
+    values are selected, not interpolated). ``margin_batch`` checks that on one point
+    against :class:`~workbench.reference.ConstantReference` before using it.
+
+    Symbolic times ``s + c`` (a sample time plus a constant ``|c| < W / 2``: the nodes
+    of a horizon) all get the one selection at ``s``: the value of the window, and one
+    expression for the whole horizon instead of one per node.
     """
 
     values: tuple
@@ -177,7 +181,7 @@ class _SetPointSchedule(Reference):
         """The middle of window ``j``."""
         return (j + 0.5) * self.window
 
-    def signals(self, t):
+    def _select(self, t):
         fn = self.__dict__.get("_fn")
         if fn is None:
             V = np.asarray(self.values, dtype=float)
@@ -191,8 +195,29 @@ class _SetPointSchedule(Reference):
                 rows.append(e)
             fn = ca.Function("set_point_schedule", [ts], [ca.vertcat(*rows)])
             object.__setattr__(self, "_fn", fn)
+        return fn(t)
+
+    def signals(self, t):
+        xd = None
+        if isinstance(t, ca.SX) and not t.is_constant():
+            syms = ca.symvar(t)
+            if len(syms) == 1 and ca.is_linear(t, syms[0]):
+                s = syms[0]
+                slope = float(ca.evalf(ca.jacobian(t, s)))
+                shift = float(ca.evalf(ca.substitute(t, s, ca.SX(0.0))))
+                if slope == 1.0 and abs(shift) < 0.5 * self.window:
+                    shared = self.__dict__.setdefault("_shared", [])
+                    for sym, value in shared:
+                        if ca.is_equal(sym, s):
+                            xd = value
+                            break
+                    else:
+                        xd = self._select(s)
+                        shared.append((s, xd))
+        if xd is None:
+            xd = self._select(t)
         z = ca.DM.zeros(6)
-        return fn(t), z + 0 * t, z + 0 * t
+        return xd, z + 0 * t, z + 0 * t
 
 
 class LoopLinearizer:
