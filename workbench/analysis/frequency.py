@@ -332,7 +332,14 @@ def _crossings(batch: LoopBatch, omega: np.ndarray, Sd: np.ndarray):
 
 
 def _sigma_max(M: np.ndarray) -> np.ndarray:
-    return np.linalg.svd(M, compute_uv=False)[..., 0]
+    """Largest singular value of each matrix: ``sqrt(lambda_max(M^H M))``.
+
+    The largest eigenvalue of the Hermitian ``M^H M`` is accurate to round-off relative
+    to itself (it is ``||M||^2``), and LAPACK's Hermitian eigenvalues (``heevd``) take
+    about half the time of the singular values (``gesdd``) for these 6 x 6 matrices.
+    """
+    H = np.conj(np.swapaxes(M, -1, -2)) @ M
+    return np.sqrt(np.maximum(np.linalg.eigvalsh(H)[..., -1], 0.0))
 
 
 def _osborne(M: np.ndarray, iters: int = 8) -> np.ndarray:
