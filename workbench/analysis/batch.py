@@ -26,6 +26,7 @@ from .closed_loop import (
     ControllerLinearization,
     LoopLinearizer,
     OperatingPoint,
+    _DenseCall,
     _sampled_linearization,
     _sampled_operating_point,
     _SetPointSchedule,
@@ -219,7 +220,7 @@ def _one_blas_thread():
             s_(n)
 
 
-def _jacobian_map(plant: FlexibleBoom, n: int) -> ca.Function:
+def _jacobian_map(plant: FlexibleBoom, n: int):
     cache = plant.__dict__.setdefault("_margins_jac_maps", {})
     if n not in cache:
         x = ca.SX.sym("x", plant.n_states)
@@ -227,7 +228,7 @@ def _jacobian_map(plant: FlexibleBoom, n: int) -> ca.Function:
         p = ca.SX.sym("p", plant.n_params)
         f = plant.dynamics(x, u, p)
         fn = ca.Function("plant_jac", [x, u, p], [ca.jacobian(f, x), ca.jacobian(f, u)])
-        cache[n] = fn.map(n, "serial")
+        cache[n] = _DenseCall(fn.map(n, "serial"))
     return cache[n]
 
 
@@ -400,7 +401,7 @@ def _margin_batch(
     B = np.asarray(Bj).reshape(nx, G, nu).transpose(1, 0, 2)
     if lin.continuous:
         nz = lin.nz
-        _, _, Ak, Bk, Ck, Dk = lin.mapped("law_jacobian", G)(X.T, Z.T, xd.T)
+        _, _, Ak, Bk, Ck, Dk = lin.mapped_dense("law_jacobian", G)(X.T, Z.T, xd.T)
         Ak = np.asarray(Ak).reshape(nz, G, nz).transpose(1, 0, 2)
         Bk = np.asarray(Bk).reshape(nz, G, nx).transpose(1, 0, 2)
         Ck = np.asarray(Ck).reshape(nu, G, nz).transpose(1, 0, 2)

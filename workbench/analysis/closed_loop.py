@@ -220,6 +220,48 @@ class _SetPointSchedule(Reference):
         return xd, z + 0 * t, z + 0 * t
 
 
+class _DenseCall:
+    """A CasADi function evaluated on NumPy buffers (``Function.buffer``), dense outputs.
+
+    Same evaluation as ``fn(*args)``, without the conversion of large outputs through
+    ``DM`` (a Python list of every entry: 0.28 s for the 66 x 26400 Jacobian of a
+    20 x 20 grid of the NN controller, against 4 ms for the evaluation). Inputs are
+    dense; each output is scattered from its nonzeros into a dense array.
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self.buf, self.trigger = fn.buffer()
+        self.args = []
+        for i in range(fn.n_in()):
+            sp = fn.sparsity_in(i)
+            if not sp.is_dense():
+                raise ValueError(f"{fn.name()}: input {i} is not dense")
+            a = np.zeros(sp.numel())
+            self.buf.set_arg(i, memoryview(a))
+            self.args.append((a, sp.shape))
+        self.res = []
+        for i in range(fn.n_out()):
+            sp = fn.sparsity_out(i)
+            r = np.zeros(max(sp.nnz(), 1))
+            self.buf.set_res(i, memoryview(r))
+            rows, cols = (np.asarray(v, dtype=np.intp) for v in sp.get_triplet())
+            self.res.append((r, sp.shape, rows, cols, sp.nnz()))
+
+    def __call__(self, *args) -> list:
+        for (a, shape), v in zip(self.args, args, strict=True):
+            a[:] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel(order="F")
+        self.trigger()
+        if self.buf.ret() != 0:
+            raise RuntimeError(f"{self.fn.name()} failed (return code {self.buf.ret()})")
+        out = []
+        for r, shape, rows, cols, nnz in self.res:
+            d = np.zeros(shape)
+            d[rows, cols] = r[:nnz]
+            out.append(d)
+        return out
+
+
 class LoopLinearizer:
     """Compiled functions of one controller in closed loop with one plant model.
 
@@ -289,6 +331,13 @@ class LoopLinearizer:
         key = (name, n)
         if key not in self._maps:
             self._maps[key] = getattr(self, name).map(n, "serial")
+        return self._maps[key]
+
+    def mapped_dense(self, name: str, n: int):
+        """:meth:`mapped` evaluated on NumPy buffers: a callable returning dense arrays."""
+        key = ("dense", name, n)
+        if key not in self._maps:
+            self._maps[key] = _DenseCall(self.mapped(name, n))
         return self._maps[key]
 
     # ------------------------------------------------------------------ sampled law
@@ -469,13 +518,13 @@ def solve_steady_states(
         z = z.reshape(n, nz)
     else:
         z = np.array(z0, dtype=float).reshape(n, nz)
-    fn = lin.mapped("steady", n)
+    fn = lin.mapped_dense("steady", n)
     m = nc + nz
 
     def evaluate(x1, z):
         R, J, _ = fn(x1.T, z.T, xd.T, p.T)
-        R = np.asarray(R).T.reshape(n, m)
-        J = np.asarray(J).reshape(m, n, m).transpose(1, 0, 2)
+        R = R.T.reshape(n, m)
+        J = J.reshape(m, n, m).transpose(1, 0, 2)
         return R, J
 
     R, J = evaluate(x1, z)
@@ -504,9 +553,9 @@ def solve_steady_states(
         if not active.any():
             break
     R, _, u = fn(x1.T, z.T, xd.T, p.T)
-    res = np.max(np.abs(np.asarray(R)), axis=0) if m else np.zeros(n)
+    res = np.max(np.abs(R), axis=0) if m else np.zeros(n)
     x = np.concatenate([x1, np.zeros((n, nc))], axis=1)
-    return x, np.asarray(u).T.reshape(n, nu), z, np.asarray(res).ravel(), it
+    return x, u.T.reshape(n, nu), z, np.asarray(res).ravel(), it
 
 
 def _sampled_operating_point(
