@@ -43,7 +43,7 @@ __all__ = ["MarginBatch", "MarginMap", "margin_batch", "margin_map"]
 _INF = float("inf")
 
 #: points per set-point schedule of a sampled controller (one reference preparation each)
-_SCHEDULE_POINTS = 20
+_SCHEDULE_POINTS = 100
 
 
 @dataclass(frozen=True)

@@ -250,7 +250,10 @@ class _DenseCall:
 
     def __call__(self, *args) -> list:
         for (a, shape), v in zip(self.args, args, strict=True):
-            a[:] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel(order="F")
+            v = np.asarray(v, dtype=float)
+            if v.size != a.size:
+                raise ValueError(f"{self.fn.name()}: an input of shape {shape}, got {v.shape}")
+            a[:] = v.ravel(order="F")
         self.trigger()
         if self.buf.ret() != 0:
             raise RuntimeError(f"{self.fn.name()} failed (return code {self.buf.ret()})")
@@ -597,9 +600,10 @@ def _sampled_operating_point(
     c = lin.controller
     x = np.zeros(plant.n_states)
     x[:2] = xd[:2]
-    tol = 1e-9 * (
-        1.0 + float(np.max(np.abs(np.asarray(plant.dynamics(x, np.zeros(plant.n_inputs), pv)))))
-    )
+    dyn = plant.__dict__.get("_dense_dynamics")
+    if dyn is None:
+        dyn = plant.__dict__["_dense_dynamics"] = _DenseCall(plant.dynamics)
+    tol = 1e-9 * (1.0 + float(np.max(np.abs(dyn(x, np.zeros(plant.n_inputs), pv)[0]))))
     if loop_state_indices(c).size:
         return _sampled_dynamic_operating_point(lin, x, c.initial_state(x), ref, pv, max_iter)
     if start is None:
@@ -609,7 +613,7 @@ def _sampled_operating_point(
         u, z = lin.sampled_map(x, start[1], sref, t=t)
 
     def accel(u):
-        return np.asarray(plant.dynamics(x, u, pv)).ravel()[nc:]
+        return dyn(x, u, pv)[0].ravel()[nc:]
 
     r = accel(u)
     J = None
