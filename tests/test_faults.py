@@ -283,7 +283,7 @@ def test_a_truncated_closed_loop_library_is_rebuilt_in_a_later_run(tmp_path):
 
     first = run()
     assert first.returncode == 0, first.stderr
-    (so,) = (tmp_path / "cache").glob("closed_loop_*.so")
+    (so,) = (tmp_path / "cache").glob("closed_loop_dopri5_*.so")
     _corrupt(so, "truncated")
     second = run()
     assert second.returncode == 0, second.stderr  # not -7 (SIGBUS) or -11 (SIGSEGV)
