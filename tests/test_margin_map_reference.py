@@ -11,10 +11,11 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+import threadpoolctl
 
 import workbench as wb
 from workbench.analysis import LoopLinearizer
-from workbench.analysis.batch import _loaded_openblas, _one_blas_thread
+from workbench.analysis.batch import _one_blas_thread
 from workbench.analysis.closed_loop import _SetPointSchedule, set_point
 from workbench.analysis.frequency import _sigma_max
 from workbench.reference import ConstantReference
@@ -125,11 +126,16 @@ def test_sigma_max_equals_the_largest_singular_value():
 
 
 def test_one_blas_thread_is_restored():
-    libs = _loaded_openblas()
-    before = [g() for g, _ in libs]
+    def counts():
+        return [
+            i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"
+        ]
+
+    before = counts()
+    assert before  # numpy's BLAS is loaded
     with _one_blas_thread():
-        assert all(g() == 1 for g, _ in libs)
-    assert [g() for g, _ in libs] == before
+        assert counts() == [1] * len(before)
+    assert counts() == before
 
 
 @needs_nmpc

@@ -10,13 +10,12 @@ numbers against :func:`.margins.margin_report` and an independent sweep.
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import os
 import time
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+import threadpoolctl
 
 from ..controllers.base import Controller
 from ..model.boom import FlexibleBoom
@@ -166,58 +165,17 @@ class MarginBatch:
         return pd.DataFrame(rows)
 
 
-# (get, set) of the thread count in numpy's and scipy's bundled OpenBLAS, and plain OpenBLAS
-_BLAS_THREAD_FUNCTIONS = (
-    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
-    ("openblas_get_num_threads", "openblas_set_num_threads"),
-)
-
-
-def _loaded_openblas() -> list:
-    """(get, set) thread-count functions of the OpenBLAS libraries already loaded.
-
-    Opened with ``RTLD_NOLOAD``: a handle to a library this process has mapped already
-    (numpy's or scipy's), never a file loaded from disk. Empty off Linux.
-    """
-    out = []
-    try:
-        with open("/proc/self/maps") as fh:
-            paths = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln}
-    except OSError:
-        return out
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
-        except OSError:
-            continue
-        for get, set_ in _BLAS_THREAD_FUNCTIONS:
-            if hasattr(lib, get) and hasattr(lib, set_):
-                g, s_ = getattr(lib, get), getattr(lib, set_)
-                g.restype, s_.argtypes = ctypes.c_int, [ctypes.c_int]
-                out.append((g, s_))
-                break
-    return out
-
-
 @contextlib.contextmanager
 def _one_blas_thread():
-    """OpenBLAS on one thread inside the block (restored after).
+    """The BLAS libraries on one thread inside the block (threadpoolctl; restored after).
 
     The margin maps multiply and factor many 6 x 6 to 18 x 18 matrices, which gain
     nothing from threads; on a loaded two-core machine a two-thread BLAS call waits for
     the other core (the zero-order hold's ``expm`` of one grid point: 1.8 ms instead of
     0.04 ms, docs/design/margins.md).
     """
-    libs = _loaded_openblas()
-    old = [g() for g, _ in libs]
-    for _, s_ in libs:
-        s_(1)
-    try:
+    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
         yield
-    finally:
-        for (_, s_), n in zip(libs, old, strict=True):
-            s_(n)
 
 
 def _jacobian_map(plant: FlexibleBoom, n: int):
