@@ -782,9 +782,15 @@ def _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time):
     p_extra = s.extras.param_values(p_true)
     stats = {"nsteps": 0, "nfevals": 0, "samples": 0, "failed_steps": 0}
     wall_start = time.perf_counter()
-    if s.native is not None:
+    native = s.native
+    if native is not None and s.n_samples > 0:
+        # a fresh step (its own workspace and memo) for every run, so that runs in
+        # several threads never share one; the setup's step proved that it compiles
+        fresh = _native_step(controller, s.reference, s.period, plant.n_states, s.noise_fn)
+        native = fresh if fresh is not None else native
+    if native is not None:
         run = _run_native(
-            s.integrator, s.native, controller, tgrid[0], s.period, s.n_samples, x0, z, p_true,
+            s.integrator, native, controller, tgrid[0], s.period, s.n_samples, x0, z, p_true,
             p_extra, s.limits, s.solver,
         )  # fmt: skip
         X, Z, U, solve_times, status, message = run["X"], run["Z"], run["U"], *run["out"]
@@ -842,7 +848,8 @@ def _native_step(controller, reference, period: float, nx: int, noise_fn=None):
     native = entry[2]
     if native is None:
         return None
-    return CompiledStep(native.address, native.context, keepalive=(native,))
+    ctx = native.new_context()
+    return CompiledStep(native.address, ctx.address, keepalive=(native, ctx))
 
 
 def _run_native(

@@ -8,7 +8,7 @@ that ``wb_sampled`` (:mod:`workbench.integrators.dopri`) calls once per sample::
                 double *u, double *z_next)
 
 The library comes from the verified compile cache (:mod:`workbench.integrators.cache`);
-each :class:`NativeStep` owns its own workspace (``context``), freed with it.
+each run takes its own workspace (:meth:`NativeStep.new_context`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import casadi as ca
 
 from .cache import load_library, verify_library
 
-__all__ = ["NativeStep", "compile_step", "step_source"]
+__all__ = ["NativeStep", "StepContext", "compile_step", "step_source"]
 
 _WRAPPER = r"""
 #include <stdlib.h>
@@ -73,14 +73,15 @@ def step_source(fn: ca.Function) -> str:
 
 
 class NativeStep:
-    """A compiled step: :attr:`address` of ``wb_step``, its :attr:`context`, its library.
+    """A compiled step: :attr:`address` of ``wb_step`` and its library.
+
+    Each run takes its own workspace from :meth:`new_context`, so runs in several threads
+    never share one.
 
     Attributes
     ----------
     address : int
         Address of the C step function.
-    context : int
-        Address of this step's workspace (pass it as ``context``).
     path : str
         The verified library.
     """
@@ -93,15 +94,25 @@ class NativeStep:
         lib.wb_step_new.restype = ctypes.c_void_p
         lib.wb_step_free.argtypes = [ctypes.c_void_p]
         lib.wb_step_free.restype = None
+        self.path, self._lib = str(path), lib
+        self.address = int(ctypes.cast(lib.wb_step, ctypes.c_void_p).value)
+
+    def new_context(self) -> StepContext:
+        """A fresh workspace for one run (freed when the returned object is)."""
+        return StepContext(self._lib)
+
+
+class StepContext:
+    """The workspace of one :class:`NativeStep` run: pass :attr:`address` as ``context``."""
+
+    def __init__(self, lib) -> None:
         ctx = lib.wb_step_new()
         if not ctx:
             raise MemoryError("cannot allocate the workspace of a compiled controller step")
-        self.path, self._lib, self._free = str(path), lib, lib.wb_step_free
-        self.context = int(ctx)
-        self.address = int(ctypes.cast(lib.wb_step, ctypes.c_void_p).value)
+        self._free, self.address = lib.wb_step_free, int(ctx)
 
     def __del__(self):
-        ctx, self.context = getattr(self, "context", 0), 0
+        ctx, self.address = getattr(self, "address", 0), 0
         if ctx:
             self._free(ctx)
 
