@@ -248,3 +248,24 @@ def test_a_reference_without_a_library_steps_in_python_on_the_kernel(monkeypatch
         assert a[2].success and a[2].status == b[2].status
         _close(a[0], b[0], 1e-10)
         z = b[1]
+
+
+def test_a_set_point_needs_no_library_and_steps_as_a_compiled_reference(pair, monkeypatch):
+    """A time-invariant reference is held in the context: same closed loop as through a
+    compiled reference library, and no library is built for it."""
+    from workbench.controllers import nmpc_kernel
+    from workbench.reference import ConstantReference
+
+    ref = ConstantReference((2.0, 0.3, 0.0, 0.0, 0.0, 0.0))
+    new, _ = pair
+    assert isinstance(new._reference_library(ref), nmpc_kernel.ConstantReferenceBlocks)
+    assert nmpc_kernel.constant_reference(new._reference_fn(PAPER.reference)) is None
+    held = run_scenario(PAPER, new, reference=ref, t_final=0.5)
+    monkeypatch.setattr(nmpc_kernel, "constant_reference", lambda fn: None)
+    compiled = NMPC(PAPER.nominal)
+    assert not isinstance(compiled._reference_library(ref), nmpc_kernel.ConstantReferenceBlocks)
+    lib = run_scenario(PAPER, compiled, reference=ref, t_final=0.5)
+    assert held.stats["compiled_loop"] == lib.stats["compiled_loop"] == 1
+    np.testing.assert_array_equal(held.x, lib.x)
+    np.testing.assert_array_equal(held.u, lib.u)
+    assert np.max(np.abs(held.x[-1, :2] - [2.0, 0.3])) < 0.05  # it does track the set point

@@ -40,6 +40,8 @@ __all__ = [
     "reference_source",
     "load_kernel",
     "load_reference",
+    "ConstantReferenceBlocks",
+    "constant_reference",
 ]
 
 FLAGS = ("-O3", "-ffp-contract=off")
@@ -66,7 +68,7 @@ typedef int (*nmpc_ref_t)(double t, double *Xref, double *Uref);
 typedef struct {
   double p[NP], wx[NX], q2[NX], us[NU], D[NX];
   double h, wN, tol;
-  int max_iter, sqp, squarings, have_psi, iterations, pad;
+  int max_iter, sqp, squarings, have_psi, iterations, const_ref;
   double t_prev;
   nmpc_ref_t ref;
   const casadi_real *marg[MODEL_SZ_ARG];
@@ -97,6 +99,15 @@ CASADI_SYMBOL_EXPORT void nmpc_ctx_init(void *vctx, const double *p, const doubl
   c->max_iter = max_iter; c->sqp = sqp; c->squarings = squarings;
   c->ref = (nmpc_ref_t)ref;
   c->have_psi = 0;
+}
+
+/* a reference that does not depend on time: its blocks, held in the context */
+CASADI_SYMBOL_EXPORT void nmpc_ctx_set_reference(void *vctx, const double *Xref,
+                                                 const double *Uref) {
+  nmpc_ctx *c = (nmpc_ctx *)vctx;
+  memcpy(c->Xref, Xref, sizeof c->Xref);
+  memcpy(c->Uref, Uref, sizeof c->Uref);
+  c->const_ref = 1;
 }
 
 CASADI_SYMBOL_EXPORT int nmpc_iterations(const void *vctx) {
@@ -362,7 +373,11 @@ CASADI_SYMBOL_EXPORT int nmpc_step(void *vctx, double t, const double *x, const 
   for (i = 0; i < NX; ++i) x0[i] = x[i];
   memcpy(c->X0, z + 1, sizeof c->X0);
   memcpy(c->U0, z + 1 + NX * (NH + 1), sizeof c->U0);
-  if (c->ref(t, c->Xref, c->Uref)) status = STATUS_NON_FINITE;
+  if (c->ref) {
+    if (c->ref(t, c->Xref, c->Uref)) status = STATUS_NON_FINITE;
+  } else if (!c->const_ref) {
+    status = STATUS_NON_FINITE;
+  }
   update_psi(c, t);
   rti = !c->sqp && initialized;
   n_iter = rti ? 1 : c->max_iter;
@@ -502,6 +517,8 @@ class Kernel:
         lib.nmpc_gn.argtypes = [_dp] * 10
         lib.nmpc_psi.restype = None
         lib.nmpc_psi.argtypes = [_dp] * 5
+        lib.nmpc_ctx_set_reference.restype = None
+        lib.nmpc_ctx_set_reference.argtypes = [_dp] * 3
         lib.nmpc_iterations.restype = ctypes.c_int
         lib.nmpc_iterations.argtypes = [_dp]
         self.ctx_bytes = int(lib.nmpc_ctx_size())
@@ -521,7 +538,10 @@ class Kernel:
             return np.ascontiguousarray(v, dtype=np.float64)
 
         keep = [arr(p), arr(wx), arr(us), arr(balance)]
-        ref_addr = None if ref is None else ctypes.cast(ref.nmpc_ref_eval, ctypes.c_void_p).value
+        table = isinstance(ref, ConstantReferenceBlocks)
+        ref_addr = None
+        if ref is not None and not table:
+            ref_addr = ctypes.cast(ref.nmpc_ref_eval, ctypes.c_void_p).value
         self.lib.nmpc_ctx_init(
             addr,
             keep[0].ctypes.data,
@@ -536,6 +556,8 @@ class Kernel:
             int(squarings),
             ref_addr,
         )
+        if table:
+            self.lib.nmpc_ctx_set_reference(addr, ref.Xref.ctypes.data, ref.Uref.ctypes.data)
         return buf
 
     def step(self, ctx, t, x, z, u, z_next) -> int:
@@ -580,8 +602,40 @@ def load_kernel(plant, horizon: int, cache_dir=None) -> Kernel | None:
     return Kernel(lib, plant.n_states, plant.n_inputs, int(horizon))
 
 
+class ConstantReferenceBlocks:
+    """The blocks ``Xref, Uref`` of a reference that does not depend on time (a set point).
+
+    Held in the kernel's context (``nmpc_ctx_set_reference``) instead of a compiled
+    reference library, so an analysis over many set points compiles nothing per point.
+    """
+
+    def __init__(self, Xref, Uref) -> None:
+        self.Xref = np.asfortranarray(Xref, dtype=np.float64)
+        self.Uref = np.asfortranarray(Uref, dtype=np.float64)
+
+
+def constant_reference(fn: ca.Function) -> ConstantReferenceBlocks | None:
+    """``fn``'s blocks if ``fn(t) -> (Xref, Uref)`` does not depend on ``t``, else None."""
+    t = ca.SX.sym("t")
+    try:
+        Xr, Ur = fn(t)
+    except RuntimeError:
+        return None
+    if ca.depends_on(ca.vertcat(ca.vec(Xr), ca.vec(Ur)), t):
+        return None
+    Xn, Un = fn(0.0)
+    return ConstantReferenceBlocks(np.asarray(Xn), np.asarray(Un))
+
+
 def load_reference(fn: ca.Function, cache_dir=None):
-    """The reference library of the NMPC's reference function ``fn``, or None."""
+    """The reference library of the NMPC's reference function ``fn``, or None.
+
+    A reference that does not depend on time gives its :class:`ConstantReferenceBlocks`
+    (nothing compiled).
+    """
+    blocks = constant_reference(fn)
+    if blocks is not None:
+        return blocks
     try:
         src = reference_source(fn)
     except RuntimeError:  # a function CasADi cannot generate C for
