@@ -68,3 +68,35 @@ def test_layer_contracts_hold():
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
     assert "KEPT" in run.stdout
+
+
+def test_lazy_root_names_are_the_modules_public_names():
+    """The names the root loads on first use are exactly those modules' ``__all__``."""
+    import importlib
+
+    import workbench as wb
+
+    for module, names in wb._LAZY_NAMES.items():
+        mod = importlib.import_module(f"workbench.{module}")
+        assert sorted(names) == sorted(mod.__all__), module
+        for name in names:
+            assert getattr(wb, name) is getattr(mod, name)
+            assert name in wb.__all__
+
+
+def test_importing_the_root_does_not_load_the_analysis_stack():
+    """A study worker imports the root: python-control, matplotlib and Optuna wait."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, workbench as wb\n"
+        "heavy = [m for m in ('control', 'matplotlib', 'optuna', 'workbench.analysis') "
+        "if m in sys.modules]\n"
+        "print(','.join(heavy))\n"
+        "wb.margin_map\n"
+        "print('workbench.analysis' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:2] == ["", "True"]

@@ -14,13 +14,14 @@ the controller knows; studies compare them.
 
 The root re-exports the public names of its modules (their ``__all__``);
 ``wb.analysis``, ``wb.integrators``, ``wb.io`` and ``wb.studies`` are namespaces of their
-own (the studies load on first use).
+own. The analysis, tuning and studies load on first use (python-control, SciPy's signal
+module, matplotlib and Optuna take most of a second to import, which every worker of a
+study would otherwise pay).
 """
 
 import importlib as _importlib
 
 from . import (
-    analysis,
     controllers,
     estimators,
     integrators,
@@ -33,10 +34,8 @@ from . import (
     scenarios,
     sensors,
     study,
-    tuning,
 )
 from ._version import __version__
-from .analysis import *
 from .controllers import *
 from .io import to_jsonable
 from .metrics import *
@@ -48,7 +47,6 @@ from .scenarios import *
 from .sensors import *
 from .simulate import SolverOptions, simulate, simulate_batch
 from .study import *
-from .tuning import *
 
 _FROM_MODULES = (
     params,
@@ -60,11 +58,28 @@ _FROM_MODULES = (
     metrics,
     scenarios,
     study,
-    tuning,
 )
+# the public names of the modules loaded on first use (tests/test_architecture.py checks
+# them against the modules' own __all__)
+_LAZY_NAMES = {
+    "analysis": (
+        "ChannelMargins", "ControllerLinearization", "DiskMargin", "LoopLinearizer",
+        "LoopModel", "MarginBatch", "MarginMap", "MarginReport", "ModalAnalysis", "ModalMap",
+        "Mode", "OperatingPoint", "SAMPLED_MODES", "beam_frequencies", "closed_loop_jacobian",
+        "linearize", "linearize_controller", "loop_model", "loop_transfer", "margin_batch",
+        "margin_map", "margin_report", "modal_analysis", "modal_map", "operating_point",
+        "pole_consistency",
+    ),
+    "tuning": (
+        "CONSTRAINT_NAMES", "Evaluation", "FAILED_RUN_ERROR_M", "Objective", "Requirements",
+        "SAMPLERS", "TuneResult", "evaluate_gains", "load_gains", "read_gains", "save_gains",
+        "tune", "tuned_options",
+    ),
+}  # fmt: skip
+_LAZY = {name: module for module, names in _LAZY_NAMES.items() for name in names}
 __all__ = sorted(
     {name for m in _FROM_MODULES for name in m.__all__}
-    | set(analysis.__all__)
+    | set(_LAZY)
     | {"SolverOptions", "simulate", "simulate_batch", "to_jsonable"}
     | {"analysis", "estimators", "integrators", "io", "studies"}
 )
@@ -72,10 +87,15 @@ __all__ = sorted(
 
 def __getattr__(name: str):
     # the studies sit above the root's other modules and import the root themselves
-    if name == "studies":
-        return _importlib.import_module(f"{__name__}.studies")
+    if name in ("studies", *_LAZY_NAMES):
+        return _importlib.import_module(f"{__name__}.{name}")
+    module = _LAZY.get(name)
+    if module is not None:
+        value = getattr(_importlib.import_module(f"{__name__}.{module}"), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted({*globals(), "studies"})
+    return sorted({*globals(), "studies", *_LAZY_NAMES, *_LAZY})
