@@ -763,7 +763,7 @@ def test_bounded_max_peak_between_the_end_grid_points(side):
     assert vals[e] > vals[e - sgn] and vals[e] < vals[e - 2 * sgn]
     v, wm = mg._bounded_max(f, w, vals)
     assert v == pytest.approx(10.0, rel=1e-6) and wm == pytest.approx(math.exp(b), rel=1e-5)
-    # a smooth maximum at 95 rad/s (0.2 rad/s) between the end points
+    # a smooth maximum at 95 rad/s (0.105 rad/s) between the two end points
     peak = 95.0 if side == "right" else 0.105
     h = lambda x: -((math.log(x) - math.log(peak)) ** 2)  # noqa: E731
     v, wm = mg._bounded_max(h, w, np.array([h(x) for x in w]))
