@@ -552,3 +552,26 @@ def test_backstepping_defaults():
     )
     assert c.nominal == wb.PlatformParams() and c.variant == wb.PlantVariant()
     assert c.n_states == 0
+
+
+def test_derived_network_tunables_set_widths_and_spread_the_centres():
+    """``rbf_width`` sets every width, ``rbf_spread`` spreads the centres' theta2 evenly over
+    [-s, s] (one unit: at 0); each leaves the rest of the network as it was."""
+    tun = {t.name: t for t in wb.NNBackstepping.TUNABLES}
+    c = wb.NNBackstepping()
+    net = c.network
+    centers, widths = tun["rbf_width"].apply(3.5, c)["network"]
+    assert isinstance(centers, tuple) and isinstance(widths, tuple)
+    assert all(isinstance(v, float) for row in centers for v in row)
+    assert widths == (3.5,) * net.n_units
+    np.testing.assert_array_equal(np.array(centers), net.centers)
+    centers, widths = tun["rbf_spread"].apply(0.7, c)["network"]
+    C = np.array(centers)
+    np.testing.assert_allclose(C[:, 1], np.linspace(-0.7, 0.7, net.n_units), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(np.delete(C, 1, axis=1), np.delete(net.centers, 1, axis=1))
+    assert widths == tuple(float(w) for w in net.widths)
+    one = wb.NNBackstepping(
+        network=RBFNetwork(centers=net.centers[:1] + 0.3, widths=net.widths[:1])
+    )
+    (row,), _ = tun["rbf_spread"].apply(0.7, one)["network"]
+    assert row[1] == 0.0 and row[0] == one.network.centers[0, 0]

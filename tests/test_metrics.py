@@ -152,6 +152,11 @@ def test_max_error_after_2s_ignores_the_transient():
     x[-1, 1] += 0.3
     m = wb.tracking_metrics(synthetic(T, x, xd))
     assert m["max_abs_error_theta2_after_2s_rad"] == pytest.approx(0.31, rel=1e-12)
+    # the window starts at 2 s inclusive: a spike exactly at t = 2 s counts
+    (k,) = np.flatnonzero(T == 2.0)
+    x[k, 1] += 0.49
+    m = wb.tracking_metrics(synthetic(T, x, xd))
+    assert m["max_abs_error_theta2_after_2s_rad"] == pytest.approx(0.5, rel=1e-12)
 
 
 def test_rms_of_a_sine_error():
