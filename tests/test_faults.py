@@ -130,7 +130,7 @@ def _build_pair(kind: str, folder: Path) -> tuple[Path, Path]:
     paths = []
     for k in (1.0, 2.0):
         name = {"dopri5": "fault_dopri", "sundials": "fault_ode", "nmpc": "fault_n"}[kind]
-        flags = nmpc_build.FLAGS if kind == "nmpc" else cache.FLAGS
+        flags = {"nmpc": nmpc_build.FLAGS, "dopri5": dopri.FLAGS}.get(kind, cache.FLAGS)
         so = cache.compile_library(source(k), f"{name}_{k:g}", flags=flags, folder=sub)
         assert so is not None and cache.verify_library(so) is None
         paths.append(so)

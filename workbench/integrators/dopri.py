@@ -27,11 +27,16 @@ __all__ = [
     "dopri_source",
     "make_dopri5",
     "DOPRI_STATUS",
+    "FLAGS",
     "OPTIONS",
 ]
 
 OPTIONS = frozenset({"rtol", "atol", "max_num_steps", "max_step", "compiled"})
 """The SolverOptions fields DOPRI5 reads."""
+
+FLAGS = ("-O2", "-fno-semantic-interposition")
+"""gcc flags of the DOPRI5 libraries: -O2 integrates the NN-backstepping loop 16 % faster
+than the cache's -O1 (same bits; docs/design/integrators.md), for a slightly longer compile."""
 
 DOPRI_STATUS = {
     0: "ok",
@@ -486,7 +491,9 @@ def compile_dopri(t, x, p, ode, *, name: str = "dopri") -> CompiledDopri | None:
     The library comes from the verified cache (:func:`~workbench.integrators.cache.load_library`).
     """
     src = dopri_source(t, x, p, ode, name=name)
-    return load_library(src, name, lambda path: CompiledDopri(path, x.numel(), p.numel()))
+    return load_library(
+        src, name, lambda path: CompiledDopri(path, x.numel(), p.numel()), flags=FLAGS
+    )
 
 
 class DopriIntegrator:
