@@ -239,3 +239,15 @@ def test_compiled_outputs_equal_casadi_map(sample_period):
         finally:
             sim._SAMPLED_CACHE[key] = setup
     _outputs(slow, fast)
+
+
+def test_simulate_batch_takes_every_argument_of_simulate_with_its_default():
+    import inspect
+    import sys
+
+    sim = sys.modules["workbench.simulate"]
+    params = inspect.signature(wb.simulate).parameters
+    shared = {n: p.default for n, p in params.items() if n not in ("plant", "controller")}
+    shared.pop("params")
+    shared.pop("compiled_loop")
+    assert sim._DEFAULTS == shared
