@@ -3,9 +3,12 @@
 :func:`simulate` assembles the ODE and integrates it on an output time grid with the method
 of :class:`SolverOptions` (:mod:`workbench.integrators`). A continuous controller's law
 (CasADi) joins the plant in one closed-loop ODE over ``[x; z]``; a sampled controller is
-stepped once per period with a zero-order hold while the plant is integrated in between.
-An integrator failure or a diverging state never raises out of :func:`simulate`: the result
-says so, with the time reached and the trajectory up to there.
+stepped once per period with a zero-order hold while the plant is integrated in between,
+the whole loop in C where the controller's step compiles (``compiled_loop``). The run's
+outputs are evaluated by one compiled call. :func:`simulate_batch` runs many true
+parameter sets of one configuration from one build. An integrator failure or a diverging
+state never raises out of :func:`simulate`: the result says so, with the time reached and
+the trajectory up to there.
 """
 
 from __future__ import annotations
