@@ -505,32 +505,24 @@ class DopriIntegrator:
         self.lib, self.problem, self.options = lib, problem, options
         self.grid = np.asarray(grid, dtype=float).ravel()
 
-    def integrate(self, x0, p) -> Integration:
+    def _settings(self) -> dict:
         s = self.options
-        X, code, t_reached, stats = self.lib.integrate(
-            x0,
-            p,
-            self.grid,
+        return dict(
             rtol=s.rtol,
             atol=s.atol,
             max_step=s.max_step,
             max_steps=int(s.max_num_steps),
             bound=s.divergence_bound,
         )
+
+    def integrate(self, x0, p) -> Integration:
+        X, code, t_reached, stats = self.lib.integrate(x0, p, self.grid, **self._settings())
         return self._integration(X, code, t_reached, stats, p)
 
     def integrate_batch(self, X0, P) -> list[Integration]:
         """:meth:`integrate` of every row of ``X0`` and ``P`` in one C call."""
-        s = self.options
         X, n_out, codes, t_reached, st = self.lib.integrate_batch(
-            X0,
-            P,
-            self.grid,
-            rtol=s.rtol,
-            atol=s.atol,
-            max_step=s.max_step,
-            max_steps=int(s.max_num_steps),
-            bound=s.divergence_bound,
+            X0, P, self.grid, **self._settings()
         )
         names = ("nsteps", "naccepted", "nrejected", "nfevals")
         return [
