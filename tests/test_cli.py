@@ -140,3 +140,27 @@ def test_study_file_error_is_one_line_and_bugs_keep_their_traceback(monkeypatch,
     monkeypatch.setattr(robustness_mc, "run", bug)
     with pytest.raises(ValueError, match="internal inconsistency"):
         main(["sweep", "--samples", "1", "--out", "out"])
+
+
+@pytest.mark.parametrize(
+    "flag, expected",
+    [
+        ([], ("backstepping", "nn-backstepping", "fuzzy-pid", "nmpc")),
+        (["--controllers", "all"], wb.CONTROLLERS),
+        (["--controllers", "nmpc,backstepping"], ("nmpc", "backstepping")),
+    ],
+)
+def test_sweep_runs_the_paper_controllers_unless_told(monkeypatch, tmp_path, flag, expected):
+    from workbench.studies import robustness_mc
+
+    seen = {}
+
+    def fake(out, **kw):
+        seen["controllers"] = kw["controllers"]
+        raise wb.StudyFileError("stop here")
+
+    monkeypatch.setattr(robustness_mc, "run", fake)
+    main(["sweep", "--samples", "1", "--out", str(tmp_path / "o"), *flag])
+    got = seen["controllers"]
+    assert tuple(got or wb.PAPER_CONTROLLERS) == tuple(expected)
+    assert tuple(wb.PAPER_CONTROLLERS) == ("backstepping", "nn-backstepping", "fuzzy-pid", "nmpc")

@@ -269,7 +269,9 @@ def _cmd_sweep(args) -> int:
     if args.workers is not None:
         _at_least("--workers", args.workers, 1)
     controllers = None
-    if args.controllers is not None:
+    if args.controllers is not None and args.controllers.strip() == "all":
+        controllers = list(CONTROLLERS)
+    elif args.controllers is not None:
         controllers = [c.strip() for c in args.controllers.split(",")]
         if not all(controllers):
             _flag_error("--controllers", args.controllers, "a comma-separated list of names")
@@ -546,7 +548,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="Dask scheduler address, or 'local' to start a LocalCluster",
     )
-    p.add_argument("--controllers", default=None, help="comma-separated (default: all)")
+    p.add_argument(
+        "--controllers",
+        default=None,
+        help="comma-separated names, or 'all' (default: the paper's four: backstepping, "
+        "nn-backstepping, fuzzy-pid, nmpc)",
+    )
     p.add_argument("--scenario", default="paper", choices=sorted(SCENARIOS))
     p.add_argument(
         "--save-trajectories", action="store_true", help="also save every trajectory as NetCDF"

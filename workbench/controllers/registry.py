@@ -12,7 +12,7 @@ import importlib.util
 from ..params import ConfigurationError, PlatformParams
 from .base import Controller
 
-__all__ = ["CONTROLLERS", "controller_class", "make_controller"]
+__all__ = ["CONTROLLERS", "PAPER_CONTROLLERS", "controller_class", "make_controller"]
 
 _REGISTRY: dict[str, tuple[str, str]] = {
     "backstepping": ("backstepping", "Backstepping"),
@@ -34,6 +34,12 @@ def _available() -> tuple[str, ...]:
 
 CONTROLLERS: tuple[str, ...] = _available()
 """Names of the controllers this installation has."""
+
+PAPER_CONTROLLERS: tuple[str, ...] = tuple(
+    n for n in ("backstepping", "nn-backstepping", "fuzzy-pid", "nmpc") if n in CONTROLLERS
+)
+"""The paper's three controllers and the NMPC baseline: the default of the robustness sweep
+(the robust NMPCs cost 10-60x the nominal NMPC's time a run and are asked for by name)."""
 
 
 def controller_class(name: str) -> type:

@@ -151,7 +151,9 @@ def run(
 ) -> dict:
     """Run the sweep and write ``success.csv``, ``worst_cases.csv``, figures, ``summary.md``.
 
-    ``controller_options`` (controller name -> options, e.g. tuned gains) go to the study.
+    ``controllers`` defaults to :data:`workbench.PAPER_CONTROLLERS` (the robust NMPCs are
+    asked for by name). ``controller_options`` (controller name -> options, e.g. tuned
+    gains) go to the study.
     ``sensors`` (a sensor set of :func:`workbench.sensors.sensor_set`) runs every
     controller on estimates (:mod:`workbench.controllers.output_feedback`).
 
@@ -162,7 +164,7 @@ def run(
         ``success_rate``), ``wall_time_s`` and ``runs_per_second``.
     """
     out = Path(out)
-    names = tuple(controllers or wb.CONTROLLERS)
+    names = tuple(controllers or wb.PAPER_CONTROLLERS)
     study = wb.Study(
         scenarios=(scenario,),
         controllers=names,
