@@ -40,6 +40,24 @@ def _resp(num, den, w, dt=None):
     return np.polyval(num, x) / np.polyval(den, x)
 
 
+def _resonant_peak_of_S(num, den, w0, zeta):
+    """``max |S|`` and its frequency near the resonance ``w0`` of ``num/den``: a dense
+    sweep over ``w0 (1 +- 20 zeta)``, refined by SciPy's bounded scalar minimizer."""
+
+    def S_of_w(w):
+        return 1 / (1 + _resp(num, den, w))
+
+    ws = np.linspace(w0 * (1 - 20 * zeta), w0 * (1 + 20 * zeta), 40001)
+    k = int(np.argmax(np.abs(S_of_w(ws))))
+    r = scipy.optimize.minimize_scalar(
+        lambda w: -abs(S_of_w(np.array([w]))[0]),
+        bounds=(ws[k - 1], ws[k + 1]),
+        method="bounded",
+        options={"xatol": 1e-13},
+    )
+    return -r.fun, r.x
+
+
 def _grid(loop):
     lb = loop.batch()
     top = math.pi / loop.dt if loop.dt else 1e5
@@ -437,20 +455,11 @@ def test_linfnorm_frequency_joins_the_grid(monkeypatch, w0):
     small = _tf([0.01], [1.0, 1.0])
     loop = _loop(control.append(control.ss(_tf(num, den)), control.ss(small)))
 
-    def S_of_w(w):
-        return 1 / (1 + _resp(num, den, w))
-
-    ws = np.linspace(w0 * (1 - 20 * zeta), w0 * (1 + 20 * zeta), 40001)
-    k = int(np.argmax(np.abs(S_of_w(ws))))
-    r = scipy.optimize.minimize_scalar(
-        lambda w: -abs(S_of_w(np.array([w]))[0]),
-        bounds=(ws[k - 1], ws[k + 1]),
-        method="bounded",
-        options={"xatol": 1e-13},
-    )
-    peak, wpk = -r.fun, r.x
+    peak, wpk = _resonant_peak_of_S(num, den, w0, zeta)
     coarse = np.geomspace(1e-3, 1e3, 13)
-    assert np.max(np.abs(S_of_w(coarse))) < 0.2 * peak  # the grid does not see it
+    assert (
+        np.max(np.abs(1 / (1 + _resp(num, den, coarse)))) < 0.2 * peak
+    )  # the grid does not see it
     _short_linfnorm(monkeypatch, 0.99 * peak, float(wpk * (1 + 1e-7)))
     _, p, wp = mg._disk_and_peak(loop, loop.statespace(), coarse)
     # (a peak of 2.5e4-7.6e4 at a relative half-width of 2e-5: both evaluations of S
@@ -851,18 +860,7 @@ def test_linfnorm_frequency_outranks_the_grid_peaks(monkeypatch):
         parts.append(control.ss(_tf([-0.9 * wk, 0.0], [1.0, wk, wk**2])))
     loop = _loop(control.append(*parts))
 
-    def S_of_w(w):
-        return 1 / (1 + _resp(num, den, w))
-
-    ws = np.linspace(w0 * (1 - 20 * zeta), w0 * (1 + 20 * zeta), 40001)
-    k = int(np.argmax(np.abs(S_of_w(ws))))
-    r = scipy.optimize.minimize_scalar(
-        lambda w: -abs(S_of_w(np.array([w]))[0]),
-        bounds=(ws[k - 1], ws[k + 1]),
-        method="bounded",
-        options={"xatol": 1e-13},
-    )
-    peak, wpk = -r.fun, r.x
+    peak, wpk = _resonant_peak_of_S(num, den, w0, zeta)
     for wk in coarse[[7, 9, 11]]:
         Sk = 1 / (1 + _resp([-0.9 * wk, 0.0], [1.0, wk, wk**2], wk))
         assert abs(Sk) == pytest.approx(10.0, rel=1e-9)
