@@ -930,9 +930,8 @@ def _python_loop(
     infos = []
     x = x0.copy()
     status, message = Status.OK, "integrated to the final time"
-    tgrid0 = t0
     for k in range(n_samples):
-        tk = tgrid0 + k * period
+        tk = t0 + k * period
         x_meas = x if noise_fn is None else x + np.asarray(noise_fn(tk)).ravel()
         uk, zn, info = controller.discrete_step(tk, x_meas, z, reference, period)
         uk = np.asarray(uk, dtype=float).ravel()
@@ -999,19 +998,18 @@ def _sampled_result(
         outs = {"u": Ua, "platform": vals[0], "reference": vals[1]}
         outs.update(zip(mon_names, vals[2:-1], strict=True))
         outs["reference_platform"] = vals[-1]
-        mon_fn, keep = None, ()
     else:
         outs = {
             "u": Ua,
             "platform": plant.platform_position(Xa, p_true) if len(Xa) else np.zeros((0, 2)),
         }
-    if len(keep):
-        mres = mon_fn.map(len(keep))(tg.reshape(1, -1), Xa.T, Za.T)
-        if not isinstance(mres, (list, tuple)):
-            mres = [mres]
-        outs["reference"] = np.asarray(mres[0]).T
-        for name, v in zip(mon_names, mres[1:], strict=True):
-            outs[name] = np.asarray(v).T
+        if len(keep):
+            mres = mon_fn.map(len(keep))(tg.reshape(1, -1), Xa.T, Za.T)
+            if not isinstance(mres, (list, tuple)):
+                mres = [mres]
+            outs["reference"] = np.asarray(mres[0]).T
+            for name, v in zip(mon_names, mres[1:], strict=True):
+                outs[name] = np.asarray(v).T
     if len(solve_times):
         stats["solve_time_median_s"] = float(np.median(solve_times))
         stats["solve_time_max_s"] = float(np.max(solve_times))
