@@ -256,6 +256,40 @@ def test_batch_engine_agrees_with_python_control(name, controllers, reports):
     assert bool(b.stable[0]) == rep.closed_loop_stable
 
 
+def _exact_sigma_max(loop, w, digits=40):
+    """``sigma_max(S)`` of the loop's matrices at ``w`` rad/s in ``digits``-digit arithmetic."""
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = digits
+    A = mpmath.matrix(loop.closed_loop_matrix.tolist())
+    n, m = loop.B.shape
+    z = mpmath.mpc(0, w) if loop.dt is None else mpmath.exp(mpmath.mpc(0, w * loop.dt))
+    M = z * mpmath.eye(n) - A
+    S = np.eye(m, dtype=complex)
+    for j in range(m):
+        col = mpmath.lu_solve(M, mpmath.matrix(loop.B[:, j].tolist()))
+        x = np.array([complex(col[i]) for i in range(n)])
+        S[:, j] -= loop.C @ x
+    return float(np.linalg.norm(S, 2))
+
+
+def test_peak_sensitivity_is_exact_at_a_near_unit_circle_resonance(controllers, reports):
+    """The offset-free NMPC's sampled loop: a pole 2.9e-5 inside the unit circle at
+    11.71 rad/s. Both engines' ``||S||inf`` agree with 40-digit arithmetic on the same
+    matrices (an unbalanced realization lost three digits there)."""
+    c = controllers[("paper", "nmpc-offset-free")]
+    rep = reports[("paper", "nmpc-offset-free")]
+    plant = _plant("paper")
+    op = operating_point(c, plant, *PAPER)
+    loop = loop_model(plant, op, linearize_controller(c, op))
+    w = rep.peak_sensitivity_frequency
+    exact = _exact_sigma_max(loop, w)
+    assert rep.peak_sensitivity == pytest.approx(exact, rel=1e-8)
+    # the peak itself: no higher value just beside it
+    assert all(_exact_sigma_max(loop, w * (1 + d), 20) <= exact * (1 + 1e-9) for d in (-1e-7, 1e-7))
+    b = wb.margin_batch(c, plant, [PAPER[0]], [PAPER[1]])
+    assert b.peak_sensitivity[0] == pytest.approx(exact, rel=1e-8)
+
+
 # ---------------------------------------------------------------------- infinite margins
 def test_infinite_margins_are_inf_and_null_with_a_flag(reports):
     rep = reports[("paper-exact", "nn-backstepping")]

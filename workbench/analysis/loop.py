@@ -67,6 +67,23 @@ def _match_remove(full: np.ndarray, part: np.ndarray) -> np.ndarray:
     return np.asarray(rest, dtype=complex)
 
 
+def _balanced(A, B, C):
+    """``(A, B, C)`` under the diagonal similarity that balances ``A`` (LAPACK gebal).
+
+    The loop's states mix angles, modal amplitudes and controller states of very
+    different scales. python-control evaluates a frequency response by a Hessenberg
+    solve (SLICOT tb05ad), which on the unbalanced realization of the offset-free NMPC's
+    sampled loop (a pole 2.9e-5 inside the unit circle, eigenvector condition 8e8)
+    loses three digits at the resonance: ``||S||inf`` 45.3306 where 40-digit arithmetic
+    on the same matrices gives 45.2504. Balanced, the eigenvector condition is 43 and
+    the response is exact to about 1e-11. A power-of-two scaling changes no pole.
+    """
+    if A.shape[0] == 0:
+        return A, B, C
+    _, (scale, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    return A * (scale[None, :] / scale[:, None]), B / scale[:, None], C * scale[None, :]
+
+
 def _zoh(A, B, T):
     n, m = B.shape
     M = np.zeros((n + m, n + m))
@@ -117,12 +134,13 @@ class LoopModel:
         return self.decay_rate() > 0
 
     def statespace(self) -> control.StateSpace:
-        """``L`` as a :class:`control.StateSpace` (inputs and outputs ``Q1..Q6``)."""
+        """``L`` as a :class:`control.StateSpace` (inputs and outputs ``Q1..Q6``), balanced."""
         m = self.B.shape[1]
+        A, B, C = _balanced(self.A, self.B, self.C)
         return control.ss(
-            self.A,
-            self.B,
-            self.C,
+            A,
+            B,
+            C,
             np.zeros((m, m)),
             dt=0 if self.dt is None else self.dt,
             inputs=list(self.input_names),
@@ -140,12 +158,13 @@ class LoopModel:
         )
 
     def sensitivity(self) -> control.StateSpace:
-        """``S = (I + L)^-1`` at the plant input."""
+        """``S = (I + L)^-1`` at the plant input (balanced realization, see :func:`_balanced`)."""
         m = self.B.shape[1]
+        A, B, C = _balanced(self.closed_loop_matrix, self.B, -self.C)
         return control.ss(
-            self.closed_loop_matrix,
-            self.B,
-            -self.C,
+            A,
+            B,
+            C,
             np.eye(m),
             dt=0 if self.dt is None else self.dt,
         )
