@@ -144,13 +144,13 @@ def test_augmented_estimate_finds_the_unknown_load(augment):
 
 
 def test_simulate_json_contract_of_the_estimation():
-    from workbench.cli import _simulate_case_json
-
-    out = _simulate_case_json("nn-backstepping", "paper", sensors="standard", t_final=0.2)
+    d = wb.compose("paper", "nn-backstepping", sensors="standard")
+    out = d.summary(d.run(t_final=0.2))
     assert out["status"] == "ok"
     est = out["estimation"]
     for key in ("sensors", "estimator", "rms_error_theta_rad", "rms_error_delta_m", "nees_mean"):
         assert key in est
     assert est["sensors"] == "standard" and est["estimator"] == "ekf"
     assert 0 < est["rms_error_theta_rad"] < 1e-3 and est["nees_mean"] > 0
-    assert "estimation" not in _simulate_case_json("backstepping", "paper", t_final=0.05)
+    d = wb.compose("paper", "backstepping")
+    assert "estimation" not in d.summary(d.run(t_final=0.05))

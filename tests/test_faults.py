@@ -394,7 +394,7 @@ def test_case_files_get_the_permissions_of_other_outputs(pristine):
 
 # ---------------------------------------------------------------------- runs that lose records
 def test_a_worker_record_under_another_key_is_kept_and_flagged(monkeypatch):
-    from workbench import study
+    from workbench.runner import executor as study
 
     real = study.run_case
     reference = wb.Study(**TINY).run(None, executor="serial", progress=False)
@@ -415,13 +415,13 @@ def test_a_worker_record_under_another_key_is_kept_and_flagged(monkeypatch):
 def _die_in_sample_0(case, out, save):
     if case.sample == 0:
         os._exit(3)  # a worker killed (out of memory, a crash)
-    from workbench.study import run_case
+    from workbench.runner import run_case
 
     return run_case(case, out, save)
 
 
 def test_a_dead_pool_worker_is_reported_and_resumed(tmp_path, monkeypatch):
-    from workbench import study
+    from workbench.runner import executor as study
 
     monkeypatch.setattr(study, "_run_in_worker", _die_in_sample_0)
     st = wb.Study(**TINY)
@@ -496,7 +496,7 @@ def test_a_read_only_or_full_output_is_one_line_before_any_simulation(
 def test_a_disk_that_fills_during_a_sweep_is_one_line_and_keeps_finished_cases(
     tmp_path, monkeypatch, capsys
 ):
-    from workbench import study
+    from workbench.runner import store as study
 
     real = study.atomic_write_text
     saved = []
@@ -517,7 +517,7 @@ def test_a_disk_that_fills_during_a_sweep_is_one_line_and_keeps_finished_cases(
 
 
 def test_an_unreachable_dask_scheduler_is_one_line(tmp_path, monkeypatch, capsys):
-    from workbench import study
+    from workbench.runner import executor as study
 
     monkeypatch.setattr(study, "DASK_CONNECT_TIMEOUT_S", 2.0)
     code = main(_sweep(tmp_path / "out", "--scheduler", "tcp://127.0.0.1:9"))
@@ -540,7 +540,7 @@ def test_an_unreachable_dask_scheduler_is_one_line(tmp_path, monkeypatch, capsys
 def test_invalid_sweep_flags_are_named_before_anything_runs(
     extra, needles, tmp_path, monkeypatch, capsys
 ):
-    from workbench import study
+    from workbench.runner import executor as study
 
     ran = []
     monkeypatch.setattr(study, "run_case", lambda *a, **k: ran.append(a))

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 import workbench as wb
-import workbench.study as study_mod
+import workbench.runner.executor as study_mod
 
 SMALL = dict(
     scenarios=("paper",),

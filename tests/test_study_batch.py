@@ -13,7 +13,8 @@ import pandas as pd
 import pytest
 
 import workbench as wb
-import workbench.study as study_mod
+import workbench.design as design_mod
+import workbench.runner.executor as study_mod
 from workbench.io import dumps_json, loads_json
 
 TIMINGS = ("wall_time_s", "build_time_s", "case_time_s", "checksum", "trajectory_sha256")
@@ -107,7 +108,7 @@ def test_a_failing_sample_is_its_own_record_and_the_others_are_kept(tmp_path, mo
     st = wb.Study(**{**MIXED, "controllers": ("nn-backstepping",), "samples": 3})
     victim = st.cases()[1]
     bad_load = dict(victim.overrides)["load_mass"]
-    real, real_batch = study_mod.simulate, study_mod.simulate_batch
+    real, real_batch = design_mod.simulate, study_mod.simulate_batch
 
     def simulate(plant, controller, *, params=None, **kwargs):
         if params is not None and params.load_mass == bad_load:
@@ -119,7 +120,7 @@ def test_a_failing_sample_is_its_own_record_and_the_others_are_kept(tmp_path, mo
             raise RuntimeError("this sample breaks")
         return real_batch(plant, controller, params=params, **kwargs)
 
-    monkeypatch.setattr(study_mod, "simulate", simulate)
+    monkeypatch.setattr(design_mod, "simulate", simulate)
     monkeypatch.setattr(study_mod, "simulate_batch", simulate_batch)
     alone = st.run(tmp_path / "a", executor="serial", progress=False, batch_size=1)
     with pytest.warns(RuntimeWarning, match="batch of 3 'nn-backstepping'.*one by one"):
@@ -248,7 +249,7 @@ def test_trajectory_files_are_the_bytes_xarray_writes(scenario, controller, t_fi
 def _die_in_a_batch_with_sample_0(cases, out, save):
     if any(c.sample == 0 for c in cases):
         os._exit(3)  # a worker killed in the middle of a batch
-    from workbench.study import run_batch
+    from workbench.runner import run_batch
 
     return run_batch(cases, out, save)
 

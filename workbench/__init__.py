@@ -7,22 +7,26 @@ share one interface (:class:`Controller`); scenarios say what the plant does and
 the controller knows; studies compare them.
 
 >>> import workbench as wb
->>> sc = wb.get_scenario("paper")
->>> res = wb.run_scenario(sc, wb.scenario_controller(sc, "backstepping"), t_final=0.05)
+>>> design = wb.compose("paper", "backstepping")   # plant, controller, sensors, solver
+>>> res = design.run(t_final=0.05)
 >>> res.status
 <Status.OK: 'ok'>
 
+:func:`compose` is the one recipe of a design; :class:`Study` runs many of them
+(:mod:`workbench.runner`).
+
 The root re-exports the public names of its modules (their ``__all__``);
-``wb.analysis``, ``wb.integrators``, ``wb.io`` and ``wb.studies`` are namespaces of their
-own. The analysis, tuning and studies load on first use (python-control, SciPy's signal
-module, matplotlib and Optuna take most of a second to import, which every worker of a
-study would otherwise pay).
+``wb.analysis``, ``wb.integrators``, ``wb.io``, ``wb.runner`` and ``wb.studies`` are
+namespaces of their own. The analysis, tuning and studies load on first use
+(python-control, SciPy's signal module, matplotlib and Optuna take most of a second to
+import, which every worker of a study would otherwise pay).
 """
 
 import importlib as _importlib
 
 from . import (
     controllers,
+    design,
     estimators,
     integrators,
     io,
@@ -33,20 +37,30 @@ from . import (
     result,
     scenarios,
     sensors,
-    study,
 )
 from ._version import __version__
 from .controllers import *
+from .design import *
 from .io import to_jsonable
 from .metrics import *
 from .model import *
 from .params import *
 from .reference import *
 from .result import *
+from .runner import (
+    Case,
+    Study,
+    StudyFileError,
+    StudyResult,
+    Uncertainty,
+    load_case,
+    load_results,
+    run_batch,
+    run_case,
+)
 from .scenarios import *
 from .sensors import *
 from .simulate import SolverOptions, simulate, simulate_batch
-from .study import *
 
 _FROM_MODULES = (
     params,
@@ -57,8 +71,12 @@ _FROM_MODULES = (
     result,
     metrics,
     scenarios,
-    study,
+    design,
 )
+_RUNNER_NAMES = (
+    "Case", "Study", "StudyFileError", "StudyResult", "Uncertainty", "load_case",
+    "load_results", "run_batch", "run_case",
+)  # fmt: skip
 # the public names of the modules loaded on first use (tests/test_architecture.py checks
 # them against the modules' own __all__)
 _LAZY_NAMES = {
@@ -80,8 +98,9 @@ _LAZY = {name: module for module, names in _LAZY_NAMES.items() for name in names
 __all__ = sorted(
     {name for m in _FROM_MODULES for name in m.__all__}
     | set(_LAZY)
+    | set(_RUNNER_NAMES)
     | {"SolverOptions", "simulate", "simulate_batch", "to_jsonable"}
-    | {"analysis", "estimators", "integrators", "io", "studies"}
+    | {"analysis", "estimators", "integrators", "io", "runner", "studies"}
 )
 
 

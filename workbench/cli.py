@@ -67,72 +67,18 @@ def _cmd_demo(args) -> int:
     return 0 if res.ok else 1
 
 
-def _simulate_case_json(
-    controller_name: str,
-    scenario_name: str,
-    variant=None,
-    gains=None,
-    sensors=None,
-    **sim_options,
-) -> dict:
-    """Run one controller on one scenario: the JSON-ready summary ``simulate`` prints.
+def _design(args, gains=None):
+    """The :class:`~workbench.Design` of the command's ``--scenario``, ``--controller``,
+    ``--sensors``, plant-variant flags and tuned ``gains``."""
+    from .design import compose
 
-    ``variant`` (a :class:`~workbench.PlantVariant`) replaces the scenario's plant
-    variant and the controller's nominal variant; ``gains`` (name -> value) are tuned
-    gains (:func:`workbench.tuning.tuned_options`).
-    """
-    import time
-
-    from . import (
-        SUCCESS_PLATFORM_ERROR_M,
-        get_scenario,
-        run_scenario,
-        scenario_controller,
-        tracking_metrics,
+    return compose(
+        args.scenario,
+        args.controller,
+        sensors=getattr(args, "sensors", None),
+        variant=_plant_variant(args, args.scenario) if hasattr(args, "model") else None,
+        gains=gains,
     )
-
-    scenario = get_scenario(scenario_name)
-    if variant is not None:
-        scenario = scenario.with_variant(variant)
-    if sensors is not None:
-        scenario = scenario.with_sensors(sensors)
-    t0 = time.perf_counter()
-    controller = scenario_controller(
-        scenario, controller_name, **_gain_opts(controller_name, scenario, gains)
-    )
-    construct = time.perf_counter() - t0
-    res = run_scenario(scenario, controller, **sim_options)
-    metrics = tracking_metrics(res) if len(res.t) else {}
-    error = metrics.get("max_platform_error_m")
-    out = {
-        "controller": controller_name,
-        "scenario": scenario_name,
-        "status": res.status.value,
-        # as in the studies: finished, with the platform within the threshold
-        "success": bool(res.ok and error is not None and error < SUCCESS_PLATFORM_ERROR_M),
-        "success_threshold_platform_error_m": SUCCESS_PLATFORM_ERROR_M,
-        "message": res.message,
-        "wall_time_s": res.wall_time_s,
-        "build_time_s": res.build_time_s + construct,
-        "t_reached_s": res.t_reached,
-        "stats": dict(res.stats),
-        "metrics": metrics,
-    }
-    # sampled controllers (NMPC): per-step solve times and counted fallbacks
-    for key in ("solve_time_median_s", "solve_time_max_s"):
-        if key in res.stats:
-            out[key] = res.stats[key]
-    if "failed_steps" in res.stats:
-        out["failed_solves"] = res.stats["failed_steps"]
-    if scenario.variant.actuation == "hydraulic" and len(res.t):
-        from .model.hydraulics import energy_balance
-
-        out["hydraulics"] = energy_balance(scenario.plant_model(), res.x, scenario.params)
-    if hasattr(controller, "estimator"):  # output feedback: how well it estimated
-        from .controllers.output_feedback import estimation_summary
-
-        out["estimation"] = estimation_summary(res, controller)
-    return out
 
 
 def _gain_opts(controller: str, scenario, gains) -> dict:
@@ -188,12 +134,16 @@ def _plant_variant(args, scenario_name: str):
 
 
 def _cmd_simulate(args) -> int:
+    import time
+
     _, gains = _gains_file(args, args.controller)
     sim = {} if args.t_final is None else {"t_final": args.t_final}
-    variant = _plant_variant(args, args.scenario)
-    out = _simulate_case_json(
-        args.controller, args.scenario, variant=variant, gains=gains, sensors=args.sensors, **sim
-    )
+    design = _design(args, gains)
+    t0 = time.perf_counter()
+    _ = design.controller  # built (and compiled) here: counted in the build time
+    construct = time.perf_counter() - t0
+    out = design.summary(design.run(**sim))
+    out["build_time_s"] += construct
     if args.json:
         _print_json(out)
     else:
@@ -342,39 +292,27 @@ def _cmd_report(args) -> int:
 
 def _cmd_margins(args) -> int:
     """Stability margins of a controller at one configuration."""
-    from . import get_scenario, margin_report, scenario_controller
+    from . import margin_report
 
-    scenario = get_scenario(args.scenario)
-    if args.sensors not in (None, "full-state"):
+    _, gains = _gains_file(args, args.controller)
+    design = _design(args, gains)
+    if design.sensors != "full-state":
         # the estimator inside the controller: the observer-based loop
         from .analysis.output_margins import output_feedback_margins
 
-        scenario = scenario.with_sensors(args.sensors)
         rep = output_feedback_margins(
-            scenario_controller(scenario, args.controller),
-            scenario.plant_model(),
+            design.controller, design.plant, args.theta1, args.theta2, params=design.params
+        )
+    else:
+        # the design's controller (its nominal model and variant) on its true plant
+        rep = margin_report(
+            design.controller,
+            design.plant,
             args.theta1,
             args.theta2,
-            params=scenario.params,
+            params=design.params,
+            sampled=args.sampled,
         )
-        if args.json:
-            _print_json({"scenario": args.scenario, **rep.to_dict()})
-        else:
-            print(rep.table())
-        return 0
-    # the scenario's controller (its nominal model and variant) on the scenario's plant
-    _, gains = _gains_file(args, args.controller)
-    controller = scenario_controller(
-        scenario, args.controller, **_gain_opts(args.controller, scenario, gains)
-    )
-    rep = margin_report(
-        controller,
-        scenario.plant_model(),
-        args.theta1,
-        args.theta2,
-        params=scenario.params,
-        sampled=args.sampled,
-    )
     if args.json:
         _print_json({"scenario": args.scenario, **rep.to_dict()})
     else:
@@ -638,11 +576,11 @@ def main(argv: list[str] | None = None) -> int:
     :data:`~workbench.SUCCESS_PLATFORM_ERROR_M` exits 0 and says ``"success": false`` in
     its JSON and ``NO SUCCESS`` in its text), 2 bad input or environment (argparse's usage errors, a
     :class:`~workbench.params.ConfigurationError`, a
-    :class:`~workbench.study.StudyFileError`, an ``OSError`` such as an unwritable
+    :class:`~workbench.StudyFileError`, an ``OSError`` such as an unwritable
     output or an unreachable Dask scheduler: one line on stderr).
     """
     from .params import ConfigurationError
-    from .study import StudyFileError
+    from .runner import StudyFileError
 
     parser = build_parser()
     args = parser.parse_args(argv)

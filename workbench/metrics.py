@@ -6,7 +6,19 @@ import numpy as np
 
 from .result import SimResult
 
-__all__ = ["tracking_metrics"]
+__all__ = ["tracking_metrics", "is_success", "SUCCESS_PLATFORM_ERROR_M"]
+
+SUCCESS_PLATFORM_ERROR_M = 0.05
+"""A run succeeds if it finishes with a max platform error below this (m)."""
+
+
+def is_success(finished: bool, max_platform_error_m) -> bool:
+    """Whether a run succeeded: it finished, and its platform error stayed below
+    :data:`SUCCESS_PLATFORM_ERROR_M` (a missing error is no success)."""
+    if not finished or max_platform_error_m is None:
+        return False
+    return bool(max_platform_error_m < SUCCESS_PLATFORM_ERROR_M)
+
 
 AFTER_TRANSIENT_S = 2.0
 """Start (s) of the window of ``max_abs_error_theta2_after_2s_rad``."""

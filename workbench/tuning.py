@@ -30,10 +30,12 @@ import numpy as np
 from .analysis import margin_batch
 from .controllers.registry import CONTROLLERS, controller_class
 from .controllers.tunable import GainError, Tunable, gain_options, tunables
+from .design import compose, controller_config
 from .io import FileFormatError, atomic_write_text, dumps_json, loads_json
+from .metrics import is_success
 from .params import ConfigurationError
+from .runner import Study
 from .scenarios import Scenario, get_scenario
-from .study import SUCCESS_PLATFORM_ERROR_M, Study, scenario_controller
 
 __all__ = [
     "Objective",
@@ -187,16 +189,11 @@ class Evaluation:
 
 
 # ---------------------------------------------------------------------- gains
-def _scenario_options(scenario) -> dict:
-    """The options every controller of ``scenario`` gets (its nominal model and variant)."""
-    return {"nominal": scenario.nominal, **scenario.controller_options()}
-
-
 def tuned_options(controller: str, scenario, gains: Mapping) -> dict:
     """Configuration options of ``controller`` on ``scenario`` for the tuned ``gains``.
 
     ``scenario`` is a name or a :class:`~workbench.Scenario`. The options to add to the
-    scenario's (``scenario_controller(scenario, name, **opts)``,
+    scenario's (``compose(scenario, name, **opts)``,
     ``Study(controller_options={name: opts})``); a derived gain (e.g. the fuzzy PID's
     ``membership_scale``) is resolved with the scenario's nominal model.
 
@@ -206,7 +203,7 @@ def tuned_options(controller: str, scenario, gains: Mapping) -> dict:
         Naming the gain the controller does not have.
     """
     sc = scenario if isinstance(scenario, Scenario) else get_scenario(scenario)
-    base = _scenario_options(sc)
+    base = controller_config(sc, controller, sc.sensors)
     full = gain_options(controller, gains, **base)
     return {k: v for k, v in full.items() if k not in base or v is not base[k]}
 
@@ -283,7 +280,7 @@ def _margins(controller: str, scenario, options: dict, req: Requirements) -> tup
     """(unstable configurations, smallest disk margin) of the linearized loop."""
     conf = np.array(req.configurations)
     try:
-        ctrl = scenario_controller(scenario, controller, **options)
+        ctrl = compose(scenario, controller, **options).controller
         mb = margin_batch(ctrl, scenario.plant_model(), conf[:, 0], conf[:, 1], scenario.params)
     except (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError):
         return len(conf), 0.0  # no operating point or no linearization: not a tuning
@@ -359,7 +356,7 @@ def evaluate_gains(
             errors.append(FAILED_RUN_ERROR_M)
             continue
         errors.append(float(e))
-        success += e < SUCCESS_PLATFORM_ERROR_M
+        success += is_success(True, e)
         peaks = np.array([m.get("peak_abs_Q1", np.nan), m.get("peak_abs_Q2", np.nan)])
         efforts.append(float(np.mean(peaks / hold)))
     tracking = float(np.quantile(errors, objective.quantile))

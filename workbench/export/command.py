@@ -10,23 +10,22 @@ __all__ = ["add_parser"]
 def _cmd_controller(args) -> int:
     import numpy as np
 
-    from ..scenarios import get_scenario
-    from ..study import scenario_controller
+    from ..design import compose
     from .controller import build, export_controller
 
-    sc = get_scenario(args.scenario)
     options = {}
     if args.controller == "nmpc":
         options["sample_period"] = args.period
-    ctrl = scenario_controller(sc, args.controller, **options)
+    design = compose(args.scenario, args.controller, **options)
+    sc = design.scenario
     manifest = export_controller(
-        ctrl,
+        design.controller,
         args.out,
         period=args.period,
         reference=sc.reference,
         x0=np.array(sc.x0),
         params=sc.params,
-        plant=sc.plant_model(),
+        plant=design.plant,
         replay_steps=args.replay_steps,
         scenario=sc.name,
     )

@@ -1,0 +1,394 @@
+"""One recipe for a control design: plant, controller, sensors, estimator, solver.
+
+:func:`compose` turns a scenario and a controller name (plus options) into a frozen
+:class:`Design`: the true plant and its parameters, the controller's nominal model and
+variant, its complete configuration (input limits, tuned gains, the options of output
+feedback), the sensor set, the estimator, the reference and the solver. The design is a
+description; the built, compiled objects come from it (:attr:`Design.controller`, built
+once per configuration and process), as acados keeps its ``AcadosOcp`` apart from its
+solver. The command line, the study cases, tuning, export and the margins all build from
+a design, so *what a controller gets from its scenario* is decided here and only here
+(:func:`controller_config`).
+
+>>> import workbench as wb
+>>> d = wb.compose("saturation", "nmpc")
+>>> d.controller.input_limits == d.scenario.input_limits
+True
+>>> res = wb.compose("paper", "backstepping").run(t_final=0.05)
+>>> res.status
+<Status.OK: 'ok'>
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controllers.base import Controller
+from .controllers.registry import CONTROLLERS, controller_class, make_controller
+from .controllers.tunable import gain_options
+from .estimators import ESTIMATORS, Estimator
+from .integrators import SolverOptions
+from .metrics import is_success, tracking_metrics
+from .model.variant import PlantVariant
+from .params import ConfigurationError
+from .scenarios import Scenario, get_scenario
+from .sensors import SENSOR_SETS
+from .simulate import simulate
+
+__all__ = [
+    "Design",
+    "compose",
+    "controller_config",
+    "run_scenario",
+    "scenario_controller",
+    "scenario_options",
+]
+
+
+def controller_config(scenario: Scenario, name: str, sensors: str = "full-state") -> dict:
+    """What controller ``name`` gets from ``scenario``: the one rule.
+
+    The scenario's nominal parameters (``nominal``) and nominal plant variant
+    (``variant``, omitted for the paper's plant), its ``input_limits`` for a controller
+    that has that field (the NMPC family, the fuzzy PID), and under output feedback the
+    controller's :data:`~workbench.controllers.output_feedback.OUTPUT_FEEDBACK_OPTIONS`.
+    Options given to :func:`compose` override these.
+    """
+    cls = controller_class(name)
+    opts: dict = {"nominal": scenario.nominal, **scenario.controller_options()}
+    fields = {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
+    if scenario.input_limits is not None and "input_limits" in fields:
+        opts["input_limits"] = tuple(scenario.input_limits)
+    if sensors != "full-state":
+        from .controllers.output_feedback import OUTPUT_FEEDBACK_OPTIONS
+
+        opts.update(OUTPUT_FEEDBACK_OPTIONS.get(name, {}))
+    return opts
+
+
+def _frozen(options: Mapping) -> tuple:
+    """``options`` as a sorted tuple of pairs (hashable; lists become tuples)."""
+
+    def freeze(v):
+        if isinstance(v, list | np.ndarray):
+            return tuple(freeze(e) for e in np.asarray(v, dtype=object).tolist())
+        return v
+
+    return tuple(sorted((k, freeze(v)) for k, v in options.items()))
+
+
+@dataclass(frozen=True)
+class Design:
+    """A control design, as a description (build with :func:`compose`).
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The true plant (parameters, variant), the run (initial state, horizon, output
+        step, reference, input limits, disturbance, measurement noise, parameter change).
+    controller_name : str
+        The registered controller (:data:`workbench.CONTROLLERS`).
+    config : tuple of (str, object)
+        The controller's complete configuration, sorted: nominal model and variant,
+        input limits, gains and options (:meth:`options` as a dict).
+    sensors : str
+        The sensor set (``"full-state"``: the controller reads the true state).
+    estimator : str or Estimator
+        The estimator of output feedback (:data:`workbench.estimators.ESTIMATORS`).
+    solver : SolverOptions or None
+        The integrator of the runs (None: :func:`workbench.simulate`'s default).
+    gains : tuple of (str, float)
+        The tuned gains the configuration holds (already in ``config``; kept to say so).
+    """
+
+    scenario: Scenario
+    controller_name: str
+    config: tuple
+    sensors: str = "full-state"
+    estimator: str | Estimator = "ekf"
+    solver: SolverOptions | None = None
+    gains: tuple = ()
+
+    # ------------------------------------------------------------------ what it is
+    @property
+    def options(self) -> dict:
+        """The controller's configuration as a dict (``make_controller`` keywords)."""
+        return dict(self.config)
+
+    @property
+    def plant(self):
+        """The true plant's :class:`~workbench.FlexibleBoom` (its variant)."""
+        return self.scenario.plant_model()
+
+    @property
+    def params(self):
+        """The true plant's parameters."""
+        return self.scenario.params
+
+    @property
+    def nominal(self):
+        """The controller's nominal parameters."""
+        return self.options["nominal"]
+
+    @property
+    def input_limits(self):
+        """The plant's input limits (the simulator saturates to them)."""
+        return self.scenario.input_limits
+
+    @property
+    def reference(self):
+        return self.scenario.reference
+
+    def describe(self) -> dict:
+        """JSON-ready identity: scenario, controller, sensors, estimator, gains."""
+        return {
+            "scenario": self.scenario.name,
+            "controller": self.controller_name,
+            "sensors": self.sensors,
+            "estimator": self.estimator,
+            "gains": dict(self.gains),
+        }
+
+    # ------------------------------------------------------------------ built objects
+    @functools.cached_property
+    def controller(self) -> Controller:
+        """The built controller (its compiled parts shared by equal configurations)."""
+        inner = _build(self.controller_name, self.config)
+        if self.sensors == "full-state":
+            return inner
+        from .controllers.output_feedback import output_feedback
+
+        # the sensors read this design's true plant
+        return output_feedback(
+            inner,
+            self.sensors,
+            self.estimator,
+            plant_params=self.scenario.params,
+            plant_variant=self.scenario.variant,
+            input_limits=self.scenario.input_limits,
+        )
+
+    def with_params(self, **changes: float) -> Design:
+        """The same design on a true plant with some parameters changed (a sample)."""
+        return dataclasses.replace(self, scenario=self.scenario.with_params(**changes))
+
+    # ------------------------------------------------------------------ running it
+    def simulate_options(self, **overrides) -> dict:
+        """The :func:`workbench.simulate` keywords of the design's run (``overrides`` win)."""
+        opts = scenario_options(self.scenario)
+        if self.solver is not None:
+            opts["solver"] = self.solver
+        opts.update(overrides)
+        return opts
+
+    def run(self, **overrides):
+        """Simulate the design; a :class:`~workbench.SimResult` (never raises for a
+        failing run). ``overrides``: any :func:`workbench.simulate` keyword."""
+        plant = overrides.pop("plant", None) or self.plant
+        return simulate(plant, self.controller, **self.simulate_options(**overrides))
+
+    def metrics(self, result) -> dict:
+        """Tracking metrics of a run, plus the estimation metrics under output feedback."""
+        metrics = tracking_metrics(result) if len(result.t) > 1 else {}
+        if self.sensors != "full-state" and len(result.t) > 1:
+            from .controllers.output_feedback import estimation_metrics
+
+            metrics.update(estimation_metrics(result, self.controller))
+        return metrics
+
+    def summary(self, result) -> dict:
+        """The JSON-ready summary of a run (what ``workbench simulate --json`` prints).
+
+        Status, success (:func:`workbench.is_success`), timings, solver statistics,
+        tracking metrics; the NMPC's solve times and failed solves; the hydraulic energy
+        balance; the estimation summary under output feedback.
+        """
+        from .metrics import SUCCESS_PLATFORM_ERROR_M
+
+        metrics = tracking_metrics(result) if len(result.t) else {}
+        out = {
+            "controller": self.controller_name,
+            "scenario": self.scenario.name,
+            "status": result.status.value,
+            "success": is_success(result.ok, metrics.get("max_platform_error_m")),
+            "success_threshold_platform_error_m": SUCCESS_PLATFORM_ERROR_M,
+            "message": result.message,
+            "wall_time_s": result.wall_time_s,
+            "build_time_s": result.build_time_s,
+            "t_reached_s": result.t_reached,
+            "stats": dict(result.stats),
+            "metrics": metrics,
+        }
+        for key in ("solve_time_median_s", "solve_time_max_s"):
+            if key in result.stats:
+                out[key] = result.stats[key]
+        if "failed_steps" in result.stats:
+            out["failed_solves"] = result.stats["failed_steps"]
+        if self.scenario.variant.actuation == "hydraulic" and len(result.t):
+            from .model.hydraulics import energy_balance
+
+            out["hydraulics"] = energy_balance(self.plant, result.x, self.scenario.params)
+        if self.sensors != "full-state":
+            from .controllers.output_feedback import estimation_summary
+
+            out["estimation"] = estimation_summary(result, self.controller)
+        return out
+
+
+_BUILT: dict = {}
+_BUILT_SIZE = 64
+
+
+def _build(name: str, config: tuple) -> Controller:
+    """One controller object per configuration and process (compiled code reused)."""
+    key = (name, repr(config))
+    c = _BUILT.get(key)
+    if c is None:
+        if len(_BUILT) >= _BUILT_SIZE:
+            _BUILT.clear()
+        opts = dict(config)
+        nominal = opts.pop("nominal")
+        c = _BUILT[key] = make_controller(name, nominal, **opts)
+    return c
+
+
+def compose(
+    scenario: str | Scenario,
+    controller: str,
+    *,
+    sensors: str | None = None,
+    estimator: str = "ekf",
+    gains: Mapping | None = None,
+    solver: SolverOptions | None = None,
+    variant: PlantVariant | None = None,
+    **options,
+) -> Design:
+    """The design of ``controller`` on ``scenario``.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        A registered scenario's name (:data:`workbench.SCENARIOS`) or a scenario.
+    controller : str
+        A registered controller (:data:`workbench.CONTROLLERS`).
+    sensors : str, optional
+        A sensor set (:data:`workbench.SENSOR_SETS`; default: the scenario's).
+    estimator : str or Estimator
+        The estimator of output feedback (:data:`workbench.estimators.ESTIMATORS`).
+    gains : mapping, optional
+        Tuned gains (name -> value, as ``workbench tune`` writes them); a derived gain
+        is resolved with the scenario's nominal model.
+    solver : SolverOptions, optional
+        The integrator of the design's runs.
+    variant : PlantVariant, optional
+        Another plant variant for the true plant and the controller's nominal model.
+    **options
+        The controller's own configuration fields (they override the scenario's).
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    ConfigurationError
+        Naming the field and value of an unknown scenario, controller, sensor set or
+        estimator, or a gain the controller does not have (GainError).
+    """
+    if isinstance(scenario, str):
+        scenario = get_scenario(scenario)
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario or a name, got {type(scenario).__name__}")
+    if not isinstance(controller, str) or controller not in CONTROLLERS:
+        raise ConfigurationError(
+            f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}",
+            "controller",
+            controller,
+        )
+    if variant is not None:
+        scenario = scenario.with_variant(variant)
+    if sensors is not None:
+        if sensors not in SENSOR_SETS:
+            raise ConfigurationError(
+                f"sensors must be one of {', '.join(SENSOR_SETS)}, got {sensors!r}",
+                "sensors",
+                sensors,
+            )
+        scenario = scenario.with_sensors(sensors)
+    if not isinstance(estimator, Estimator) and estimator not in ESTIMATORS:
+        raise ConfigurationError(
+            f"estimator must be one of {', '.join(sorted(ESTIMATORS))} or an Estimator, "
+            f"got {estimator!r}",
+            "estimator",
+            estimator,
+        )
+    if solver is not None and not isinstance(solver, SolverOptions):
+        raise TypeError(f"solver must be a SolverOptions, got {type(solver).__name__}")
+    base = controller_config(scenario, controller, scenario.sensors)
+    opts = {**base, **options}
+    gains = dict(gains or {})
+    if gains:
+        full = gain_options(controller, gains, **opts)
+        opts.update(full)
+    return Design(
+        scenario=scenario,
+        controller_name=controller,
+        config=_frozen(opts),
+        sensors=scenario.sensors,
+        estimator=estimator,
+        solver=solver,
+        gains=tuple(sorted((k, float(v)) for k, v in gains.items())),
+    )
+
+
+# ---------------------------------------------------------------------- shorthands
+def scenario_controller(scenario: Scenario, name: str, **options) -> Controller:
+    """``compose(scenario, name, **options).controller``: the controller ``name`` built
+    on ``scenario`` (its nominal model and variant, its input limits).
+
+    Examples
+    --------
+    >>> import workbench as wb
+    >>> c = wb.scenario_controller(wb.get_scenario("paper"), "backstepping")
+    >>> c.nominal.load_mass
+    0.0
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    return compose(scenario, name, **options).controller
+
+
+def run_scenario(scenario: Scenario, controller=None, **kwargs):
+    """Run any ``controller`` (a built one, or None for open loop) on ``scenario``.
+
+    The scenario supplies the plant (its variant's :class:`~workbench.FlexibleBoom`, or
+    ``plant=`` if given), its parameters, the initial state, horizon, reference, input
+    limits, disturbance, sensor noise and parameter change; ``kwargs`` override any of
+    them (see :func:`workbench.simulate`). For a registered controller,
+    ``compose(scenario, name).run()`` is the same.
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    plant = kwargs.pop("plant", None) or scenario.plant_model()
+    opts = {**scenario_options(scenario), **kwargs}
+    return simulate(plant, controller, **opts)
+
+
+def scenario_options(scenario: Scenario) -> dict:
+    """The :func:`workbench.simulate` keywords of ``scenario`` (its run and true plant)."""
+    return dict(
+        t_final=scenario.t_final,
+        dt=scenario.dt,
+        x0=np.array(scenario.x0),
+        reference=scenario.reference,
+        input_limits=scenario.input_limits,
+        disturbance=scenario.disturbance,
+        measurement_noise=scenario.measurement_noise,
+        param_change=scenario.param_change,
+        params=scenario.params,
+    )
