@@ -159,7 +159,7 @@ def _run_cases(cases, out: Path, verbose: bool, t_settle: float = T_SETTLE):
             traces[case.scenario, label] = ds
         ok = rec["status"] == "ok"
         err = row.get("max_platform_error_m", np.inf)
-        row["success"] = bool(ok and err < wb.SUCCESS_PLATFORM_ERROR_M)
+        row["success"] = wb.is_success(ok, err)
         rows.append(row)
         if verbose:
             print(
