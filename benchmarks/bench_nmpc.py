@@ -9,9 +9,9 @@ its own way:
 
 * **workbench**: :class:`workbench.controllers.nmpc.NMPC` with its defaults: one
   Gauss-Newton real-time iteration per sample, exponential (exact-ZOH) scheme, the
-  whole sample in the fixed-size C kernel (:mod:`workbench.controllers.nmpc_kernel`).
+  whole sample in the fixed-size C kernel (:mod:`workbench.controllers.nmpc.kernel`).
 * **workbench-casadi**: the same controller with ``kernel=False``: the CasADi-generated
-  Riccati and ``Psi`` functions (:mod:`workbench.controllers.nmpc_build`), the previous
+  Riccati and ``Psi`` functions (:mod:`workbench.controllers.nmpc.build`), the previous
   implementation, same iterate to round-off.
 * **plain**: CasADi ``Opti`` + IPOPT (default options, output silenced), backward
   Euler multiple shooting, warm started with the shifted previous solution; a
@@ -25,7 +25,7 @@ its own way:
 Multi-stage (scenario tree over the unknown load: branches 0 / 150 / 300 kg, robust
 horizon 1, the first input shared, equal branch weights, the same cost per branch):
 
-* **workbench-multistage**: :class:`workbench.controllers.nmpc_multistage.NMPCMultistage`
+* **workbench-multistage**: :class:`workbench.controllers.nmpc.NMPCMultistage`
   (one RTI per sample on the stacked branch problems, the nominal NMPC's core).
 * **do-mpc-multistage**: ``do_mpc.controller.MPC`` with ``n_robust = 1`` and the load as
   an uncertain parameter (``set_uncertainty_values``), default collocation; each
@@ -78,8 +78,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import workbench as wb  # noqa: E402
 from workbench import FlexibleBoom, get_scenario, run_scenario, tracking_metrics  # noqa: E402
 from workbench.controllers.base import Controller, StepInfo  # noqa: E402
-from workbench.controllers.nmpc import NMPC  # noqa: E402
-from workbench.controllers.nmpc_multistage import NMPCMultistage  # noqa: E402
+from workbench.controllers.nmpc import NMPC, NMPCMultistage  # noqa: E402
 from workbench.params import PARAM_NAMES  # noqa: E402
 
 FORMULATIONS = (

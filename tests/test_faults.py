@@ -27,7 +27,7 @@ import pytest
 
 import workbench as wb
 from workbench.cli import main
-from workbench.controllers import nmpc_build
+from workbench.controllers.nmpc import build as nmpc_functions
 from workbench.integrators import cache, dopri, sundials
 
 CORRUPTIONS = ("truncated", "random", "swapped", "edited")
@@ -111,8 +111,8 @@ KINDS = {
         _sundials_run,
     ),
     "nmpc": (
-        lambda k: nmpc_build.functions_source(_nmpc_functions(k), f"fault_n_{k:g}"),
-        lambda k: nmpc_build.compile_functions(_nmpc_functions(k), f"fault_n_{k:g}"),
+        lambda k: nmpc_functions.functions_source(_nmpc_functions(k), f"fault_n_{k:g}"),
+        lambda k: nmpc_functions.compile_functions(_nmpc_functions(k), f"fault_n_{k:g}"),
         _nmpc_run,
     ),
 }
@@ -130,7 +130,7 @@ def _build_pair(kind: str, folder: Path) -> tuple[Path, Path]:
     paths = []
     for k in (1.0, 2.0):
         name = {"dopri5": "fault_dopri", "sundials": "fault_ode", "nmpc": "fault_n"}[kind]
-        flags = {"nmpc": nmpc_build.FLAGS, "dopri5": dopri.FLAGS}.get(kind, cache.FLAGS)
+        flags = {"nmpc": nmpc_functions.FLAGS, "dopri5": dopri.FLAGS}.get(kind, cache.FLAGS)
         so = cache.compile_library(source(k), f"{name}_{k:g}", flags=flags, folder=sub)
         assert so is not None and cache.verify_library(so) is None
         paths.append(so)

@@ -1,4 +1,4 @@
-"""Tests of the NMPC baseline (workbench/controllers/nmpc.py).
+"""Tests of the NMPC baseline (workbench/controllers/nmpc/nominal.py).
 
 Closed-loop runs use the full flexible plant sampled at the controller's 100 Hz
 (``workbench.simulate`` integrates it with CVODES between samples).
@@ -20,8 +20,7 @@ from workbench import (
     run_scenario,
     tracking_metrics,
 )
-from workbench.controllers import nmpc_build
-from workbench.controllers.nmpc import NMPC
+from workbench.controllers.nmpc import NMPC, build
 
 EXACT = get_scenario("paper-exact")
 PAPER = get_scenario("paper")
@@ -272,7 +271,7 @@ def test_uncompiled_fallback_gives_the_same_steps(nmpc_exact):
 
 
 def test_no_compiler_warns_and_runs_uncompiled(monkeypatch, tmp_path):
-    monkeypatch.setattr(nmpc_build.codegen, "compiler", lambda: None)
+    monkeypatch.setattr(build.codegen, "compiler", lambda: None)
     with pytest.warns(RuntimeWarning, match="no C compiler"):
         c = NMPC(EXACT.nominal, horizon=5, cache_dir=str(tmp_path))
     assert not c.compiled

@@ -1,7 +1,7 @@
-"""Tests of the NMPC's C kernel (workbench/controllers/nmpc_kernel.py).
+"""Tests of the NMPC's C kernel (workbench/controllers/nmpc/kernel.py).
 
 The reference implementation is the CasADi-generated Riccati step and ``Psi`` function
-of :mod:`workbench.controllers.nmpc_build` (``NMPC(kernel=False)``): the kernel must give
+of :mod:`workbench.controllers.nmpc.build` (``NMPC(kernel=False)``): the kernel must give
 the same iterate to round-off on the same inputs and the same closed loop; the compiled
 step (:meth:`NMPC.compiled_step`, called through its C function pointer) must give
 exactly the numbers of :meth:`NMPC.discrete_step`.
@@ -14,8 +14,7 @@ import pytest
 
 from workbench import get_scenario, run_scenario
 from workbench.controllers.base import CompiledStep
-from workbench.controllers.nmpc import NMPC
-from workbench.controllers.nmpc_offset_free import NMPCOffsetFree
+from workbench.controllers.nmpc import NMPC, NMPCOffsetFree
 from workbench.params import ConfigurationError
 
 EXACT = get_scenario("paper-exact")
@@ -234,9 +233,9 @@ def test_flags_must_be_bools(field):
 def test_a_reference_without_a_library_steps_in_python_on_the_kernel(monkeypatch):
     # no C for the reference: discrete_step keeps the Python loop around the kernel's
     # Gauss-Newton step and Psi, and compiled_step is None
-    from workbench.controllers import nmpc_kernel
+    from workbench.controllers.nmpc import kernel
 
-    monkeypatch.setattr(nmpc_kernel, "load_reference", lambda fn, cache_dir=None: None)
+    monkeypatch.setattr(kernel, "load_reference", lambda fn, cache_dir=None: None)
     c = NMPC(PAPER.nominal, horizon=8)
     old = NMPC(PAPER.nominal, horizon=8, kernel=False)
     assert c.kernel_active and c.compiled_step(PAPER.reference, 0.01, 12) is None
@@ -253,17 +252,17 @@ def test_a_reference_without_a_library_steps_in_python_on_the_kernel(monkeypatch
 def test_a_set_point_needs_no_library_and_steps_as_a_compiled_reference(pair, monkeypatch):
     """A time-invariant reference is held in the context: same closed loop as through a
     compiled reference library, and no library is built for it."""
-    from workbench.controllers import nmpc_kernel
+    from workbench.controllers.nmpc import kernel
     from workbench.reference import ConstantReference
 
     ref = ConstantReference((2.0, 0.3, 0.0, 0.0, 0.0, 0.0))
     new, _ = pair
-    assert isinstance(new._reference_library(ref), nmpc_kernel.ConstantReferenceBlocks)
-    assert nmpc_kernel.constant_reference(new._reference_fn(PAPER.reference)) is None
+    assert isinstance(new._reference_library(ref), kernel.ConstantReferenceBlocks)
+    assert kernel.constant_reference(new._reference_fn(PAPER.reference)) is None
     held = run_scenario(PAPER, new, reference=ref, t_final=0.5)
-    monkeypatch.setattr(nmpc_kernel, "constant_reference", lambda fn: None)
+    monkeypatch.setattr(kernel, "constant_reference", lambda fn: None)
     compiled = NMPC(PAPER.nominal)
-    assert not isinstance(compiled._reference_library(ref), nmpc_kernel.ConstantReferenceBlocks)
+    assert not isinstance(compiled._reference_library(ref), kernel.ConstantReferenceBlocks)
     lib = run_scenario(PAPER, compiled, reference=ref, t_final=0.5)
     assert held.stats["compiled_loop"] == lib.stats["compiled_loop"] == 1
     np.testing.assert_array_equal(held.x, lib.x)

@@ -1,5 +1,5 @@
-"""Tests of the offset-free and multi-stage NMPC (workbench/controllers/nmpc_offset_free.py,
-nmpc_multistage.py) and of the metric of the error after the transient."""
+"""Tests of the offset-free and multi-stage NMPC (workbench/controllers/nmpc/offset_free.py,
+multistage.py) and of the metric of the error after the transient."""
 
 import numpy as np
 import pytest
@@ -11,9 +11,7 @@ from workbench import (
     run_scenario,
     tracking_metrics,
 )
-from workbench.controllers.nmpc import NMPC
-from workbench.controllers.nmpc_multistage import NMPCMultistage
-from workbench.controllers.nmpc_offset_free import NMPCOffsetFree
+from workbench.controllers.nmpc import NMPC, NMPCMultistage, NMPCOffsetFree
 from workbench.params import ConfigurationError
 
 EXACT = get_scenario("paper-exact")

@@ -18,9 +18,9 @@ _REGISTRY: dict[str, tuple[str, str]] = {
     "backstepping": ("backstepping", "Backstepping"),
     "nn-backstepping": ("nn_backstepping", "NNBackstepping"),
     "fuzzy-pid": ("fuzzy_pid", "FuzzyPID"),
-    "nmpc": ("nmpc", "NMPC"),
-    "nmpc-offset-free": ("nmpc_offset_free", "NMPCOffsetFree"),
-    "nmpc-multistage": ("nmpc_multistage", "NMPCMultistage"),
+    "nmpc": ("nmpc.nominal", "NMPC"),
+    "nmpc-offset-free": ("nmpc.offset_free", "NMPCOffsetFree"),
+    "nmpc-multistage": ("nmpc.multistage", "NMPCMultistage"),
 }
 
 

@@ -19,8 +19,8 @@ import math
 import casadi as ca
 import numpy as np
 
-from ..controllers import nmpc_build
 from ..controllers.base import ReferenceSignals, coordinate_reference
+from ..controllers.nmpc import build
 from .errors import configuration_error
 from .step import StepFunctions
 
@@ -99,15 +99,15 @@ def nmpc_step(ctrl, period: float) -> StepFunctions:
     ua = ca.MX.sym("u", nu)
     if ctrl.scheme == "exponential":
         squarings, bal = _squarings_and_balance(ctrl)
-        raw = nmpc_build.psi_function(plant.dynamics, nx, nu, npar, squarings)
+        raw = build.psi_function(plant.dynamics, nx, nu, npar, squarings)
         psi_out = raw(xa, xb, ua, p, h, ca.DM(bal))
     else:
         psi_out = ca.MX.zeros(nx, nx)
     psi = ca.Function("psi", [xa, xb, ua], [psi_out])
 
     # one Gauss-Newton iteration (Riccati), weights and parameters compiled in
-    stage = nmpc_build.stage_function(plant.dynamics, ctrl.scheme, nx, nu, npar)
-    ric = nmpc_build.riccati_function(stage, N, nx, nu, npar)
+    stage = build.stage_function(plant.dynamics, ctrl.scheme, nx, nu, npar)
+    ric = build.riccati_function(stage, N, nx, nu, npar)
     x0 = ca.MX.sym("x0", nx)
     X = ca.MX.sym("X", nx, N + 1)
     U = ca.MX.sym("U", nu, N)

@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import casadi as ca
 
-from ..integrators import cache as codegen
+from ...integrators import cache as codegen
 
 __all__ = [
     "SCHEMES",

@@ -9,10 +9,11 @@ The load mass is uncertain; the tree has one branch per candidate load ``m_j`` (
     s.t. x_{j,k+1} = Phi_j(x_{j,k}, u_{j,k}),   x_{j,0} = x(t_k),
          u_{j,0} = u_0 for every j,   |u_{j,k}| <= input_limits
 
-with ``J_j`` the nominal NMPC's tracking cost (:mod:`~workbench.controllers.nmpc`) and ``Phi_j`` its
-exponential scheme for the model with load ``m_j`` (its own reference feedforward and
-``Psi`` along the reference). Every branch is a :class:`~workbench.controllers.nmpc.NMPC`
-(one compiled library for all: the load is a runtime parameter). One Gauss-Newton
+with ``J_j`` the nominal NMPC's tracking cost (:mod:`~workbench.controllers.nmpc.nominal`)
+and ``Phi_j`` its exponential scheme for the model with load ``m_j`` (its own reference
+feedforward and ``Psi`` along the reference). Every branch is a
+:class:`~workbench.controllers.nmpc.NMPC` (one compiled library for all: the load is a
+runtime parameter). One Gauss-Newton
 iteration condenses each branch with the NMPC's ``prepare`` function, stacks the branch
 QPs over the shared variables ``[dv_0; dv_{1,1..N-1}; ...; dv_{S,1..N-1}]``::
 
@@ -38,9 +39,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from ..params import ConfigurationError
-from .base import StepInfo, project_state
-from .nmpc import NMPC, dense_box_qp
+from ...params import ConfigurationError
+from ..base import StepInfo, project_state
+from .nominal import NMPC, dense_box_qp
 
 __all__ = ["NMPCMultistage", "DEFAULT_BRANCH_LOADS"]
 

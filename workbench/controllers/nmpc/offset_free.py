@@ -34,10 +34,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..params import ConfigurationError
-from . import nmpc_build
-from .base import StepInfo, project_state
-from .nmpc import NMPC
+from ...params import ConfigurationError
+from ..base import StepInfo, project_state
+from . import build
+from .nominal import NMPC
 
 __all__ = ["NMPCOffsetFree", "DisturbanceObserver"]
 
@@ -106,9 +106,7 @@ class DisturbanceObserver:
 
     def compile(self, cache_dir=None) -> bool:
         """Compile the update and the prediction with gcc (as the NMPC's functions)."""
-        lib = nmpc_build.compile_functions(
-            [self._update, self._predict], "nmpc_observer", cache_dir
-        )
+        lib = build.compile_functions([self._update, self._predict], "nmpc_observer", cache_dir)
         if lib is not None:
             self._update, self._predict = lib
             self.compiled = True

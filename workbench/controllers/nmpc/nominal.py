@@ -14,9 +14,9 @@ input. ``Phi`` is one step of the nominal model (``FlexibleBoom.dynamics``) by t
 ``"exponential"`` scheme (exponential Euler with the Jacobian frozen along the
 reference, which keeps the 60-300 Hz modes' true phase; implicit rules are options).
 The solver is a Gauss-Newton SQP on the lifted problem: without input limits a Riccati
-recursion, the whole sample one call of a C kernel (:mod:`.nmpc_kernel`, also
+recursion, the whole sample one call of a C kernel (:mod:`.kernel`, also
 :meth:`NMPC.compiled_step`); with them a condensed box QP (DAQP) on compiled CasADi
-functions (:mod:`.nmpc_build`). ``mode`` is ``"rti"`` (default, one iteration per
+functions (:mod:`.build`). ``mode`` is ``"rti"`` (default, one iteration per
 sample), ``"sqp"`` or ``"ipopt"``. The controller state is the shifted plan; a failed
 step applies the previous plan and reports ``StepInfo(success=False)``.
 
@@ -34,10 +34,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..model.variant import PlantVariant
-from ..params import ConfigurationError, PlatformParams
-from . import nmpc_build, nmpc_kernel
-from .base import (
+from ...model.variant import PlantVariant
+from ...params import ConfigurationError, PlatformParams
+from ..base import (
     CollocatedModel,
     CompiledStep,
     Controller,
@@ -47,7 +46,9 @@ from .base import (
     coordinate_reference,
     project_state,
 )
-from .tunable import Tunable
+from ..tunable import Tunable
+from . import build
+from . import kernel as c_kernel
 
 __all__ = [
     "NMPC",
@@ -204,12 +205,12 @@ class NMPC(Controller):
         default True). False: CasADi's virtual machine (slower).
     kernel : bool
         With ``compile``, the Riccati solver and the exponential scheme: run each sample
-        through the fixed-size C kernel (:mod:`.nmpc_kernel`, default True). False: the
-        CasADi-generated Riccati function of :mod:`.nmpc_build` (the same iterate to
+        through the fixed-size C kernel (:mod:`.kernel`, default True). False: the
+        CasADi-generated Riccati function of :mod:`.build` (the same iterate to
         round-off, slower; kept as the reference implementation).
     cache_dir : str or None
         Directory of the compiled libraries (default
-        :func:`workbench.controllers.nmpc_build.default_cache_dir`).
+        :func:`workbench.controllers.nmpc.build.default_cache_dir`).
     variant : PlantVariant
         The nominal plant variant, which is also the prediction model (default the
         paper's plant, :mod:`workbench.controllers.base`). With cylinders the
@@ -227,7 +228,7 @@ class NMPC(Controller):
     compiled : bool
         Whether the per-sample functions run as compiled C.
     kernel_active : bool
-        Whether the samples run through the C kernel (:mod:`.nmpc_kernel`).
+        Whether the samples run through the C kernel (:mod:`.kernel`).
 
     Examples
     --------
@@ -280,10 +281,8 @@ class NMPC(Controller):
         set_(self, "sample_period", _number(own, "sample_period", self.sample_period))
         if self.mode not in MODES:
             raise ValueError(f"{own}.mode must be one of {MODES}, got {self.mode!r}")
-        if self.scheme not in nmpc_build.SCHEMES:
-            raise ValueError(
-                f"{own}.scheme must be one of {nmpc_build.SCHEMES}, got {self.scheme!r}"
-            )
+        if self.scheme not in build.SCHEMES:
+            raise ValueError(f"{own}.scheme must be one of {build.SCHEMES}, got {self.scheme!r}")
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(f"{own}.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         plant = build_nominal_boom(own, self.nominal, self.variant)
@@ -345,22 +344,22 @@ class NMPC(Controller):
         if self.kernel and self.compile and solver == "riccati" and self.scheme == "exponential":
             folder = self.cache_dir
             if folder is None:
-                folder = nmpc_build.default_cache_dir()
-            kernel = nmpc_kernel.load_kernel(self._plant, N, folder)
+                folder = build.default_cache_dir()
+            kernel = c_kernel.load_kernel(self._plant, N, folder)
         fns = {}
         compiled = None
         if kernel is None:
-            stage = nmpc_build.stage_function(self._plant.dynamics, self.scheme, nx, nu, npar)
+            stage = build.stage_function(self._plant.dynamics, self.scheme, nx, nu, npar)
             if solver == "riccati":
-                fns["riccati"] = nmpc_build.riccati_function(stage, N, nx, nu, npar)
+                fns["riccati"] = build.riccati_function(stage, N, nx, nu, npar)
             else:
-                fns["prepare"] = nmpc_build.prepare_function(stage, N, nx, nu, npar)
-                fns["expand"] = nmpc_build.expand_function(N, nx, nu)
+                fns["prepare"] = build.prepare_function(stage, N, nx, nu, npar)
+                fns["expand"] = build.expand_function(N, nx, nu)
             if self.scheme == "exponential":
-                fns["psi"] = nmpc_build.psi_function(self._plant.dynamics, nx, nu, npar, squarings)
+                fns["psi"] = build.psi_function(self._plant.dynamics, nx, nu, npar, squarings)
             if self.compile:
                 tag = f"nmpc_{self.scheme.replace('-', '_')}_{solver}_N{N}"
-                compiled = nmpc_build.compile_functions(list(fns.values()), tag, self.cache_dir)
+                compiled = build.compile_functions(list(fns.values()), tag, self.cache_dir)
             if compiled is not None:
                 fns = dict(zip(fns, compiled, strict=True))
 
@@ -512,7 +511,7 @@ class NMPC(Controller):
         return np.hstack(blocks)
 
     def _psi_block(self, xa, xb, u) -> np.ndarray:
-        """``Psi`` of one step (:func:`.nmpc_build.psi_function`): the kernel's, or the
+        """``Psi`` of one step (:func:`.build.psi_function`): the kernel's, or the
         CasADi function's."""
         kernel = self.__dict__.get("_kernel")
         if kernel is not None:
@@ -538,14 +537,14 @@ class NMPC(Controller):
         )
 
     def _reference_library(self, reference):
-        """The compiled reference function of ``reference`` (:func:`.nmpc_kernel.load_reference`),
+        """The compiled reference function of ``reference`` (:func:`.kernel.load_reference`),
         or None."""
         libs = self.__dict__.setdefault("_ref_libs", {})
         if reference not in libs:
             folder = self.cache_dir
             if folder is None:
-                folder = nmpc_build.default_cache_dir()
-            libs[reference] = nmpc_kernel.load_reference(self._reference_fn(reference), folder)
+                folder = build.default_cache_dir()
+            libs[reference] = c_kernel.load_reference(self._reference_fn(reference), folder)
         return libs[reference]
 
     def _kernel_usable(self) -> bool:
@@ -568,12 +567,12 @@ class NMPC(Controller):
     def compiled_step(self, reference, period: float, n_x: int):
         """The sample as one C function (:class:`~workbench.controllers.base.CompiledStep`).
 
-        ``nmpc_step`` of :mod:`.nmpc_kernel` with a new context of its own (its ``Psi``
+        ``nmpc_step`` of :mod:`.kernel` with a new context of its own (its ``Psi``
         memo starts empty): the same numbers as :meth:`discrete_step`, which calls it.
         None for the IPOPT mode, input limits (the DAQP path), a scheme other than the
         exponential one, a measured state of another size than the model's, a subclass
         with its own step, ``kernel=False`` or when nothing can be compiled. Return codes
-        (:data:`.nmpc_kernel.STATUS_OK` ...): 0 ``"ok"``, 1 and 2 the two fallbacks, with
+        (:data:`.kernel.STATUS_OK` ...): 0 ``"ok"``, 1 and 2 the two fallbacks, with
         the status texts of :meth:`discrete_step`.
 
         Raises
@@ -600,20 +599,20 @@ class NMPC(Controller):
     def _status_text(self) -> tuple:
         fallback = "fallback to the shifted previous plan: "
         return (
-            (nmpc_kernel.STATUS_OK, "ok"),
+            (c_kernel.STATUS_OK, "ok"),
             (
-                nmpc_kernel.STATUS_NOT_CONVERGED,
+                c_kernel.STATUS_NOT_CONVERGED,
                 f"{fallback}not converged in {self.max_iterations} iterations",
             ),
-            (nmpc_kernel.STATUS_NON_FINITE, f"{fallback}riccati failed: non-finite step"),
+            (c_kernel.STATUS_NON_FINITE, f"{fallback}riccati failed: non-finite step"),
         )
 
     # ------------------------------------------------------------------ one iteration
     def _step_args(self, x0, X, U, Xref, Uref, psi, lbu=None, ubu=None) -> tuple:
-        """Arguments of the ``prepare`` and ``riccati`` functions (:data:`.nmpc_build.INPUT_NAMES`).
+        """Arguments of the ``prepare`` and ``riccati`` functions (:data:`.build.INPUT_NAMES`).
 
         ``lbu, ubu`` default to the configured limits; a subclass that solves in shifted
-        inputs (:mod:`.nmpc_offset_free`) passes its own.
+        inputs (:mod:`.offset_free`) passes its own.
         """
         return (
             x0,
@@ -795,7 +794,7 @@ class NMPC(Controller):
         J = 0
         g = [(X[:, 0] - x0) * wx]
         for k in range(N):
-            res = nmpc_build.step_residual(
+            res = build.step_residual(
                 self._plant.dynamics,
                 self.scheme,
                 X[:, k],
@@ -876,7 +875,7 @@ class _KernelRun:
         code = self.fn(ctx, float(t), xa, za, ua, zna)
         u = self.u.copy()
         z_next = self.zn.copy()
-        if code == nmpc_kernel.STATUS_OK:
+        if code == c_kernel.STATUS_OK:
             if self.rti and z[0] > 0.5:
                 status = "ok (real-time iteration)"
             else:

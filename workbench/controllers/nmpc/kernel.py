@@ -7,8 +7,8 @@ the reference at ``t`` (a small library per reference, :func:`load_reference`), 
 stage linearizations ``Phi_k = I + Psi_k A_k``, ``Gam_k = Psi_k B_k diag(us)``, the
 Riccati recursion and the forward sweep, the iteration of the uninitialized first
 sample, the finiteness checks, the fallback and the shift. It is the same iterate as
-:func:`workbench.controllers.nmpc_build.riccati_function` and
-:func:`workbench.controllers.nmpc_build.psi_function` (equal to round-off): CasADi
+:func:`workbench.controllers.nmpc.build.riccati_function` and
+:func:`workbench.controllers.nmpc.build.psi_function` (equal to round-off): CasADi
 generates only the model's ``f, df/dx, df/du``; the matrix algebra is hand-written C
 with the sizes as compile-time constants, compiled with ``-O3`` through the verified
 cache (:func:`workbench.integrators.cache.load_library`).
@@ -27,7 +27,7 @@ import hashlib
 import casadi as ca
 import numpy as np
 
-from ..integrators import cache as codegen
+from ...integrators import cache as codegen
 
 __all__ = [
     "FLAGS",
@@ -168,7 +168,7 @@ static inline void mtv(double *restrict y, const double *restrict A,
   }
 }
 
-/* Psi = int_0^h exp(A s) ds at the mid-point of (xa, xb) and u (nmpc_build.psi_function) */
+/* Psi = int_0^h exp(A s) ds at the mid-point of (xa, xb) and u (build.psi_function) */
 static void psi_block(nmpc_ctx *c, const double *xa, const double *xb, const double *u,
                       double *restrict Psi) {
   double xm[NX], At[NX * NX], E[NX * NX], S[NX * NX], T[NX * NX], P[NX * NX];
@@ -251,7 +251,7 @@ static void ldl_solve_neg(const double *G, double *B, int n) {
   }
 }
 
-/* one Gauss-Newton step by the Riccati recursion (nmpc_build.riccati_function);
+/* one Gauss-Newton step by the Riccati recursion (build.riccati_function);
    returns 0, or STATUS_NON_FINITE with Xn, Un unspecified */
 static int gn(nmpc_ctx *c, const double *x0, const double *X, const double *U,
               const double *Xref, const double *Uref, const double *Psi,

@@ -1,0 +1,32 @@
+"""Nonlinear model predictive control of the boom: the nominal NMPC and its robust variants.
+
+:mod:`.nominal` is the real-time NMPC (:class:`NMPC`), :mod:`.offset_free` adds an
+estimated input disturbance (:class:`NMPCOffsetFree`) and :mod:`.multistage` a scenario
+tree over the load (:class:`NMPCMultistage`). :mod:`.build` makes the CasADi functions of
+one Gauss-Newton iteration and compiles them; :mod:`.kernel` is the fixed-size C kernel
+of the Riccati step.
+"""
+
+from .multistage import DEFAULT_BRANCH_LOADS, NMPCMultistage
+from .nominal import (
+    DEFAULT_INPUT_SCALES,
+    MODES,
+    NMPC,
+    QP_SOLVERS,
+    default_input_scales,
+    default_state_scales,
+)
+from .offset_free import DisturbanceObserver, NMPCOffsetFree
+
+__all__ = [
+    "NMPC",
+    "NMPCMultistage",
+    "NMPCOffsetFree",
+    "DisturbanceObserver",
+    "MODES",
+    "QP_SOLVERS",
+    "DEFAULT_BRANCH_LOADS",
+    "DEFAULT_INPUT_SCALES",
+    "default_input_scales",
+    "default_state_scales",
+]
