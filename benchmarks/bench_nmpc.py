@@ -452,6 +452,8 @@ def run(formulation: str, scenario_name: str, t_final: float, problem_kw: dict) 
             inner = DoMPCMultistage(pr, sc.reference, BRANCH_LOADS)
         else:
             inner = PlainNMPC(pr, warm_start=formulation == "plain")
+    if isinstance(inner, NMPC):
+        inner.build()  # the setup time is the build's, as do-mpc's setup() for do-mpc
     setup = time.perf_counter() - t0
     rec = Recorder(inner)
     wall0 = time.perf_counter()

@@ -20,7 +20,14 @@ from workbench import (
     run_scenario,
     tracking_metrics,
 )
-from workbench.controllers.nmpc import NMPC, build
+from workbench.controllers.nmpc import (
+    NMPC,
+    NMPCMultistage,
+    NMPCOffsetFree,
+    NMPCSolver,
+    build,
+    kernel,
+)
 
 EXACT = get_scenario("paper-exact")
 PAPER = get_scenario("paper")
@@ -272,12 +279,31 @@ def test_uncompiled_fallback_gives_the_same_steps(nmpc_exact):
 
 def test_no_compiler_warns_and_runs_uncompiled(monkeypatch, tmp_path):
     monkeypatch.setattr(build.codegen, "compiler", lambda: None)
+    c = NMPC(EXACT.nominal, horizon=5, cache_dir=str(tmp_path))
     with pytest.warns(RuntimeWarning, match="no C compiler"):
-        c = NMPC(EXACT.nominal, horizon=5, cache_dir=str(tmp_path))
+        c.build()
     assert not c.compiled
     x0 = np.array(EXACT.x0)
     _, _, info = c.discrete_step(0.0, x0, c.initial_state(x0), PaperReference(), 0.01)
     assert info.success
+
+
+@pytest.mark.parametrize("cls", [NMPC, NMPCOffsetFree, NMPCMultistage])
+def test_constructing_compiles_nothing_and_the_solver_is_built_once(cls, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("compiled while constructing the configuration")
+
+    monkeypatch.setattr(build, "compile_functions", refuse)
+    monkeypatch.setattr(kernel, "load_kernel", refuse)
+    c = cls(EXACT.nominal, horizon=5)
+    text = repr(c)
+    with pytest.raises(AssertionError, match="constructing"):
+        c.build()  # a failed build is not kept: the next call builds again
+    monkeypatch.undo()
+    solver = c.build()
+    assert isinstance(solver, NMPCSolver) and c.build() is solver and c.solver is solver
+    assert repr(c) == text and repr(c) == repr(cls(EXACT.nominal, horizon=5))
+    assert c.compiled == solver.compiled
 
 
 HARD_ON_MODES = (1e-3, 1e-3, 1e-5, 1e-5, 1e-5, 1e-5, 1e-2, 1e-2, 1e-2, 1e-2, 1e-2, 1e-2)

@@ -157,7 +157,7 @@ def test_single_branch_schur_path_reproduces_the_riccati_step():
     # as the nominal NMPC's Riccati recursion, to rounding
     nominal = NMPC(EXACT.nominal)
     tree = NMPCMultistage(EXACT.nominal, branch_loads=(EXACT.nominal.load_mass,))
-    assert tree._schur and nominal._qp is None
+    assert tree.solver.schur and nominal.solver.qp is None
     for (ua, _), (ub, _) in zip(_steps(nominal, 4), _steps(tree, 4), strict=True):
         np.testing.assert_allclose(ub, ua, rtol=1e-7, atol=1e-6)
 

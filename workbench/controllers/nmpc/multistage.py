@@ -32,6 +32,7 @@ flag and every branch's plan.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -41,14 +42,31 @@ import scipy.linalg
 
 from ...params import ConfigurationError
 from ..base import StepInfo, project_state
-from .nominal import NMPC, dense_box_qp
+from .nominal import NMPC, NMPCSolver, dense_box_qp
 
-__all__ = ["NMPCMultistage", "DEFAULT_BRANCH_LOADS"]
+__all__ = ["NMPCMultistage", "TreeSolver", "DEFAULT_BRANCH_LOADS"]
 
 DEFAULT_BRANCH_LOADS = (0.0, 150.0, 300.0)
 """Load masses (kg) of the tree's branches: the 0-300 kg range of the robustness study."""
 
 _INF = float("inf")
+
+
+@dataclass(eq=False)
+class TreeSolver(NMPCSolver):
+    """The built solver of an :class:`NMPCMultistage`: the stacked QP over the branches.
+
+    ``fns`` are the first branch's (every branch has the same functions: the load is a
+    runtime parameter) and ``compiled`` says whether every branch's are compiled.
+
+    Attributes
+    ----------
+    schur : bool
+        Solve the unconstrained tree QP by eliminating the branches (:func:`_schur_solve`)
+        instead of with ``qp``.
+    """
+
+    schur: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +86,8 @@ class NMPCMultistage(NMPC):
     Attributes
     ----------
     branches : tuple of NMPC
-        One nominal NMPC per branch (its model, reference feedforward and ``Psi``).
+        One nominal NMPC per branch (its model, reference feedforward and ``Psi``); each
+        builds its solver with the tree's (:meth:`build`).
     """
 
     branch_loads: tuple = DEFAULT_BRANCH_LOADS
@@ -120,37 +139,39 @@ class NMPCMultistage(NMPC):
             )
         return vals
 
-    def _setup(self) -> None:
-        """One nominal NMPC per branch (condensed QP path) and the stacked QP."""
-        t0 = time.perf_counter()
-        solver = "daqp" if self.qp_solver == "auto" else self.qp_solver
+    @property
+    def _subproblem_solver(self) -> str:
+        return "daqp" if self.qp_solver == "auto" else self.qp_solver
+
+    @functools.cached_property
+    def branches(self) -> tuple[NMPC, ...]:
+        """One nominal NMPC per branch (condensed QP path), configured, not yet built."""
         opts = {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(NMPC)
             if f.init and f.name != "nominal"
         }
-        opts["qp_solver"] = solver
-        branches = tuple(NMPC(self.nominal.replace(load_mass=m), **opts) for m in self.branch_loads)
+        opts["qp_solver"] = self._subproblem_solver
+        return tuple(NMPC(self.nominal.replace(load_mass=m), **opts) for m in self.branch_loads)
+
+    def _build(self) -> TreeSolver:
+        """Every branch's solver and the stacked QP."""
+        t0 = time.perf_counter()
+        solver = self._subproblem_solver
+        built = [b.build() for b in self.branches]
         N, nu = self.horizon, self._plant.n_inputs
-        S = len(branches)
+        S = len(built)
         n = nu + S * nu * (N - 1)
-        lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(nu, _INF)
-        self.__dict__.update(
-            _schur=self.qp_solver == "auto" and not np.any(np.isfinite(lim)),
-            branches=branches,
-            _branches=branches,
-            _qp=dense_box_qp("nmpc_tree_qp", solver, n),
-            _solver=solver,
-            _fns=branches[0]._fns,
-            compiled=all(b.compiled for b in branches),
-            _p=self.nominal.to_vector(),
-            _wx=1.0 / np.asarray(self.state_scales),
-            _us=np.asarray(self.input_scales),
-            _lbu=-lim,
-            _ubu=lim,
-            _ref_cache={},
-            _psi_cache={},
+        return TreeSolver(
+            fns=built[0].fns,
+            qp=dense_box_qp("nmpc_tree_qp", solver, n),
+            qp_solver=solver,
+            kernel=None,
+            squarings=built[0].squarings,
+            balance=built[0].balance,
+            compiled=all(b.compiled for b in built),
             setup_time_s=time.perf_counter() - t0,
+            schur=self.qp_solver == "auto" and not np.any(np.isfinite(self._ubu)),
         )
 
     # ------------------------------------------------------------------ state
@@ -211,7 +232,7 @@ class NMPCMultistage(NMPC):
     def initial_state(self, x0: np.ndarray) -> np.ndarray:
         """Each branch's uninitialized plan (its holding input), the first input shared."""
         Xs, Us = [], []
-        for b in self._branches:
+        for b in self.branches:
             _, X, U = b._unpack(b.initial_state(x0))
             Xs.append(X)
             Us.append(U)
@@ -221,7 +242,7 @@ class NMPCMultistage(NMPC):
     def _tree_step(self, x0, Xs, Us, refs):
         """One Gauss-Newton iteration of the tree: ``(Xs, Us, step, defect, ok, status)``."""
         N, nu = self.horizon, self._plant.n_inputs
-        S = len(self._branches)
+        S = len(self.branches)
         m = nu * (N - 1)
         n = nu + S * m
         H = np.zeros((n, n))
@@ -230,10 +251,10 @@ class NMPCMultistage(NMPC):
         ub = np.empty(n)
         lin = []
         defect = 0.0
-        for j, (b, w) in enumerate(zip(self._branches, self.branch_weights, strict=True)):
+        for j, (b, w) in enumerate(zip(self.branches, self.branch_weights, strict=True)):
             Xref, Uref, psi = refs[j]
             args = b._step_args(x0, Xs[j], Us[j], Xref, Uref, psi)
-            Hj, gj, lbj, ubj, Phi, Gam, c, dj = b._fns["prepare"](*args)
+            Hj, gj, lbj, ubj, Phi, Gam, c, dj = b.solver.fns["prepare"](*args)
             Hj, gj = np.asarray(Hj), np.asarray(gj).ravel()
             lbj, ubj = np.asarray(lbj).ravel(), np.asarray(ubj).ravel()
             sl = slice(nu + j * m, nu + (j + 1) * m)
@@ -247,22 +268,23 @@ class NMPCMultistage(NMPC):
             lb[sl], ub[sl] = lbj[nu:], ubj[nu:]
             lin.append((Phi, Gam, c))
             defect = max(defect, float(dj))
-        if self._schur:
+        tree = self.solver
+        if tree.schur:
             dv, st = _schur_solve(H, g, nu, S, m), {"success": True}
         else:
-            sol = self._qp(h=H, g=g, lbx=lb, ubx=ub)
-            st = self._qp.stats()
+            sol = tree.qp(h=H, g=g, lbx=lb, ubx=ub)
+            st = tree.qp.stats()
             dv = np.asarray(sol["x"]).ravel()
         if not st.get("success", False):
             status = st.get("return_status", st.get("unified_return_status", "unknown"))
-            return Xs, Us, _INF, defect, False, f"qp failed: {self._solver} {status}"
+            return Xs, Us, _INF, defect, False, f"qp failed: {tree.qp_solver} {status}"
         if not np.all(np.isfinite(dv)):
             return Xs, Us, _INF, defect, False, "qp failed: non-finite step"
         Xn, Un = [], []
-        for j, b in enumerate(self._branches):
+        for j, b in enumerate(self.branches):
             dvj = np.concatenate([dv[:nu], dv[nu + j * m : nu + (j + 1) * m]])
             Phi, Gam, c = lin[j]
-            X, U = b._fns["expand"](x0, Xs[j], Us[j], Phi, Gam, c, dvj, self._us)
+            X, U = b.solver.fns["expand"](x0, Xs[j], Us[j], Phi, Gam, c, dvj, self._us)
             Xn.append(np.asarray(X))
             Un.append(np.clip(np.asarray(U), self._lbu[:, None], self._ubu[:, None]))
         return Xn, Un, float(np.max(np.abs(dv))), defect, True, "ok"
@@ -276,13 +298,14 @@ class NMPCMultistage(NMPC):
         plan's first input and reports ``StepInfo(success=False)``.
         """
         self._check_period(period)
-        ref_fns = [b._reference_fn(reference) for b in self._branches]
+        self.build()  # on the first sample: not part of its solve time
+        ref_fns = [b._reference_fn(reference) for b in self.branches]
         start = time.perf_counter()
         t = float(t)
         x0 = project_state(np.asarray(x, dtype=float).ravel(), self._plant.modes)
         initialized, Xs, Us = self.unpack_tree(z)
         refs = []
-        for b, fn in zip(self._branches, ref_fns, strict=True):
+        for b, fn in zip(self.branches, ref_fns, strict=True):
             Xr, Ur = fn(t)
             Xref, Uref = np.asarray(Xr), np.asarray(Ur)
             refs.append((Xref, Uref, b._psi(reference, t, Xref, Uref)))
@@ -309,7 +332,7 @@ class NMPCMultistage(NMPC):
     def reset(self) -> None:
         """Forget every branch's cached reference functions and ``Psi_k``."""
         super().reset()
-        for b in self._branches:
+        for b in self.branches:
             b.reset()
 
 

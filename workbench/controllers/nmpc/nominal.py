@@ -27,6 +27,7 @@ and the cylinder variant's numbers are in docs/design/controllers.md.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -52,6 +53,7 @@ from . import kernel as c_kernel
 
 __all__ = [
     "NMPC",
+    "NMPCSolver",
     "MODES",
     "QP_SOLVERS",
     "DEFAULT_INPUT_SCALES",
@@ -107,6 +109,57 @@ DEFAULT_INPUT_SCALES: tuple[float, ...] = (5e4, 5e4, 1e4, 1e4, 1e4, 1e4)
 """Typical joint torques (N m) and modal forces (N) of the paper's plant."""
 
 _INF = float("inf")
+
+_BUILD_LOCK = threading.RLock()
+"""Held while a controller builds its solver: threads that share one controller build it
+once (re-entrant: a multi-stage NMPC builds its branches inside its own build)."""
+
+
+@dataclass(eq=False)
+class NMPCSolver:
+    """The built solver of an :class:`NMPC`: compiled functions, QP solver, C kernel.
+
+    :meth:`NMPC.build` makes it on first use and the controller keeps it; the
+    configuration itself holds nothing compiled.
+
+    Attributes
+    ----------
+    fns : dict of casadi.Function
+        The per-sample functions of :mod:`.build` (``riccati``, or ``prepare`` and
+        ``expand``; ``psi`` with the exponential scheme), compiled or on CasADi's virtual
+        machine. Empty when the kernel runs the samples.
+    qp : casadi.Function or None
+        The dense box-QP solver of the condensed subproblem; None for the Riccati step.
+    qp_solver : str
+        The subproblem's solver: ``"riccati"`` or a ``casadi.conic`` plugin.
+    kernel : Kernel or None
+        The loaded C kernel (:mod:`.kernel`), or None.
+    squarings : int
+        Doublings of the exponential scheme's scaling and squaring.
+    balance : numpy.ndarray
+        Diagonal balancing of the model's Jacobian for the exponential scheme.
+    compiled : bool
+        Whether the per-sample functions run as compiled C.
+    scratch : numpy.ndarray or None
+        A kernel context for :meth:`.Kernel.gn_step` and :meth:`.Kernel.psi`.
+    setup_time_s : float
+        Wall time of building (and compiling or loading) and warming up.
+    """
+
+    fns: dict
+    qp: object
+    qp_solver: str
+    kernel: object
+    squarings: int
+    balance: np.ndarray
+    compiled: bool
+    scratch: np.ndarray | None = None
+    setup_time_s: float = float("nan")
+
+    @property
+    def kernel_active(self) -> bool:
+        """Whether the samples run through the C kernel."""
+        return self.kernel is not None
 
 
 def dense_box_qp(name: str, solver: str, n: int):
@@ -223,8 +276,11 @@ class NMPC(Controller):
 
     Attributes
     ----------
+    solver : NMPCSolver
+        The compiled functions, QP solver and C kernel, built on first use
+        (:meth:`build`): constructing the configuration only validates it.
     setup_time_s : float
-        Wall time of building (and compiling or loading) the functions.
+        Wall time of building (and compiling or loading) the solver.
     compiled : bool
         Whether the per-sample functions run as compiled C.
     kernel_active : bool
@@ -316,15 +372,64 @@ class NMPC(Controller):
             CollocatedModel(plant, "angles", "rigid") if plant.actuation == "cylinders" else None
         )
         set_(self, "_rigid", rigid)
-        self._setup()
+        lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(nu, _INF)
+        self.__dict__.update(
+            _p=self.nominal.to_vector(),
+            _wx=1.0 / np.asarray(self.state_scales),
+            _us=np.asarray(self.input_scales),
+            _lbu=-lim,
+            _ubu=lim,
+            _ref_cache={},
+            _psi_cache=OrderedDict(),
+            _runs={},
+        )
 
-    def _setup(self) -> None:
+    # ------------------------------------------------------------------ the solver
+    def build(self) -> NMPCSolver:
+        """Build the solver now (compile or load the libraries, warm up) and return it.
+
+        Idempotent: the first call builds, later ones return the same
+        :class:`NMPCSolver`. :meth:`discrete_step` and :meth:`compiled_step` call it, so
+        a run builds on its first use; call it to build ahead (before timing, or to keep
+        the build out of a run's first sample).
+        """
+        with _BUILD_LOCK:
+            built = self.__dict__.get("_built")
+            if built is None:
+                try:
+                    built = self._build()
+                finally:
+                    self.__dict__.pop("_built", None)  # a partial build is not kept
+                self.__dict__["_built"] = built
+        return built
+
+    @property
+    def solver(self) -> NMPCSolver:
+        """The built solver (:meth:`build` on first use)."""
+        built = self.__dict__.get("_built")
+        return built if built is not None else self.build()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the per-sample functions run as compiled C (builds the solver)."""
+        return self.solver.compiled
+
+    @property
+    def kernel_active(self) -> bool:
+        """Whether the samples run through the C kernel (builds the solver)."""
+        return self.solver.kernel_active
+
+    @property
+    def setup_time_s(self) -> float:
+        """Wall time of building the solver (builds it)."""
+        return self.solver.setup_time_s
+
+    def _build(self) -> NMPCSolver:
         """Build, compile (or load from the cache) and warm up the functions once."""
         t0 = time.perf_counter()
         N, npar = self.horizon, self._plant.n_params
         nx, nu = self._plant.n_states, self._plant.n_inputs
         h = self.sample_period
-        p = self.nominal.to_vector()
         solver = self.qp_solver
         if solver == "auto":
             solver = "riccati" if self.input_limits is None else "daqp"
@@ -366,28 +471,20 @@ class NMPC(Controller):
         qp = None
         if solver != "riccati":
             qp = dense_box_qp("nmpc_qp", solver, nu * N)
-        lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(nu, _INF)
-        d = self.__dict__
-        d.update(
-            _fns=fns,
-            _qp=qp,
-            _solver=solver,
-            _kernel=kernel,
-            _squarings=squarings,
-            kernel_active=kernel is not None,
+        built = NMPCSolver(
+            fns=fns,
+            qp=qp,
+            qp_solver=solver,
+            kernel=kernel,
+            squarings=squarings,
+            balance=bal,
             compiled=compiled is not None or kernel is not None,
-            _p=p,
-            _wx=1.0 / np.asarray(self.state_scales),
-            _us=np.asarray(self.input_scales),
-            _lbu=-lim,
-            _ubu=lim,
-            _balance=bal,
-            _ref_cache={},
-            _psi_cache=OrderedDict(),
-            _runs={},
         )
+        # the warm-up below steps through self.solver: visible from here (build() keeps
+        # it only if this returns)
+        self.__dict__["_built"] = built
         if kernel is not None:
-            d["_scratch"] = self._kernel_context(None)
+            built.scratch = self._kernel_context(None)
         # warm up: the first call of a loaded library or QP solver allocates memory
         x0 = eq.x
         X = np.tile(x0[:, None], (1, N + 1))
@@ -396,7 +493,8 @@ class NMPC(Controller):
         if self.scheme == "exponential":
             psi = np.tile(self._psi_block(x0, x0, eq.u), (1, N))
         self._gn_step(x0, X, U, X, U, psi)
-        d["setup_time_s"] = time.perf_counter() - t0
+        built.setup_time_s = time.perf_counter() - t0
+        return built
 
     # ------------------------------------------------------------------ state
     @property
@@ -513,26 +611,27 @@ class NMPC(Controller):
     def _psi_block(self, xa, xb, u) -> np.ndarray:
         """``Psi`` of one step (:func:`.build.psi_function`): the kernel's, or the
         CasADi function's."""
-        kernel = self.__dict__.get("_kernel")
-        if kernel is not None:
-            return kernel.psi(self._scratch, xa, xb, u)
-        fn = self._fns["psi"]
-        return np.asarray(fn(xa, xb, u, self._p, self.sample_period, self._balance))
+        built = self.solver
+        if built.kernel is not None:
+            return built.kernel.psi(built.scratch, xa, xb, u)
+        fn = built.fns["psi"]
+        return np.asarray(fn(xa, xb, u, self._p, self.sample_period, built.balance))
 
     # ------------------------------------------------------------------ C kernel
     def _kernel_context(self, ref_lib):
         """A new kernel context with this controller's weights and settings."""
-        return self._kernel.context(
+        built = self.solver
+        return built.kernel.context(
             self._p,
             self._wx,
             self.terminal_weight,
             self._us,
             self.sample_period,
-            self._balance,
+            built.balance,
             self.tolerance,
             self.max_iterations,
             self.mode == "sqp",
-            self._squarings,
+            built.squarings,
             ref_lib,
         )
 
@@ -548,11 +647,8 @@ class NMPC(Controller):
         return libs[reference]
 
     def _kernel_usable(self) -> bool:
-        return (
-            self.__dict__.get("_kernel") is not None
-            and self._qp is None
-            and self.mode in ("rti", "sqp")
-        )
+        built = self.solver
+        return built.kernel is not None and built.qp is None and self.mode in ("rti", "sqp")
 
     def _kernel_run(self, reference):
         """The per-reference context and buffers of :meth:`discrete_step`, or None."""
@@ -575,12 +671,17 @@ class NMPC(Controller):
         (:data:`.kernel.STATUS_OK` ...): 0 ``"ok"``, 1 and 2 the two fallbacks, with
         the status texts of :meth:`discrete_step`.
 
+        Builds the solver (:meth:`build`) in any case: the simulator asks for the step
+        while it sets up a run, so the build counts in the run's build time, not in its
+        first sample.
+
         Raises
         ------
         ValueError
             ``period`` is not :attr:`sample_period`.
         """
         self._check_period(period)
+        self.build()
         if type(self).discrete_step is not NMPC.discrete_step or not self._kernel_usable():
             return None
         if int(n_x) != self._plant.n_states:
@@ -590,10 +691,10 @@ class NMPC(Controller):
             return None
         ctx = self._kernel_context(lib)
         return CompiledStep(
-            address=self._kernel.step_address,
+            address=self.solver.kernel.step_address,
             context=ctx.ctypes.data,
             status_text=self._status_text(),
-            keepalive=(self._kernel, lib, ctx),
+            keepalive=(self.solver.kernel, lib, ctx),
         )
 
     def _status_text(self) -> tuple:
@@ -634,14 +735,14 @@ class NMPC(Controller):
         """One Gauss-Newton iteration: ``(X_new, U_new, step, defect, ok, status)``."""
         args = self._step_args(x0, X, U, Xref, Uref, psi, lbu, ubu)
         lbu, ubu = args[10], args[11]
-        fns = self._fns
-        kernel = self.__dict__.get("_kernel")
-        if self._qp is None and kernel is not None:
-            Xn, Un, step, defect, code = kernel.gn_step(self._scratch, x0, X, U, Xref, Uref, psi)
+        built = self.solver
+        fns, qp, kernel = built.fns, built.qp, built.kernel
+        if qp is None and kernel is not None:
+            Xn, Un, step, defect, code = kernel.gn_step(built.scratch, x0, X, U, Xref, Uref, psi)
             if code:
                 return X, U, _INF, defect, False, "riccati failed: non-finite step"
             return Xn, Un, step, defect, True, "ok"
-        if self._qp is None:
+        if qp is None:
             Xn, Un, step, defect = fns["riccati"](*args)
             Xn, Un = np.asarray(Xn), np.asarray(Un)
             step, defect = float(step), float(defect)
@@ -649,13 +750,13 @@ class NMPC(Controller):
                 return X, U, _INF, defect, False, "riccati failed: non-finite step"
             return Xn, Un, step, defect, True, "ok"
         H, g, lbv, ubv, Phi, Gam, c, defect = fns["prepare"](*args)
-        sol = self._qp(h=H, g=g, lbx=lbv, ubx=ubv)
-        st = self._qp.stats()
+        sol = qp(h=H, g=g, lbx=lbv, ubx=ubv)
+        st = qp.stats()
         dv = sol["x"]
         dvn = np.asarray(dv).ravel()
         if not st.get("success", False):
             status = st.get("return_status", st.get("unified_return_status", "unknown"))
-            return X, U, _INF, float(defect), False, f"qp failed: {self._solver} {status}"
+            return X, U, _INF, float(defect), False, f"qp failed: {built.qp_solver} {status}"
         if not np.all(np.isfinite(dvn)):
             return X, U, _INF, float(defect), False, "qp failed: non-finite step"
         Xn, Un = fns["expand"](x0, X, U, Phi, Gam, c, dv, self._us)
@@ -725,6 +826,7 @@ class NMPC(Controller):
             step (reference, linearization, solve, shift), excluding one-off builds.
         """
         self._check_period(period)
+        self.build()  # on the first sample: not part of its solve time
         if self._kernel_usable():
             run = self._kernel_run(reference)
             if run is not None:
@@ -858,7 +960,8 @@ class _KernelRun:
         self.z = np.zeros(self.nz)
         self.u = np.zeros(plant.n_inputs)
         self.zn = np.zeros(self.nz)
-        self.fn = nmpc._kernel._step
+        self.kernel = nmpc.solver.kernel
+        self.fn = self.kernel._step
         self.addr = [a.ctypes.data for a in (self.ctx, self.x, self.z, self.u, self.zn)]
         self.rti = nmpc.mode == "rti"
         self.texts = dict(nmpc._status_text())
@@ -879,7 +982,7 @@ class _KernelRun:
             if self.rti and z[0] > 0.5:
                 status = "ok (real-time iteration)"
             else:
-                status = f"converged in {self.nmpc._kernel.iterations(self.ctx)} iterations"
+                status = f"converged in {self.kernel.iterations(self.ctx)} iterations"
         else:
             status = self.texts[code]
         elapsed = time.perf_counter() - start

@@ -28,6 +28,7 @@ numbers: ``docs/design/nmpc_robust.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -37,9 +38,9 @@ import numpy as np
 from ...params import ConfigurationError
 from ..base import StepInfo, project_state
 from . import build
-from .nominal import NMPC
+from .nominal import NMPC, NMPCSolver
 
-__all__ = ["NMPCOffsetFree", "DisturbanceObserver"]
+__all__ = ["NMPCOffsetFree", "OffsetFreeSolver", "DisturbanceObserver"]
 
 
 class DisturbanceObserver:
@@ -152,6 +153,19 @@ class DisturbanceObserver:
         return np.concatenate([[1.0], delta, np.asarray(xn).ravel()])
 
 
+@dataclass(eq=False)
+class OffsetFreeSolver(NMPCSolver):
+    """The built solver of an :class:`NMPCOffsetFree`: the NMPC's and the observer.
+
+    Attributes
+    ----------
+    observer : DisturbanceObserver or None
+        The disturbance observer, its functions compiled with ``compile``.
+    """
+
+    observer: DisturbanceObserver | None = None
+
+
 @dataclass(frozen=True, eq=False)
 class NMPCOffsetFree(NMPC):
     """Real-time NMPC with an estimated input disturbance (see the module docstring).
@@ -208,19 +222,31 @@ class NMPCOffsetFree(NMPC):
                 self.disturbance_inputs,
             )
         object.__setattr__(self, "disturbance_inputs", ch)
-        nc = self._plant.n_coordinates
+
+    def _build(self) -> OffsetFreeSolver:
+        """The NMPC's solver and the disturbance observer (compiled with ``compile``)."""
+        t0 = time.perf_counter()
+        built = super()._build()
+        plant = self._plant
+        nc = plant.n_coordinates
         obs = DisturbanceObserver(
-            self._plant.dynamics,
-            self._plant.n_states,
-            nu,
-            self._plant.n_params,
-            ch,
+            plant.dynamics,
+            plant.n_states,
+            plant.n_inputs,
+            plant.n_params,
+            self.disturbance_inputs,
             (nc, nc + 1),
-            float(g),
+            float(self.observer_gain),
         )
         if self.compile:
             obs.compile(self.cache_dir)
-        self.__dict__["_observer"] = obs
+        parts = {f.name: getattr(built, f.name) for f in dataclasses.fields(built)}
+        parts["setup_time_s"] = time.perf_counter() - t0
+        return OffsetFreeSolver(**parts, observer=obs)
+
+    @property
+    def _observer(self) -> DisturbanceObserver:
+        return self.solver.observer
 
     # ------------------------------------------------------------------ state
     @property
@@ -239,7 +265,8 @@ class NMPCOffsetFree(NMPC):
 
     @property
     def n_states(self) -> int:
-        return self._n_plan + self._observer.n_states
+        # the observer's n_states, without building it
+        return self._n_plan + 1 + len(self.disturbance_inputs) + self._plant.n_states
 
     @property
     def loop_state_indices(self) -> tuple[int, ...]:
@@ -268,6 +295,7 @@ class NMPCOffsetFree(NMPC):
         ``StepInfo(success=False)``; the observer is updated either way.
         """
         self._check_period(period)
+        self.build()  # on the first sample: not part of its solve time
         ref_fn = self._reference_fn(reference)
         start = time.perf_counter()
         t = float(t)
