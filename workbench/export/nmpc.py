@@ -28,7 +28,7 @@ __all__ = ["nmpc_step"]
 
 
 def _squarings_and_balance(ctrl):
-    """The exponential scheme's number of squarings and balancing, as NMPC._setup."""
+    """The exponential scheme's number of squarings and balancing, as NMPC.build."""
     import scipy.linalg
 
     plant = ctrl.nominal_boom
