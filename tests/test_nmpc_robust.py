@@ -1,5 +1,5 @@
-"""Tests of the offset-free and multi-stage NMPC (workbench/controllers/nmpc_offset_free.py,
-nmpc_multistage.py) and of the metric of the error after the transient."""
+"""Tests of the offset-free and multi-stage NMPC (workbench/controllers/nmpc/offset_free.py,
+multistage.py) and of the metric of the error after the transient."""
 
 import numpy as np
 import pytest
@@ -11,9 +11,7 @@ from workbench import (
     run_scenario,
     tracking_metrics,
 )
-from workbench.controllers.nmpc import NMPC
-from workbench.controllers.nmpc_multistage import NMPCMultistage
-from workbench.controllers.nmpc_offset_free import NMPCOffsetFree
+from workbench.controllers.nmpc import NMPC, NMPCMultistage, NMPCOffsetFree
 from workbench.params import ConfigurationError
 
 EXACT = get_scenario("paper-exact")
@@ -159,7 +157,7 @@ def test_single_branch_schur_path_reproduces_the_riccati_step():
     # as the nominal NMPC's Riccati recursion, to rounding
     nominal = NMPC(EXACT.nominal)
     tree = NMPCMultistage(EXACT.nominal, branch_loads=(EXACT.nominal.load_mass,))
-    assert tree._schur and nominal._qp is None
+    assert tree.solver.schur and nominal.solver.qp is None
     for (ua, _), (ub, _) in zip(_steps(nominal, 4), _steps(tree, 4), strict=True):
         np.testing.assert_allclose(ub, ua, rtol=1e-7, atol=1e-6)
 

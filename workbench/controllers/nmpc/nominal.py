@@ -14,9 +14,9 @@ input. ``Phi`` is one step of the nominal model (``FlexibleBoom.dynamics``) by t
 ``"exponential"`` scheme (exponential Euler with the Jacobian frozen along the
 reference, which keeps the 60-300 Hz modes' true phase; implicit rules are options).
 The solver is a Gauss-Newton SQP on the lifted problem: without input limits a Riccati
-recursion, the whole sample one call of a C kernel (:mod:`.nmpc_kernel`, also
+recursion, the whole sample one call of a C kernel (:mod:`.kernel`, also
 :meth:`NMPC.compiled_step`); with them a condensed box QP (DAQP) on compiled CasADi
-functions (:mod:`.nmpc_build`). ``mode`` is ``"rti"`` (default, one iteration per
+functions (:mod:`.build`). ``mode`` is ``"rti"`` (default, one iteration per
 sample), ``"sqp"`` or ``"ipopt"``. The controller state is the shifted plan; a failed
 step applies the previous plan and reports ``StepInfo(success=False)``.
 
@@ -27,6 +27,7 @@ and the cylinder variant's numbers are in docs/design/controllers.md.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -34,10 +35,9 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..model.variant import PlantVariant
-from ..params import ConfigurationError, PlatformParams
-from . import nmpc_build, nmpc_kernel
-from .base import (
+from ...model.variant import PlantVariant
+from ...params import ConfigurationError, PlatformParams
+from ..base import (
     CollocatedModel,
     CompiledStep,
     Controller,
@@ -47,10 +47,13 @@ from .base import (
     coordinate_reference,
     project_state,
 )
-from .tunable import Tunable
+from ..tunable import Tunable
+from . import build
+from . import kernel as c_kernel
 
 __all__ = [
     "NMPC",
+    "NMPCSolver",
     "MODES",
     "QP_SOLVERS",
     "DEFAULT_INPUT_SCALES",
@@ -106,6 +109,57 @@ DEFAULT_INPUT_SCALES: tuple[float, ...] = (5e4, 5e4, 1e4, 1e4, 1e4, 1e4)
 """Typical joint torques (N m) and modal forces (N) of the paper's plant."""
 
 _INF = float("inf")
+
+_BUILD_LOCK = threading.RLock()
+"""Held while a controller builds its solver: threads that share one controller build it
+once (re-entrant: a multi-stage NMPC builds its branches inside its own build)."""
+
+
+@dataclass(eq=False)
+class NMPCSolver:
+    """The built solver of an :class:`NMPC`: compiled functions, QP solver, C kernel.
+
+    :meth:`NMPC.build` makes it on first use and the controller keeps it; the
+    configuration itself holds nothing compiled.
+
+    Attributes
+    ----------
+    fns : dict of casadi.Function
+        The per-sample functions of :mod:`.build` (``riccati``, or ``prepare`` and
+        ``expand``; ``psi`` with the exponential scheme), compiled or on CasADi's virtual
+        machine. Empty when the kernel runs the samples.
+    qp : casadi.Function or None
+        The dense box-QP solver of the condensed subproblem; None for the Riccati step.
+    qp_solver : str
+        The subproblem's solver: ``"riccati"`` or a ``casadi.conic`` plugin.
+    kernel : Kernel or None
+        The loaded C kernel (:mod:`.kernel`), or None.
+    squarings : int
+        Doublings of the exponential scheme's scaling and squaring.
+    balance : numpy.ndarray
+        Diagonal balancing of the model's Jacobian for the exponential scheme.
+    compiled : bool
+        Whether the per-sample functions run as compiled C.
+    scratch : numpy.ndarray or None
+        A kernel context for :meth:`.Kernel.gn_step` and :meth:`.Kernel.psi`.
+    setup_time_s : float
+        Wall time of building (and compiling or loading) and warming up.
+    """
+
+    fns: dict
+    qp: object
+    qp_solver: str
+    kernel: object
+    squarings: int
+    balance: np.ndarray
+    compiled: bool
+    scratch: np.ndarray | None = None
+    setup_time_s: float = float("nan")
+
+    @property
+    def kernel_active(self) -> bool:
+        """Whether the samples run through the C kernel."""
+        return self.kernel is not None
 
 
 def dense_box_qp(name: str, solver: str, n: int):
@@ -204,12 +258,12 @@ class NMPC(Controller):
         default True). False: CasADi's virtual machine (slower).
     kernel : bool
         With ``compile``, the Riccati solver and the exponential scheme: run each sample
-        through the fixed-size C kernel (:mod:`.nmpc_kernel`, default True). False: the
-        CasADi-generated Riccati function of :mod:`.nmpc_build` (the same iterate to
+        through the fixed-size C kernel (:mod:`.kernel`, default True). False: the
+        CasADi-generated Riccati function of :mod:`.build` (the same iterate to
         round-off, slower; kept as the reference implementation).
     cache_dir : str or None
         Directory of the compiled libraries (default
-        :func:`workbench.controllers.nmpc_build.default_cache_dir`).
+        :func:`workbench.controllers.nmpc.build.default_cache_dir`).
     variant : PlantVariant
         The nominal plant variant, which is also the prediction model (default the
         paper's plant, :mod:`workbench.controllers.base`). With cylinders the
@@ -222,12 +276,15 @@ class NMPC(Controller):
 
     Attributes
     ----------
+    solver : NMPCSolver
+        The compiled functions, QP solver and C kernel, built on first use
+        (:meth:`build`): constructing the configuration only validates it.
     setup_time_s : float
-        Wall time of building (and compiling or loading) the functions.
+        Wall time of building (and compiling or loading) the solver.
     compiled : bool
         Whether the per-sample functions run as compiled C.
     kernel_active : bool
-        Whether the samples run through the C kernel (:mod:`.nmpc_kernel`).
+        Whether the samples run through the C kernel (:mod:`.kernel`).
 
     Examples
     --------
@@ -280,10 +337,8 @@ class NMPC(Controller):
         set_(self, "sample_period", _number(own, "sample_period", self.sample_period))
         if self.mode not in MODES:
             raise ValueError(f"{own}.mode must be one of {MODES}, got {self.mode!r}")
-        if self.scheme not in nmpc_build.SCHEMES:
-            raise ValueError(
-                f"{own}.scheme must be one of {nmpc_build.SCHEMES}, got {self.scheme!r}"
-            )
+        if self.scheme not in build.SCHEMES:
+            raise ValueError(f"{own}.scheme must be one of {build.SCHEMES}, got {self.scheme!r}")
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(f"{own}.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         plant = build_nominal_boom(own, self.nominal, self.variant)
@@ -317,15 +372,64 @@ class NMPC(Controller):
             CollocatedModel(plant, "angles", "rigid") if plant.actuation == "cylinders" else None
         )
         set_(self, "_rigid", rigid)
-        self._setup()
+        lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(nu, _INF)
+        self.__dict__.update(
+            _p=self.nominal.to_vector(),
+            _wx=1.0 / np.asarray(self.state_scales),
+            _us=np.asarray(self.input_scales),
+            _lbu=-lim,
+            _ubu=lim,
+            _ref_cache={},
+            _psi_cache=OrderedDict(),
+            _runs={},
+        )
 
-    def _setup(self) -> None:
+    # ------------------------------------------------------------------ the solver
+    def build(self) -> NMPCSolver:
+        """Build the solver now (compile or load the libraries, warm up) and return it.
+
+        Idempotent: the first call builds, later ones return the same
+        :class:`NMPCSolver`. :meth:`discrete_step` and :meth:`compiled_step` call it, so
+        a run builds on its first use; call it to build ahead (before timing, or to keep
+        the build out of a run's first sample).
+        """
+        with _BUILD_LOCK:
+            built = self.__dict__.get("_built")
+            if built is None:
+                try:
+                    built = self._build()
+                finally:
+                    self.__dict__.pop("_built", None)  # a partial build is not kept
+                self.__dict__["_built"] = built
+        return built
+
+    @property
+    def solver(self) -> NMPCSolver:
+        """The built solver (:meth:`build` on first use)."""
+        built = self.__dict__.get("_built")
+        return built if built is not None else self.build()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the per-sample functions run as compiled C (builds the solver)."""
+        return self.solver.compiled
+
+    @property
+    def kernel_active(self) -> bool:
+        """Whether the samples run through the C kernel (builds the solver)."""
+        return self.solver.kernel_active
+
+    @property
+    def setup_time_s(self) -> float:
+        """Wall time of building the solver (builds it)."""
+        return self.solver.setup_time_s
+
+    def _build(self) -> NMPCSolver:
         """Build, compile (or load from the cache) and warm up the functions once."""
         t0 = time.perf_counter()
         N, npar = self.horizon, self._plant.n_params
         nx, nu = self._plant.n_states, self._plant.n_inputs
         h = self.sample_period
-        p = self.nominal.to_vector()
         solver = self.qp_solver
         if solver == "auto":
             solver = "riccati" if self.input_limits is None else "daqp"
@@ -345,50 +449,42 @@ class NMPC(Controller):
         if self.kernel and self.compile and solver == "riccati" and self.scheme == "exponential":
             folder = self.cache_dir
             if folder is None:
-                folder = nmpc_build.default_cache_dir()
-            kernel = nmpc_kernel.load_kernel(self._plant, N, folder)
+                folder = build.default_cache_dir()
+            kernel = c_kernel.load_kernel(self._plant, N, folder)
         fns = {}
         compiled = None
         if kernel is None:
-            stage = nmpc_build.stage_function(self._plant.dynamics, self.scheme, nx, nu, npar)
+            stage = build.stage_function(self._plant.dynamics, self.scheme, nx, nu, npar)
             if solver == "riccati":
-                fns["riccati"] = nmpc_build.riccati_function(stage, N, nx, nu, npar)
+                fns["riccati"] = build.riccati_function(stage, N, nx, nu, npar)
             else:
-                fns["prepare"] = nmpc_build.prepare_function(stage, N, nx, nu, npar)
-                fns["expand"] = nmpc_build.expand_function(N, nx, nu)
+                fns["prepare"] = build.prepare_function(stage, N, nx, nu, npar)
+                fns["expand"] = build.expand_function(N, nx, nu)
             if self.scheme == "exponential":
-                fns["psi"] = nmpc_build.psi_function(self._plant.dynamics, nx, nu, npar, squarings)
+                fns["psi"] = build.psi_function(self._plant.dynamics, nx, nu, npar, squarings)
             if self.compile:
                 tag = f"nmpc_{self.scheme.replace('-', '_')}_{solver}_N{N}"
-                compiled = nmpc_build.compile_functions(list(fns.values()), tag, self.cache_dir)
+                compiled = build.compile_functions(list(fns.values()), tag, self.cache_dir)
             if compiled is not None:
                 fns = dict(zip(fns, compiled, strict=True))
 
         qp = None
         if solver != "riccati":
             qp = dense_box_qp("nmpc_qp", solver, nu * N)
-        lim = np.asarray(self.input_limits) if self.input_limits is not None else np.full(nu, _INF)
-        d = self.__dict__
-        d.update(
-            _fns=fns,
-            _qp=qp,
-            _solver=solver,
-            _kernel=kernel,
-            _squarings=squarings,
-            kernel_active=kernel is not None,
+        built = NMPCSolver(
+            fns=fns,
+            qp=qp,
+            qp_solver=solver,
+            kernel=kernel,
+            squarings=squarings,
+            balance=bal,
             compiled=compiled is not None or kernel is not None,
-            _p=p,
-            _wx=1.0 / np.asarray(self.state_scales),
-            _us=np.asarray(self.input_scales),
-            _lbu=-lim,
-            _ubu=lim,
-            _balance=bal,
-            _ref_cache={},
-            _psi_cache=OrderedDict(),
-            _runs={},
         )
+        # the warm-up below steps through self.solver: visible from here (build() keeps
+        # it only if this returns)
+        self.__dict__["_built"] = built
         if kernel is not None:
-            d["_scratch"] = self._kernel_context(None)
+            built.scratch = self._kernel_context(None)
         # warm up: the first call of a loaded library or QP solver allocates memory
         x0 = eq.x
         X = np.tile(x0[:, None], (1, N + 1))
@@ -397,7 +493,8 @@ class NMPC(Controller):
         if self.scheme == "exponential":
             psi = np.tile(self._psi_block(x0, x0, eq.u), (1, N))
         self._gn_step(x0, X, U, X, U, psi)
-        d["setup_time_s"] = time.perf_counter() - t0
+        built.setup_time_s = time.perf_counter() - t0
+        return built
 
     # ------------------------------------------------------------------ state
     @property
@@ -512,48 +609,46 @@ class NMPC(Controller):
         return np.hstack(blocks)
 
     def _psi_block(self, xa, xb, u) -> np.ndarray:
-        """``Psi`` of one step (:func:`.nmpc_build.psi_function`): the kernel's, or the
+        """``Psi`` of one step (:func:`.build.psi_function`): the kernel's, or the
         CasADi function's."""
-        kernel = self.__dict__.get("_kernel")
-        if kernel is not None:
-            return kernel.psi(self._scratch, xa, xb, u)
-        fn = self._fns["psi"]
-        return np.asarray(fn(xa, xb, u, self._p, self.sample_period, self._balance))
+        built = self.solver
+        if built.kernel is not None:
+            return built.kernel.psi(built.scratch, xa, xb, u)
+        fn = built.fns["psi"]
+        return np.asarray(fn(xa, xb, u, self._p, self.sample_period, built.balance))
 
     # ------------------------------------------------------------------ C kernel
     def _kernel_context(self, ref_lib):
         """A new kernel context with this controller's weights and settings."""
-        return self._kernel.context(
+        built = self.solver
+        return built.kernel.context(
             self._p,
             self._wx,
             self.terminal_weight,
             self._us,
             self.sample_period,
-            self._balance,
+            built.balance,
             self.tolerance,
             self.max_iterations,
             self.mode == "sqp",
-            self._squarings,
+            built.squarings,
             ref_lib,
         )
 
     def _reference_library(self, reference):
-        """The compiled reference function of ``reference`` (:func:`.nmpc_kernel.load_reference`),
+        """The compiled reference function of ``reference`` (:func:`.kernel.load_reference`),
         or None."""
         libs = self.__dict__.setdefault("_ref_libs", {})
         if reference not in libs:
             folder = self.cache_dir
             if folder is None:
-                folder = nmpc_build.default_cache_dir()
-            libs[reference] = nmpc_kernel.load_reference(self._reference_fn(reference), folder)
+                folder = build.default_cache_dir()
+            libs[reference] = c_kernel.load_reference(self._reference_fn(reference), folder)
         return libs[reference]
 
     def _kernel_usable(self) -> bool:
-        return (
-            self.__dict__.get("_kernel") is not None
-            and self._qp is None
-            and self.mode in ("rti", "sqp")
-        )
+        built = self.solver
+        return built.kernel is not None and built.qp is None and self.mode in ("rti", "sqp")
 
     def _kernel_run(self, reference):
         """The per-reference context and buffers of :meth:`discrete_step`, or None."""
@@ -568,13 +663,17 @@ class NMPC(Controller):
     def compiled_step(self, reference, period: float, n_x: int):
         """The sample as one C function (:class:`~workbench.controllers.base.CompiledStep`).
 
-        ``nmpc_step`` of :mod:`.nmpc_kernel` with a new context of its own (its ``Psi``
+        ``nmpc_step`` of :mod:`.kernel` with a new context of its own (its ``Psi``
         memo starts empty): the same numbers as :meth:`discrete_step`, which calls it.
         None for the IPOPT mode, input limits (the DAQP path), a scheme other than the
         exponential one, a measured state of another size than the model's, a subclass
         with its own step, ``kernel=False`` or when nothing can be compiled. Return codes
-        (:data:`.nmpc_kernel.STATUS_OK` ...): 0 ``"ok"``, 1 and 2 the two fallbacks, with
+        (:data:`.kernel.STATUS_OK` ...): 0 ``"ok"``, 1 and 2 the two fallbacks, with
         the status texts of :meth:`discrete_step`.
+
+        Builds the solver (:meth:`build`) in any case: the simulator asks for the step
+        while it sets up a run, so the build counts in the run's build time, not in its
+        first sample.
 
         Raises
         ------
@@ -582,6 +681,7 @@ class NMPC(Controller):
             ``period`` is not :attr:`sample_period`.
         """
         self._check_period(period)
+        self.build()
         if type(self).discrete_step is not NMPC.discrete_step or not self._kernel_usable():
             return None
         if int(n_x) != self._plant.n_states:
@@ -591,29 +691,29 @@ class NMPC(Controller):
             return None
         ctx = self._kernel_context(lib)
         return CompiledStep(
-            address=self._kernel.step_address,
+            address=self.solver.kernel.step_address,
             context=ctx.ctypes.data,
             status_text=self._status_text(),
-            keepalive=(self._kernel, lib, ctx),
+            keepalive=(self.solver.kernel, lib, ctx),
         )
 
     def _status_text(self) -> tuple:
         fallback = "fallback to the shifted previous plan: "
         return (
-            (nmpc_kernel.STATUS_OK, "ok"),
+            (c_kernel.STATUS_OK, "ok"),
             (
-                nmpc_kernel.STATUS_NOT_CONVERGED,
+                c_kernel.STATUS_NOT_CONVERGED,
                 f"{fallback}not converged in {self.max_iterations} iterations",
             ),
-            (nmpc_kernel.STATUS_NON_FINITE, f"{fallback}riccati failed: non-finite step"),
+            (c_kernel.STATUS_NON_FINITE, f"{fallback}riccati failed: non-finite step"),
         )
 
     # ------------------------------------------------------------------ one iteration
     def _step_args(self, x0, X, U, Xref, Uref, psi, lbu=None, ubu=None) -> tuple:
-        """Arguments of the ``prepare`` and ``riccati`` functions (:data:`.nmpc_build.INPUT_NAMES`).
+        """Arguments of the ``prepare`` and ``riccati`` functions (:data:`.build.INPUT_NAMES`).
 
         ``lbu, ubu`` default to the configured limits; a subclass that solves in shifted
-        inputs (:mod:`.nmpc_offset_free`) passes its own.
+        inputs (:mod:`.offset_free`) passes its own.
         """
         return (
             x0,
@@ -635,14 +735,14 @@ class NMPC(Controller):
         """One Gauss-Newton iteration: ``(X_new, U_new, step, defect, ok, status)``."""
         args = self._step_args(x0, X, U, Xref, Uref, psi, lbu, ubu)
         lbu, ubu = args[10], args[11]
-        fns = self._fns
-        kernel = self.__dict__.get("_kernel")
-        if self._qp is None and kernel is not None:
-            Xn, Un, step, defect, code = kernel.gn_step(self._scratch, x0, X, U, Xref, Uref, psi)
+        built = self.solver
+        fns, qp, kernel = built.fns, built.qp, built.kernel
+        if qp is None and kernel is not None:
+            Xn, Un, step, defect, code = kernel.gn_step(built.scratch, x0, X, U, Xref, Uref, psi)
             if code:
                 return X, U, _INF, defect, False, "riccati failed: non-finite step"
             return Xn, Un, step, defect, True, "ok"
-        if self._qp is None:
+        if qp is None:
             Xn, Un, step, defect = fns["riccati"](*args)
             Xn, Un = np.asarray(Xn), np.asarray(Un)
             step, defect = float(step), float(defect)
@@ -650,13 +750,13 @@ class NMPC(Controller):
                 return X, U, _INF, defect, False, "riccati failed: non-finite step"
             return Xn, Un, step, defect, True, "ok"
         H, g, lbv, ubv, Phi, Gam, c, defect = fns["prepare"](*args)
-        sol = self._qp(h=H, g=g, lbx=lbv, ubx=ubv)
-        st = self._qp.stats()
+        sol = qp(h=H, g=g, lbx=lbv, ubx=ubv)
+        st = qp.stats()
         dv = sol["x"]
         dvn = np.asarray(dv).ravel()
         if not st.get("success", False):
             status = st.get("return_status", st.get("unified_return_status", "unknown"))
-            return X, U, _INF, float(defect), False, f"qp failed: {self._solver} {status}"
+            return X, U, _INF, float(defect), False, f"qp failed: {built.qp_solver} {status}"
         if not np.all(np.isfinite(dvn)):
             return X, U, _INF, float(defect), False, "qp failed: non-finite step"
         Xn, Un = fns["expand"](x0, X, U, Phi, Gam, c, dv, self._us)
@@ -726,6 +826,7 @@ class NMPC(Controller):
             step (reference, linearization, solve, shift), excluding one-off builds.
         """
         self._check_period(period)
+        self.build()  # on the first sample: not part of its solve time
         if self._kernel_usable():
             run = self._kernel_run(reference)
             if run is not None:
@@ -795,7 +896,7 @@ class NMPC(Controller):
         J = 0
         g = [(X[:, 0] - x0) * wx]
         for k in range(N):
-            res = nmpc_build.step_residual(
+            res = build.step_residual(
                 self._plant.dynamics,
                 self.scheme,
                 X[:, k],
@@ -859,7 +960,8 @@ class _KernelRun:
         self.z = np.zeros(self.nz)
         self.u = np.zeros(plant.n_inputs)
         self.zn = np.zeros(self.nz)
-        self.fn = nmpc._kernel._step
+        self.kernel = nmpc.solver.kernel
+        self.fn = self.kernel._step
         self.addr = [a.ctypes.data for a in (self.ctx, self.x, self.z, self.u, self.zn)]
         self.rti = nmpc.mode == "rti"
         self.texts = dict(nmpc._status_text())
@@ -876,11 +978,11 @@ class _KernelRun:
         code = self.fn(ctx, float(t), xa, za, ua, zna)
         u = self.u.copy()
         z_next = self.zn.copy()
-        if code == nmpc_kernel.STATUS_OK:
+        if code == c_kernel.STATUS_OK:
             if self.rti and z[0] > 0.5:
                 status = "ok (real-time iteration)"
             else:
-                status = f"converged in {self.nmpc._kernel.iterations(self.ctx)} iterations"
+                status = f"converged in {self.kernel.iterations(self.ctx)} iterations"
         else:
             status = self.texts[code]
         elapsed = time.perf_counter() - start
