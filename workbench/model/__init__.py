@@ -12,6 +12,7 @@ from .boom import (
 )
 from .cylinders import CylinderGeometry
 from .hydraulics import HydraulicParams, energy_balance
+from .operating_point import PAPER_JOINTS, OperatingPoint, operating_grid, operating_points
 from .variant import PlantVariant
 
 __all__ = [
@@ -21,6 +22,10 @@ __all__ = [
     "HydraulicParams",
     "energy_balance",
     "PlantVariant",
+    "OperatingPoint",
+    "PAPER_JOINTS",
+    "operating_grid",
+    "operating_points",
     "STATE_NAMES",
     "INPUT_NAMES",
     "COORDINATE_NAMES",

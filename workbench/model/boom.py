@@ -174,6 +174,8 @@ class FlexibleBoom:
         ``(x, p) -> sum V p^2/(2 beta)`` in J.
     n_dynamic_states : int
         States with dynamics: all but a hydraulic boom's seven energy quadratures.
+    n_joints : int
+        Number of joints (beam angles): 2.
     n_coordinates, n_states, n_inputs : int
         ``2 + 2 modes``, twice that, and ``n_coordinates`` or 2.
     coordinate_names, state_names, input_names : tuple of str
@@ -202,6 +204,7 @@ class FlexibleBoom:
     """
 
     # class-level values are the default plant's; every instance sets its own
+    n_joints = 2
     n_states = 12
     n_inputs = 6
     n_coordinates = 6
