@@ -103,7 +103,7 @@ def run(n: int = 20, naive_points: int = 4, repeat: int = 3, controllers=PAPER_C
             t0 = time.perf_counter()
             lin = LoopLinearizer(controller, plant)
             build = time.perf_counter() - t0
-            mm = wb.margin_map(controller, plant, th1, th2, linearizer=lin)
+            mm = wb.margin_map(controller, plant, [th1, th2], linearizer=lin)
             walls.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - cpu0)
             stages.append({"build": build, **dict(mm.batch.timings)})
@@ -128,7 +128,7 @@ def run(n: int = 20, naive_points: int = 4, repeat: int = 3, controllers=PAPER_C
             box = _count_steps(controller)
             lin_pp = LoopLinearizer(controller, plant)
             t0 = time.perf_counter()
-            pp = wb.margin_batch(controller, plant, T1.ravel()[row], T2.ravel()[row],
+            pp = wb.margin_batch(controller, plant, np.c_[T1.ravel()[row], T2.ravel()[row]],
                                  linearizer=lin_pp, warm_start=False)  # fmt: skip
             t_pp = time.perf_counter() - t0
             res["per_point_path"] = {
@@ -152,8 +152,8 @@ def run(n: int = 20, naive_points: int = 4, repeat: int = 3, controllers=PAPER_C
             t0 = time.perf_counter()
             fresh = LoopLinearizer(controller, plant)
             rep = wb.margin_report(
-                controller, plant, T1.ravel()[k], T2.ravel()[k], linearizer=fresh,
-                check_poles=False,
+                controller, plant, wb.OperatingPoint((T1.ravel()[k], T2.ravel()[k])),
+                linearizer=fresh, check_poles=False,
             )  # fmt: skip
             naive_t.append(time.perf_counter() - t0)
             gm = [c.gain_margin_db for c in rep.channels]

@@ -6,8 +6,6 @@ each point from the initial plan on its own constant reference. Both must find t
 operating points, gains and margins (to the finite differences' own accuracy).
 """
 
-import math
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -16,9 +14,14 @@ import threadpoolctl
 import workbench as wb
 from workbench.analysis import LoopLinearizer
 from workbench.analysis.batch import _one_blas_thread
-from workbench.analysis.closed_loop import _SetPointSchedule, set_point
+from workbench.analysis.closed_loop import _SetPointSchedule
 from workbench.analysis.frequency import _sigma_max
 from workbench.reference import ConstantReference
+
+
+def _set_point(theta1, theta2):
+    return wb.OperatingPoint((theta1, theta2)).set_point()
+
 
 needs_nmpc = pytest.mark.skipif("nmpc" not in wb.CONTROLLERS, reason="no NMPC here")
 # field: the size below which a difference is compared absolutely (dB, deg, s, -, -, 1/s)
@@ -56,9 +59,9 @@ def test_warm_started_map_equals_the_per_point_path(nmpc):
 
     object.__setattr__(nmpc, "discrete_step", counted)
     try:
-        fast = wb.margin_map(nmpc, plant, th1, th2, linearizer=lin).batch
+        fast = wb.margin_map(nmpc, plant, [th1, th2], linearizer=lin).batch
         n_fast, calls["n"] = calls["n"], 0
-        ref = wb.margin_batch(nmpc, plant, T1.ravel(), T2.ravel(), linearizer=lin,
+        ref = wb.margin_batch(nmpc, plant, np.c_[T1.ravel(), T2.ravel()], linearizer=lin,
                               warm_start=False)  # fmt: skip
         n_ref = calls["n"]
     finally:
@@ -75,7 +78,7 @@ def test_warm_started_map_equals_the_per_point_path(nmpc):
 
 @needs_nmpc
 def test_set_point_schedule_steps_like_the_constant_reference(nmpc):
-    values = tuple(tuple(set_point(1.0 + 0.1 * j, 0.5 - 0.2 * j)) for j in range(7))
+    values = tuple(tuple(_set_point(1.0 + 0.1 * j, 0.5 - 0.2 * j)) for j in range(7))
     schedule = _SetPointSchedule(values)
     lin = LoopLinearizer(nmpc, wb.FlexibleBoom(wb.get_scenario("paper").params))
     for j in (0, 3, 6):
@@ -94,7 +97,7 @@ def test_set_point_schedule_steps_like_the_constant_reference(nmpc):
 
 
 def test_set_point_schedule_selects_the_window_value():
-    values = tuple(tuple(set_point(1.0 + 0.1 * j, 0.5 - 0.2 * j)) for j in range(5))
+    values = tuple(tuple(_set_point(1.0 + 0.1 * j, 0.5 - 0.2 * j)) for j in range(5))
     s = _SetPointSchedule(values, window=10.0)
     W = s.window
     # numeric times anywhere in a window give its value exactly
@@ -142,7 +145,7 @@ def test_one_blas_thread_is_restored():
 def test_a_single_point_is_the_per_point_path(nmpc):
     """One point has no neighbour and needs no schedule: the per-point path's numbers."""
     plant = wb.FlexibleBoom(wb.get_scenario("paper").params)
-    a = wb.margin_batch(nmpc, plant, [2 * math.pi / 3], [0.0])
-    b = wb.margin_batch(nmpc, plant, [2 * math.pi / 3], [0.0], warm_start=False)
+    a = wb.margin_batch(nmpc, plant, [wb.OperatingPoint.paper()])
+    b = wb.margin_batch(nmpc, plant, [wb.OperatingPoint.paper()], warm_start=False)
     for f in FIELDS:
         assert np.array_equal(getattr(a, f), getattr(b, f)), f

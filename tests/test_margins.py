@@ -11,14 +11,14 @@ import workbench as wb
 from workbench.analysis import (
     ChannelMargins,
     LoopLinearizer,
+    closed_loop_equilibrium,
     closed_loop_jacobian,
     linearize_controller,
     loop_model,
-    operating_point,
 )
 from workbench.cli import main
 
-PAPER = (2 * math.pi / 3, 0.0)
+PAPER = wb.OperatingPoint.paper()
 
 
 def _controller(name, scenario="paper-exact", **options):
@@ -40,17 +40,20 @@ def reports(controllers):
     """python-control reports at the paper configuration."""
     out = {}
     for (s, n), c in controllers.items():
-        out[(s, n)] = wb.margin_report(c, _plant(s), *PAPER)
+        out[(s, n)] = wb.margin_report(c, _plant(s), PAPER)
     return out
 
 
 # ---------------------------------------------------------------------- designed poles
 @pytest.mark.parametrize(
-    "c1, c2, config", [(20.0, 20.0, PAPER), (20.0, 20.0, (1.2, 0.7)), (5.0, 15.0, (2.4, -0.9))]
+    "c1, c2, config",
+    [(20.0, 20.0, wb.PAPER_JOINTS), (20.0, 20.0, (1.2, 0.7)), (5.0, 15.0, (2.4, -0.9))],
 )
 def test_exact_backstepping_has_the_designed_poles(c1, c2, config):
     """Exact model: e1'' + (c1 + c2) e1' + (1 + c1 c2) e1 = 0 on every coordinate."""
-    rep = wb.margin_report(wb.Backstepping(wb.PlatformParams(), c1=c1, c2=c2), _plant(), *config)
+    rep = wb.margin_report(
+        wb.Backstepping(wb.PlatformParams(), c1=c1, c2=c2), _plant(), wb.OperatingPoint(config)
+    )
     design = np.roots([1.0, c1 + c2, 1.0 + c1 * c2])
     poles = np.asarray(rep.poles)
     assert poles.size == 12
@@ -98,7 +101,7 @@ def test_margins_agree_with_a_direct_frequency_sweep(controllers, reports):
     """Fuzzy PID, channel Q2, paper scenario: crossovers found on a dense grid by hand."""
     c = controllers[("paper", "fuzzy-pid")]
     plant = _plant("paper")
-    op = operating_point(c, plant, *PAPER)
+    op = closed_loop_equilibrium(c, plant, PAPER)
     loop = loop_model(plant, op, linearize_controller(c, op))
     w = np.logspace(-1, 3.5, 200_000)
     wgc, pm, wpc, gm = _crossings(w, _sweep(loop.channel(1), w))
@@ -117,7 +120,7 @@ def test_discrete_nmpc_margins_agree_with_a_direct_sweep(controllers, reports):
     """The NMPC's sampled loop, channel Q1, on a dense grid up to the Nyquist frequency."""
     c = controllers[("paper-exact", "nmpc")]
     plant = _plant()
-    op = operating_point(c, plant, *PAPER)
+    op = closed_loop_equilibrium(c, plant, PAPER)
     loop = loop_model(plant, op, linearize_controller(c, op))
     T = c.sample_period
     w = np.linspace(0.5, math.pi / T * (1 - 1e-9), 400_000)
@@ -134,7 +137,7 @@ def test_controller_linearization_matches_finite_differences_of_the_law(name, co
     c = controllers[("paper", name)]
     plant = _plant("paper")
     lin = LoopLinearizer(c, plant)
-    op = operating_point(c, plant, 2.0, 0.4, linearizer=lin)
+    op = closed_loop_equilibrium(c, plant, wb.OperatingPoint((2.0, 0.4)), linearizer=lin)
     kl = linearize_controller(c, op, linearizer=lin)
     xd = np.asarray(op.reference.value)
 
@@ -170,7 +173,7 @@ def test_sampled_gain_is_a_checked_finite_difference(controllers):
     c = controllers[("paper", "nmpc")]
     plant = _plant("paper")
     lin = LoopLinearizer(c, plant)
-    op = operating_point(c, plant, *PAPER, linearizer=lin)
+    op = closed_loop_equilibrium(c, plant, PAPER, linearizer=lin)
     kl = linearize_controller(c, op, linearizer=lin)
     assert kl.method == "finite-difference" and kl.fd_error < 1e-5
     # the gain predicts the solved law for a small state change
@@ -194,7 +197,7 @@ def test_continuous_static_nmpc_jacobian_check(controllers):
         pytest.skip("no NMPC")
     c = controllers[("paper-exact", "nmpc")]
     plant = _plant()
-    op = operating_point(c, plant, *PAPER)
+    op = closed_loop_equilibrium(c, plant, PAPER)
     loop = loop_model(plant, op, linearize_controller(c, op), sampled="static")
     ev = np.linalg.eigvals(closed_loop_jacobian(c, op))
     d = [np.min(np.abs(ev - p)) / max(1, abs(p)) for p in loop.closed_loop_poles]
@@ -204,20 +207,20 @@ def test_continuous_static_nmpc_jacobian_check(controllers):
 # ---------------------------------------------------------------------- operating points
 def test_operating_points_of_each_controller(controllers):
     plant = _plant("paper")
-    hold = plant.equilibrium(*PAPER).u
+    hold = plant.equilibrium(*PAPER.joints).u
     # integral action: exact set point, the integrators hold the load
-    op = operating_point(controllers[("paper", "fuzzy-pid")], plant, *PAPER)
+    op = closed_loop_equilibrium(controllers[("paper", "fuzzy-pid")], plant, PAPER)
     assert np.max(np.abs(op.offset)) < 1e-12
     assert op.u == pytest.approx(hold, rel=1e-9, abs=1e-6)
     assert op.z.size == 2 and np.all(op.z != 0)
     # NN: exact set point, least-norm weights W = zeta ghat^T / |zeta|^2 (rank one)
     c = controllers[("paper", "nn-backstepping")]
-    op = operating_point(c, plant, *PAPER)
+    op = closed_loop_equilibrium(c, plant, PAPER)
     assert np.max(np.abs(op.offset)) < 1e-12 and op.u == pytest.approx(hold, rel=1e-9, abs=1e-6)
     W = op.z.reshape((c.network.n_units, 6), order="F")
     assert np.linalg.matrix_rank(W, tol=1e-9 * np.abs(W).max()) == 1
     # backstepping without integral action: an offset under the unknown load
-    op = operating_point(controllers[("paper", "backstepping")], plant, *PAPER)
+    op = closed_loop_equilibrium(controllers[("paper", "backstepping")], plant, PAPER)
     assert op.residual < 1e-8 and abs(op.offset[1]) > 1e-3
 
 
@@ -243,7 +246,7 @@ _BATCH_GAP = pytest.mark.xfail(
 def test_batch_engine_agrees_with_python_control(name, controllers, reports):
     c = controllers[("paper", name)]
     rep = reports[("paper", name)]
-    b = wb.margin_batch(c, _plant("paper"), [PAPER[0]], [PAPER[1]])
+    b = wb.margin_batch(c, _plant("paper"), [PAPER])
     gm = np.array([ch.gain_margin_db for ch in rep.channels])
     pm = np.array([ch.phase_margin_deg for ch in rep.channels])
     dm = np.array([ch.delay_margin_s for ch in rep.channels])
@@ -279,14 +282,14 @@ def test_peak_sensitivity_is_exact_at_a_near_unit_circle_resonance(controllers, 
     c = controllers[("paper", "nmpc-offset-free")]
     rep = reports[("paper", "nmpc-offset-free")]
     plant = _plant("paper")
-    op = operating_point(c, plant, *PAPER)
+    op = closed_loop_equilibrium(c, plant, PAPER)
     loop = loop_model(plant, op, linearize_controller(c, op))
     w = rep.peak_sensitivity_frequency
     exact = _exact_sigma_max(loop, w)
     assert rep.peak_sensitivity == pytest.approx(exact, rel=1e-8)
     # the peak itself: no higher value just beside it
     assert all(_exact_sigma_max(loop, w * (1 + d), 20) <= exact * (1 + 1e-9) for d in (-1e-7, 1e-7))
-    b = wb.margin_batch(c, plant, [PAPER[0]], [PAPER[1]])
+    b = wb.margin_batch(c, plant, [PAPER])
     assert b.peak_sensitivity[0] == pytest.approx(exact, rel=1e-8)
 
 
@@ -329,7 +332,7 @@ def test_cli_margins_json(capsys):
 
 
 def test_margin_map_shapes_and_public_api():
-    mm = wb.margin_map(wb.Backstepping(), _plant(), [1.5, 2.0], [-0.5, 0.0, 0.5])
+    mm = wb.margin_map(wb.Backstepping(), _plant(), [[1.5, 2.0], [-0.5, 0.0, 0.5]])
     assert mm.field("disk_alpha").shape == (2, 3)
     assert mm.field("phase_margin_deg").shape == (2, 3, 6)
     assert mm.field("stable").all()
@@ -344,9 +347,9 @@ def test_sampled_loop_models(controllers):
     (its gain is tuned for the sampled plant); the Pade T/2 hold adds 3 states per input."""
     c = controllers[("paper-exact", "nmpc")]
     plant = _plant()
-    disc = wb.margin_report(c, plant, *PAPER, check_poles=False)
-    static = wb.margin_report(c, plant, *PAPER, sampled="static", check_poles=False)
-    delay = wb.margin_report(c, plant, *PAPER, sampled="delay")
+    disc = wb.margin_report(c, plant, PAPER, check_poles=False)
+    static = wb.margin_report(c, plant, PAPER, sampled="static", check_poles=False)
+    delay = wb.margin_report(c, plant, PAPER, sampled="delay")
     assert disc.domain == "discrete" and disc.closed_loop_stable
     assert np.max(np.abs(disc.poles)) < 1 and disc.sample_period == c.sample_period
     assert static.domain == "continuous" and not static.closed_loop_stable
@@ -399,7 +402,7 @@ def test_report_extrema_match_a_dense_independent_sweep(name, controllers, repor
     c = controllers[("paper", name)]
     rep = reports[("paper", name)]
     plant = _plant("paper")
-    op = operating_point(c, plant, *PAPER)
+    op = closed_loop_equilibrium(c, plant, PAPER)
     loop = loop_model(plant, op, linearize_controller(c, op))
     lam = np.linalg.eigvals(loop.A - loop.B @ loop.C)
     if loop.dt is None:

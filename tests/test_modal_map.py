@@ -19,7 +19,7 @@ LOADS = [0.0, 100.0, 200.0, 300.0]
 
 @pytest.fixture(scope="module")
 def mm():
-    return wb.modal_map(wb.FlexibleBoom(), TH1, TH2, LOADS)
+    return wb.modal_map(wb.FlexibleBoom(), [TH1, TH2], LOADS)
 
 
 def test_clamped_frequencies_are_beam_theory_everywhere(mm):
@@ -54,7 +54,7 @@ def test_beam2_modes_soften_with_the_load(mm):
 def test_matches_modal_analysis_point_by_point(mm):
     for a, i, j in [(2, 3, 2), (0, 1, 4), (3, 4, 0)]:
         params = wb.PlatformParams(load_mass=LOADS[a])
-        ref = wb.modal_analysis(wb.FlexibleBoom(params), TH1[i], TH2[j])
+        ref = wb.modal_analysis(wb.FlexibleBoom(params), wb.OperatingPoint((TH1[i], TH2[j])))
         for m in ref.modes:
             k = mm.mode_names.index(m.dominant_coordinate)
             assert mm.frequency_hz[a, i, j, k] == pytest.approx(m.frequency_hz, rel=1e-9)

@@ -253,7 +253,7 @@ def test_rigid_poles_match_the_rigid_pendulum(model, th1, th2, n_unstable):
 def test_modal_map_rigid_poles_match_the_rigid_pendulum():
     th1 = np.array([2 * PI / 3])
     th2 = np.array([-0.5, 0.35])
-    mm = wb.modal_map(wb.FlexibleBoom(), th1, th2, [LOAD])
+    mm = wb.modal_map(wb.FlexibleBoom(), [th1, th2], [LOAD])
     for j, t2 in enumerate(th2):
         want = rigid_prediction(th1[0], t2)
         got = np.sort_complex(mm.rigid_poles[0, 0, j])

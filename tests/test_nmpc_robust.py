@@ -283,7 +283,6 @@ def test_error_after_the_transient_metric_on_a_synthetic_result():
 
 # ---------------------------------------------------------------------- margins
 def test_offset_free_loop_linearization_has_the_observer_states():
-    import math
 
     import workbench as wb
     from workbench.analysis.closed_loop import LoopLinearizer
@@ -291,7 +290,7 @@ def test_offset_free_loop_linearization_has_the_observer_states():
     c = NMPCOffsetFree(PAPER.nominal)
     plant = wb.FlexibleBoom(PAPER.params)
     lin = LoopLinearizer(c, plant)
-    op = wb.operating_point(c, plant, 2 * math.pi / 3, 0.0, linearizer=lin)
+    op = wb.closed_loop_equilibrium(c, plant, wb.OperatingPoint.paper(), linearizer=lin)
     # offset-free equilibrium under the unknown load (the nominal NMPC keeps 5e-4 rad)
     assert np.max(np.abs(op.offset)) < 1e-9 and op.residual < 1e-8
     kl = wb.linearize_controller(c, op, linearizer=lin)
@@ -309,8 +308,8 @@ def test_offset_free_loop_linearization_has_the_observer_states():
     dzn_lin = kl.A @ dz[idx] + kl.B @ dx
     assert np.max(np.abs(u - u0 - du_lin)) <= 1e-4 * np.max(np.abs(u - u0))
     assert np.max(np.abs(zn[idx] - zn0[idx] - dzn_lin)) <= 1e-4 * np.max(np.abs(zn[idx] - zn0[idx]))
-    rep = wb.margin_report(c, plant, 2 * math.pi / 3, 0.0, linearizer=lin)
+    rep = wb.margin_report(c, plant, wb.OperatingPoint.paper(), linearizer=lin)
     assert rep.domain == "discrete" and rep.closed_loop_stable
     assert len(rep.poles) == 12 + 14 and rep.pole_check_error < 1e-5
     with pytest.raises(ValueError, match="discrete"):
-        wb.margin_report(c, plant, 2 * math.pi / 3, 0.0, sampled="static", linearizer=lin)
+        wb.margin_report(c, plant, wb.OperatingPoint.paper(), sampled="static", linearizer=lin)

@@ -36,7 +36,12 @@ def test_a_gyro_alone_cannot_see_the_angle_of_a_horizontal_beam(boom):
     pbh = np.vstack([A, C])
     assert np.linalg.matrix_rank(pbh, tol=1e-9 * np.linalg.norm(A)) == 11
     # and away from the horizontal gravity makes it observable
-    tilted = observability(boom, wb.sensor_set("standard"), 2 * np.pi / 3, 0.5, channels=["gyro_z"])
+    tilted = observability(
+        boom,
+        wb.sensor_set("standard"),
+        wb.OperatingPoint((wb.PAPER_JOINTS[0], 0.5)),
+        channels=["gyro_z"],
+    )
     assert all(m.observable for m in tilted.modes if m.coordinate == "theta2")
 
 
@@ -52,7 +57,7 @@ def test_encoders_see_the_modes_only_weakly(boom):
 
 def test_map_and_table(boom):
     rank, gmin, results = observability_map(
-        boom, wb.sensor_set("standard"), [2.0, 2.2], [0.0, 0.4], channels=["gyro_z"]
+        boom, wb.sensor_set("standard"), [[2.0, 2.2], [0.0, 0.4]], channels=["gyro_z"]
     )
     assert rank.shape == (2, 2) and np.all(rank[:, 0] == 11)
     assert np.all(gmin[:, 1] > 1e3 * gmin[:, 0])  # tilted: weakly observable
@@ -71,14 +76,14 @@ def test_bad_input(boom):
 def test_observer_based_loop_obeys_the_separation_principle():
     # with the nominal model equal to the plant, the observer-based loop's poles are the
     # sampled state feedback's, the Kalman observer's and the input delays' (z = 0)
-    from workbench.analysis import linearize_controller, operating_point
+    from workbench.analysis import closed_loop_equilibrium, linearize_controller
     from workbench.analysis.output_margins import output_feedback_margins
 
     sc = wb.get_scenario("paper-exact").with_sensors("standard")
     c = wb.scenario_controller(sc, "backstepping")
     boom = sc.plant_model()
-    rep = output_feedback_margins(c, boom, params=sc.params)
-    op = operating_point(c.inner, boom, 2 * np.pi / 3, 0.0, sc.params)
+    rep = output_feedback_margins(c, boom, wb.OperatingPoint.paper(sc.params))
+    op = closed_loop_equilibrium(c.inner, boom, wb.OperatingPoint.paper(sc.params))
     K = linearize_controller(c.inner, op).D
     T = c.sample_period
     A, B = boom.jacobians(op.x, op.u, sc.params)

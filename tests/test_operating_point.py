@@ -64,6 +64,10 @@ def test_the_length_is_checked_against_the_plant():
     err = _config_error(lambda: wb.OperatingPoint((2.0, 0.0, 0.1)).for_plant(plant), "joints")
     assert "must have 2 angles" in str(err) and "(2.0, 0.0, 0.1)" in str(err)
     assert err.value == (2.0, 0.0, 0.1)
+    with pytest.raises(wb.ConfigurationError, match="must have 2 angles"):
+        wb.margin_report(wb.Backstepping(), plant, wb.OperatingPoint((2.0,)))
+    with pytest.raises(wb.ConfigurationError, match="must have 2 angles"):
+        wb.modal_analysis(plant, wb.OperatingPoint((2.0, 0.0, 0.0)))
 
 
 def test_the_plant_fills_in_its_parameters():
@@ -96,3 +100,11 @@ def test_grids_are_row_major_over_one_axis_per_joint():
     assert "must have 2 axes" in str(err) and "got 1" in str(err)
     _config_error(lambda: operating_grid([[1.0], []], plant), "axes")
 
+
+def test_the_closed_loop_equilibrium_carries_its_operating_point():
+    plant = wb.FlexibleBoom()
+    at = wb.OperatingPoint((2.0, 0.3))
+    eq = wb.closed_loop_equilibrium(wb.Backstepping(), plant, at)
+    assert isinstance(eq, wb.ClosedLoopEquilibrium)
+    assert eq.at == at.for_plant(plant) and eq.params is plant.params
+    assert eq.x[:2].tolist() == [2.0, 0.3] and eq.residual < 1e-8

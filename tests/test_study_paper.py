@@ -1,5 +1,4 @@
 import json
-import math
 
 import numpy as np
 import pandas as pd
@@ -103,10 +102,8 @@ def test_ringing_pole_is_an_eigenvalue_of_the_closed_loop_jacobian():
     plant = wb.FlexibleBoom(sc.params)
     c = wb.NNBackstepping(sc.nominal)
     band = study.ringing_band(sc.params)
-    p = study.ringing_pole(c, plant, 2 * math.pi / 3, 0.0, band)
-    ev = np.linalg.eigvals(
-        closed_loop_jacobian(c, wb.operating_point(c, plant, 2 * math.pi / 3, 0.0))
-    )
+    p = study.ringing_pole(c, plant, wb.OperatingPoint.paper(), band)
+    ev = np.linalg.eigvals(closed_loop_jacobian(c, wb.closed_loop_equilibrium(c, plant)))
     pole = complex(p["real"], p["imag"])
     assert np.min(np.abs(ev - pole)) < 1e-6 * abs(pole)
     # and it is the least-damped eigenvalue in the band

@@ -63,12 +63,12 @@ _FROM_MODULES = (
 # them against the modules' own __all__)
 _LAZY_NAMES = {
     "analysis": (
-        "ChannelMargins", "ControllerLinearization", "DiskMargin", "LoopLinearizer",
-        "LoopModel", "MarginBatch", "MarginMap", "MarginReport", "ModalAnalysis", "ModalMap",
-        "Mode", "OperatingPoint", "SAMPLED_MODES", "beam_frequencies", "closed_loop_jacobian",
-        "linearize", "linearize_controller", "loop_model", "loop_transfer", "margin_batch",
-        "margin_map", "margin_report", "modal_analysis", "modal_map", "operating_point",
-        "pole_consistency",
+        "ChannelMargins", "ClosedLoopEquilibrium", "ControllerLinearization", "DiskMargin",
+        "LoopLinearizer", "LoopModel", "MarginBatch", "MarginMap", "MarginReport",
+        "ModalAnalysis", "ModalMap", "Mode", "SAMPLED_MODES", "beam_frequencies",
+        "closed_loop_equilibrium", "closed_loop_jacobian", "linearize", "linearize_controller",
+        "loop_model", "loop_transfer", "margin_batch", "margin_map", "margin_report",
+        "modal_analysis", "modal_map", "pole_consistency",
     ),
     "tuning": (
         "CONSTRAINT_NAMES", "Evaluation", "FAILED_RUN_ERROR_M", "Objective", "Requirements",

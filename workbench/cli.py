@@ -28,7 +28,7 @@ def _print_json(obj) -> None:
 
 
 def _cmd_modal(args) -> int:
-    from . import FlexibleBoom, PlatformParams, modal_analysis
+    from . import FlexibleBoom, OperatingPoint, PlatformParams, modal_analysis
 
     params = PlatformParams(load_mass=args.load_mass)
     boom = FlexibleBoom(
@@ -38,7 +38,7 @@ def _cmd_modal(args) -> int:
         damping_ratio=args.damping_ratio,
         actuation=args.actuation,
     )
-    res = modal_analysis(boom, args.theta1, args.theta2)
+    res = modal_analysis(boom, OperatingPoint((args.theta1, args.theta2)))
     if args.json:
         _print_json(res.to_dict())
     else:
@@ -342,9 +342,10 @@ def _cmd_report(args) -> int:
 
 def _cmd_margins(args) -> int:
     """Stability margins of a controller at one configuration."""
-    from . import get_scenario, margin_report, scenario_controller
+    from . import OperatingPoint, get_scenario, margin_report, scenario_controller
 
     scenario = get_scenario(args.scenario)
+    at = OperatingPoint((args.theta1, args.theta2), scenario.params)
     if args.sensors not in (None, "full-state"):
         # the estimator inside the controller: the observer-based loop
         from .analysis.output_margins import output_feedback_margins
@@ -353,9 +354,7 @@ def _cmd_margins(args) -> int:
         rep = output_feedback_margins(
             scenario_controller(scenario, args.controller),
             scenario.plant_model(),
-            args.theta1,
-            args.theta2,
-            params=scenario.params,
+            at,
         )
         if args.json:
             _print_json({"scenario": args.scenario, **rep.to_dict()})
@@ -370,9 +369,7 @@ def _cmd_margins(args) -> int:
     rep = margin_report(
         controller,
         scenario.plant_model(),
-        args.theta1,
-        args.theta2,
-        params=scenario.params,
+        at,
         sampled=args.sampled,
     )
     if args.json:

@@ -31,6 +31,7 @@ from .analysis import margin_batch
 from .controllers.registry import CONTROLLERS, controller_class
 from .controllers.tunable import GainError, Tunable, gain_options, tunables
 from .io import FileFormatError, atomic_write_text, dumps_json, loads_json
+from .model.operating_point import PAPER_JOINTS, OperatingPoint
 from .params import ConfigurationError
 from .scenarios import Scenario, get_scenario
 from .study import SUCCESS_PLATFORM_ERROR_M, Study, scenario_controller
@@ -57,7 +58,7 @@ FAILED_RUN_ERROR_M = 1.0
 SAMPLERS = ("tpe", "cmaes")
 GAINS_FORMAT = "workbench-gains/1"
 STUDY_NAME = "workbench-tune"
-_TWO_PI_3 = 2 * math.pi / 3
+_THETA1 = PAPER_JOINTS[0]
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ class Requirements:
     """
 
     min_disk_margin: float = 0.05
-    configurations: tuple = ((_TWO_PI_3, -1.0), (_TWO_PI_3, 0.0), (_TWO_PI_3, 1.0))
+    configurations: tuple = ((_THETA1, -1.0), (_THETA1, 0.0), (_THETA1, 1.0))
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.min_disk_margin) and 0 <= self.min_disk_margin < 1):
@@ -281,10 +282,10 @@ def _holding_input(scenario) -> np.ndarray:
 
 def _margins(controller: str, scenario, options: dict, req: Requirements) -> tuple[int, float]:
     """(unstable configurations, smallest disk margin) of the linearized loop."""
-    conf = np.array(req.configurations)
+    conf = [OperatingPoint(c, scenario.params) for c in req.configurations]
     try:
         ctrl = scenario_controller(scenario, controller, **options)
-        mb = margin_batch(ctrl, scenario.plant_model(), conf[:, 0], conf[:, 1], scenario.params)
+        mb = margin_batch(ctrl, scenario.plant_model(), conf)
     except (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError):
         return len(conf), 0.0  # no operating point or no linearization: not a tuning
     stable = np.asarray(mb.stable, dtype=bool)

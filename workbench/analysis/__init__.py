@@ -1,8 +1,9 @@
 """Linearized analysis: linearization, closed-loop operating points, margins, modes.
 
 * :mod:`.linear`: exact linearization of the plant and its modal analysis at one point;
-* :mod:`.closed_loop`: the closed-loop equilibrium of a controller at a configuration
-  and the linearization of the controller with its own states;
+* :mod:`.closed_loop`: the closed-loop equilibrium of a controller at an operating
+  point (:class:`~workbench.model.operating_point.OperatingPoint`) and the
+  linearization of the controller with its own states;
 * :mod:`.loop`: the loop broken at the plant input (:class:`LoopModel`);
 * :mod:`.margins`: loop-at-a-time, disk and sensitivity margins at one configuration
   (:func:`margin_report`, python-control);
@@ -14,12 +15,12 @@
 
 from .batch import MarginBatch, MarginMap, margin_batch, margin_map
 from .closed_loop import (
+    ClosedLoopEquilibrium,
     ControllerLinearization,
     LoopLinearizer,
-    OperatingPoint,
+    closed_loop_equilibrium,
     closed_loop_jacobian,
     linearize_controller,
-    operating_point,
 )
 from .linear import ModalAnalysis, Mode, beam_frequencies, linearize, modal_analysis
 from .loop import SAMPLED_MODES, LoopModel, loop_model, loop_transfer, pole_consistency
@@ -29,6 +30,7 @@ from .modal import ModalMap, modal_map
 __all__ = [
     "SAMPLED_MODES",
     "ChannelMargins",
+    "ClosedLoopEquilibrium",
     "ControllerLinearization",
     "DiskMargin",
     "LoopLinearizer",
@@ -39,8 +41,8 @@ __all__ = [
     "ModalAnalysis",
     "ModalMap",
     "Mode",
-    "OperatingPoint",
     "beam_frequencies",
+    "closed_loop_equilibrium",
     "closed_loop_jacobian",
     "linearize",
     "linearize_controller",
@@ -51,6 +53,5 @@ __all__ = [
     "margin_report",
     "modal_analysis",
     "modal_map",
-    "operating_point",
     "pole_consistency",
 ]

@@ -3,7 +3,7 @@
 :func:`margin_batch` builds the CasADi functions once and maps them over all points
 (closed-loop steady states, controller and plant Jacobians); the margins come from
 :func:`.frequency.evaluate_margins`, with no python-control object per point.
-:func:`margin_map` does the same on a ``theta1 x theta2`` grid. The tests check the
+:func:`margin_map` does the same on a grid of joint configurations. The tests check the
 numbers against :func:`.margins.margin_report` and an independent sweep.
 """
 
@@ -19,18 +19,18 @@ import threadpoolctl
 
 from ..controllers.base import Controller
 from ..model.boom import FlexibleBoom
+from ..model.operating_point import operating_grid, operating_points
 from ..params import PlatformParams
 from ..reference import ConstantReference
 from .closed_loop import (
+    ClosedLoopEquilibrium,
     ControllerLinearization,
     LoopLinearizer,
-    OperatingPoint,
     _DenseCall,
     _sampled_linearization,
     _sampled_operating_point,
     _SetPointSchedule,
     loop_state_indices,
-    set_point,
     solve_steady_states,
 )
 from .frequency import LoopBatch, disk_margin_from_alpha, evaluate_margins
@@ -190,23 +190,12 @@ def _jacobian_map(plant: FlexibleBoom, n: int):
     return cache[n]
 
 
-def _as_params(params, G: int, plant: FlexibleBoom) -> list:
-    if params is None:
-        return [plant.params] * G
-    if isinstance(params, PlatformParams):
-        return [params] * G
-    params = list(params)
-    if len(params) != G:
-        raise ValueError(f"params must be one PlatformParams or {G} of them, got {len(params)}")
-    return params
-
-
 def _schedule_agrees(lin, xd, schedule, j) -> bool:
     """One step from the initial plan on ``ConstantReference(xd)`` at 0 and on the
     schedule at its time ``j``: the same input and plan (to round-off)?"""
     c = lin.controller
     x = np.zeros(lin.plant.n_states)
-    x[:2] = xd[:2]
+    x[: lin.plant.n_joints] = xd[: lin.plant.n_joints]
     z0 = c.initial_state(x)
     ua, za = lin.sampled_map(x, z0, ConstantReference(tuple(float(v) for v in xd)))
     ub, zb = lin.sampled_map(x, z0, schedule, t=schedule.time(j))
@@ -215,7 +204,7 @@ def _schedule_agrees(lin, xd, schedule, j) -> bool:
     )
 
 
-def _sampled_points(lin, th1, th2, xd, plist, P, warm_start: bool):
+def _sampled_points(lin, points, joints, xd, P, warm_start: bool):
     """Operating points and finite-difference gains of a sampled controller, point by
     point; each warm started from the nearest solved point with the same parameters
     (extrapolated linearly from it and the next solved point on the same line, if any).
@@ -228,7 +217,7 @@ def _sampled_points(lin, th1, th2, xd, plist, P, warm_start: bool):
     (central differences with steps ``h`` and ``h / 4`` there, and the forward
     differences used at every point against them) and the time spent on the gains.
     """
-    G = th1.size
+    G = len(points)
     ops, klins = [None] * G, [None] * G
     done = np.zeros(G, dtype=bool)
     fd_error, gain, t_gain = None, None, 0.0
@@ -244,13 +233,13 @@ def _sampled_points(lin, th1, th2, xd, plist, P, warm_start: bool):
         if warm_start and done.any():
             cand = np.flatnonzero(done & np.all(P == P[k], axis=1))
             if cand.size:
-                d = np.hypot(th1[cand] - th1[k], th2[cand] - th2[k])
+                d = np.hypot.reduce(joints[cand] - joints[k], axis=1)
                 nb = int(cand[np.argmin(d)])
                 start = (ops[nb].offset, ops[nb].z)
                 gain = klins[nb].D
                 # a second solved point beyond it on the same line, equally spaced:
                 # extrapolate the offset and the plan linearly
-                e = np.hypot(th1[cand] - (2 * th1[nb] - th1[k]), th2[cand] - (2 * th2[nb] - th2[k]))
+                e = np.hypot.reduce(joints[cand] - (2 * joints[nb] - joints[k]), axis=1)
                 if np.min(e) <= 1e-9 * np.min(d):
                     far = ops[int(cand[np.argmin(e)])]
                     start = (2 * start[0] - far.offset, 2 * start[1] - far.z)
@@ -261,9 +250,9 @@ def _sampled_points(lin, th1, th2, xd, plist, P, warm_start: bool):
                 schedule = _SetPointSchedule(tuple(tuple(v) for v in xd[k : k + _SCHEDULE_POINTS]))
             t = schedule.time(j)
         x, u, z, ref, r, it, gain = _sampled_operating_point(
-            lin, xd[k], plist[k], gain=gain, start=start, schedule=schedule, t=t
+            lin, xd[k], points[k].params, gain=gain, start=start, schedule=schedule, t=t
         )
-        op = OperatingPoint(th1[k], th2[k], x, u, np.asarray(z), ref, plist[k], r, it)
+        op = ClosedLoopEquilibrium(points[k], x, u, np.asarray(z), ref, r, it)
         sref = ref if schedule is None else schedule
         t0 = time.perf_counter()
         fwd = _sampled_linearization(lin, x, op.z, sref, check=False, scheme="forward", t=t)
@@ -282,9 +271,7 @@ def _sampled_points(lin, th1, th2, xd, plist, P, warm_start: bool):
 def margin_batch(
     controller: Controller,
     plant: FlexibleBoom,
-    theta1,
-    theta2,
-    params: PlatformParams | list | None = None,
+    at,
     *,
     sampled: str = "discrete",
     linearizer: LoopLinearizer | None = None,
@@ -303,10 +290,10 @@ def margin_batch(
     ----------
     controller : Controller
     plant : FlexibleBoom
-    theta1, theta2 : array_like
-        (G,) configurations in rad.
-    params : PlatformParams or sequence of PlatformParams, optional
-        Plant parameters, one for all points or one per point (default: the plant's).
+    at : sequence of OperatingPoint or array_like of shape (G, n_joints)
+        The G operating points: configurations with their plant parameters, or an
+        array of configurations in rad with the plant's parameters
+        (:func:`~workbench.model.operating_point.operating_points`).
     sampled : {"discrete", "static", "delay"}
     linearizer : LoopLinearizer, optional
     n_dense, n_coarse : int
@@ -323,31 +310,28 @@ def margin_batch(
     """
     with _one_blas_thread():
         return _margin_batch(
-            controller, plant, theta1, theta2, params, sampled, linearizer, n_dense, n_coarse,
-            warm_start,
-        )  # fmt: skip
+            controller, plant, at, sampled, linearizer, n_dense, n_coarse, warm_start
+        )
 
 
 def _margin_batch(
-    controller, plant, theta1, theta2, params, sampled, linearizer, n_dense, n_coarse, warm_start
+    controller, plant, at, sampled, linearizer, n_dense, n_coarse, warm_start
 ) -> MarginBatch:
     t_start = time.perf_counter()
-    th1 = np.atleast_1d(np.asarray(theta1, dtype=float)).ravel()
-    th2 = np.atleast_1d(np.asarray(theta2, dtype=float)).ravel()
-    if th1.shape != th2.shape:
-        raise ValueError(f"theta1 and theta2 must have the same length, got {th1.size}, {th2.size}")
-    G = th1.size
-    plist = _as_params(params, G, plant)
+    points = operating_points(at, plant)
+    G = len(points)
+    joints = np.array([p.joints for p in points])
+    plist = [p.params for p in points]
     P = np.array([p.to_vector() for p in plist])
     lin = linearizer or LoopLinearizer(controller, plant)
-    xd = np.array([set_point(a, b) for a, b in zip(th1, th2, strict=True)])
+    xd = np.array([p.set_point() for p in points])
     # ---- operating points
     t0 = time.perf_counter()
     fd_error, t_gain = None, 0.0
     if lin.continuous:
         X, U, Z, res, _ = solve_steady_states(lin, xd, P)
     else:
-        ops, klins, fd_error, t_gain = _sampled_points(lin, th1, th2, xd, plist, P, warm_start)
+        ops, klins, fd_error, t_gain = _sampled_points(lin, points, joints, xd, P, warm_start)
         X = np.array([op.x for op in ops])
         U = np.array([op.u for op in ops])
         res = np.array([op.residual for op in ops])
@@ -367,7 +351,7 @@ def _margin_batch(
         klins = [ControllerLinearization(Ak[k], Bk[k], Ck[k], Dk[k]) for k in range(G)]
     loops = []
     for k in range(G):
-        op_k = OperatingPoint(th1[k], th2[k], X[k], U[k], np.zeros(0), None, plist[k])
+        op_k = ClosedLoopEquilibrium(points[k], X[k], U[k], np.zeros(0), None)
         loops.append(
             loop_model(plant, op_k, klins[k], sampled=sampled, A=A[k], B=B[k], poles=False)
         )
@@ -411,8 +395,8 @@ def _margin_batch(
     t3 = time.perf_counter()
     return MarginBatch(
         controller=controller.name,
-        theta1=th1,
-        theta2=th2,
+        theta1=joints[:, 0],
+        theta2=joints[:, 1],
         plant_load_mass=np.array([p.load_mass for p in plist]),
         stable=out["stable"],
         gain_margin_db=out["gm"],
@@ -438,7 +422,8 @@ def _margin_batch(
 
 @dataclass(frozen=True)
 class MarginMap:
-    """Margins over a ``theta1 x theta2`` grid (arrays shaped ``(n1, n2[, m])``).
+    """Margins over a ``theta1 x theta2`` grid (arrays shaped ``(n1, n2[, m])``) of
+    :func:`margin_map`.
 
     Attributes
     ----------
@@ -469,23 +454,33 @@ class MarginMap:
 def margin_map(
     controller: Controller,
     plant: FlexibleBoom,
-    theta1,
-    theta2,
+    axes,
+    *,
     params: PlatformParams | None = None,
     **options,
 ) -> MarginMap:
-    """Margins over the grid ``theta1 x theta2`` (see :func:`margin_batch`).
+    """Margins over a grid of joint configurations (see :func:`margin_batch`).
+
+    Parameters
+    ----------
+    controller : Controller
+    plant : FlexibleBoom
+    axes : sequence of array_like
+        The grid axes in rad, one per joint of the plant (``[theta1, theta2]``;
+        :func:`~workbench.model.operating_point.operating_grid`).
+    params : PlatformParams, optional
+        Plant parameters of every point (default: the plant's).
+    **options
+        Of :func:`margin_batch`.
 
     Examples
     --------
     >>> import numpy as np, workbench as wb
     >>> mm = margin_map(wb.Backstepping(), wb.FlexibleBoom(),
-    ...                 np.linspace(1.6, 2.4, 3), np.linspace(-1, 1, 3))  # doctest: +SKIP
+    ...                 [np.linspace(1.6, 2.4, 3), np.linspace(-1, 1, 3)])  # doctest: +SKIP
     >>> mm.field("disk_alpha").shape                                       # doctest: +SKIP
     (3, 3)
     """
-    t1 = np.atleast_1d(np.asarray(theta1, dtype=float))
-    t2 = np.atleast_1d(np.asarray(theta2, dtype=float))
-    T1, T2 = np.meshgrid(t1, t2, indexing="ij")
-    batch = margin_batch(controller, plant, T1.ravel(), T2.ravel(), params, **options)
+    (t1, t2), points = operating_grid(axes, plant, params)
+    batch = margin_batch(controller, plant, points, **options)
     return MarginMap(theta1=t1, theta2=t2, batch=batch)

@@ -1,11 +1,12 @@
 """Operating points and linearizations of the closed loop (plant plus controller).
 
-For a controller and a plant, :func:`operating_point` finds the closed-loop equilibrium
-at a configuration ``(theta1, theta2)`` (constant set point, controller state at its
-equilibrium value) and :func:`linearize_controller` linearizes the controller there,
-its own states included (CasADi Jacobians; checked finite differences for a sampled
-controller). :class:`LoopLinearizer` holds the compiled functions for reuse over a
-grid. What the equilibrium is for each controller: docs/design/margins.md.
+For a controller and a plant, :func:`closed_loop_equilibrium` finds the closed-loop
+equilibrium at an :class:`~workbench.model.operating_point.OperatingPoint` (constant set
+point, controller state at its equilibrium value) and :func:`linearize_controller`
+linearizes the controller there, its own states included (CasADi Jacobians; checked
+finite differences for a sampled controller). :class:`LoopLinearizer` holds the compiled
+functions for reuse over a grid. What the equilibrium is for each controller:
+docs/design/margins.md.
 
 A sampled controller's state is held as a linearization point (an NMPC's warm-start
 plan), except the entries it lists in ``loop_state_indices`` (e.g. a disturbance
@@ -16,7 +17,6 @@ controller ``z+ = A z + B x``, ``u = C z + D x`` (:func:`loop_state_indices`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -26,14 +26,15 @@ import scipy.linalg
 
 from ..controllers.base import Controller, ReferenceSignals
 from ..model.boom import FlexibleBoom
+from ..model.operating_point import OperatingPoint, resolve
 from ..params import PlatformParams
 from ..reference import ConstantReference, Reference
 
 __all__ = [
-    "OperatingPoint",
+    "ClosedLoopEquilibrium",
     "ControllerLinearization",
     "LoopLinearizer",
-    "operating_point",
+    "closed_loop_equilibrium",
     "linearize_controller",
     "closed_loop_jacobian",
 ]
@@ -54,22 +55,15 @@ def _state_typical(plant: FlexibleBoom) -> np.ndarray:
     return np.array([1.0, 1.0] + [1e-4] * nq + [1.0, 1.0] + [1e-2] * nq)
 
 
-def set_point(theta1: float, theta2: float) -> np.ndarray:
-    """The constant set point ``x_d = [theta1, theta2, 0, 0, 0, 0]``."""
-    for name, v in (("theta1", theta1), ("theta2", theta2)):
-        if not math.isfinite(float(v)):
-            raise ValueError(f"{name} must be finite, got {v!r}")
-    return np.array([float(theta1), float(theta2), 0.0, 0.0, 0.0, 0.0])
-
-
 @dataclass(frozen=True)
-class OperatingPoint:
-    """A closed-loop equilibrium: plant state, input and controller state.
+class ClosedLoopEquilibrium:
+    """A solved closed-loop equilibrium: plant state, input and controller state.
 
     Attributes
     ----------
-    theta1, theta2 : float
-        Configuration of the set point in rad.
+    at : OperatingPoint
+        Where it was solved: the set point's joint angles and the plant parameters
+        (filled in: never None).
     x : numpy.ndarray
         Plant state (n_states,) at the equilibrium (rates zero).
     u : numpy.ndarray
@@ -78,8 +72,6 @@ class OperatingPoint:
         Controller state (its equilibrium value; empty if it has none).
     reference : ConstantReference
         The constant reference ``x_d`` of the analysis.
-    params : PlatformParams
-        Parameters of the plant.
     residual : float
         Largest residual of the steady-state equations (accelerations in rad/s^2 or
         m/s^2, controller state rates).
@@ -87,22 +79,25 @@ class OperatingPoint:
         Newton iterations used.
     """
 
-    theta1: float
-    theta2: float
+    at: OperatingPoint
     x: np.ndarray
     u: np.ndarray
     z: np.ndarray
     reference: ConstantReference
-    params: PlatformParams
     residual: float = 0.0
     iterations: int = 0
+
+    @property
+    def params(self) -> PlatformParams:
+        """Parameters of the plant (``at.params``)."""
+        return self.at.params
 
     @property
     def offset(self) -> np.ndarray:
         """Steady-state error of the coordinates, ``x1 - [theta1, theta2, 0, ...]``."""
         nc = self.x.size // 2
         target = np.zeros(nc)
-        target[:2] = self.theta1, self.theta2
+        target[: self.at.n_joints] = self.at.joints
         return self.x[:nc] - target
 
 
@@ -270,7 +265,7 @@ class LoopLinearizer:
 
     Built once per controller (the expensive part: symbolic construction and AD), then
     evaluated at any configuration and any plant parameters, point by point or over a
-    batch (``Function.map``). Used by :func:`operating_point`,
+    batch (``Function.map``). Used by :func:`closed_loop_equilibrium`,
     :func:`linearize_controller`, :func:`closed_loop_jacobian` and the margin maps.
 
     Parameters
@@ -501,7 +496,7 @@ def solve_steady_states(
     ----------
     lin : LoopLinearizer
     xd : numpy.ndarray, shape (n, 6)
-        Set points ``[theta1, theta2, 0, 0, 0, 0]``.
+        Set points (:meth:`OperatingPoint.set_point`).
     p : numpy.ndarray, shape (n, 8)
         Plant parameter vectors.
     z0 : numpy.ndarray, shape (n, nz), optional
@@ -515,7 +510,8 @@ def solve_steady_states(
     nz = lin.nz
     nc, nu = lin.plant.n_coordinates, lin.plant.n_inputs
     x1 = np.zeros((n, nc))
-    x1[:, :2] = xd[:, :2]
+    nj = lin.plant.n_joints
+    x1[:, :nj] = xd[:, :nj]
     if z0 is None:
         z = np.array([lin.controller.initial_state(np.r_[x1[i], np.zeros(nc)]) for i in range(n)])
         z = z.reshape(n, nz)
@@ -599,7 +595,7 @@ def _sampled_operating_point(
     nc = plant.n_coordinates
     c = lin.controller
     x = np.zeros(plant.n_states)
-    x[:2] = xd[:2]
+    x[: plant.n_joints] = xd[: plant.n_joints]
     dyn = plant.__dict__.get("_dense_dynamics")
     if dyn is None:
         dyn = plant.__dict__["_dense_dynamics"] = _DenseCall(plant.dynamics)
@@ -690,58 +686,54 @@ def _sampled_dynamic_operating_point(lin, x, z, ref, pv, max_iter):
     return x, u, z, ref, float(np.max(np.abs(R[:nc]))), it, None
 
 
-def operating_point(
+def closed_loop_equilibrium(
     controller: Controller,
     plant: FlexibleBoom,
-    theta1: float = 2 * math.pi / 3,
-    theta2: float = 0.0,
-    params: PlatformParams | None = None,
+    at: OperatingPoint | None = None,
     *,
     linearizer: LoopLinearizer | None = None,
-) -> OperatingPoint:
-    """The closed-loop equilibrium at the set point ``[theta1, theta2, 0, 0, 0, 0]``.
+) -> ClosedLoopEquilibrium:
+    """The closed-loop equilibrium at the set point of ``at`` (angles, zero rates).
 
     Parameters
     ----------
     controller : Controller
     plant : FlexibleBoom
-    theta1, theta2 : float
-        Configuration in rad (default: the paper's 2 pi/3, 0).
-    params : PlatformParams, optional
-        Plant parameters (default: the plant's).
+    at : OperatingPoint, optional
+        Configuration and plant parameters (default: :meth:`OperatingPoint.paper` with
+        the plant's parameters).
     linearizer : LoopLinearizer, optional
         Reuse compiled functions (built if not given).
 
     Returns
     -------
-    OperatingPoint
+    ClosedLoopEquilibrium
         See the module docstring for how the controller state is chosen.
 
     Examples
     --------
     >>> import workbench as wb
     >>> boom = wb.FlexibleBoom()
-    >>> op = operating_point(wb.Backstepping(), boom)
-    >>> bool(abs(op.x[0] - 2 * math.pi / 3) < 1e-12 and op.residual < 1e-8)
+    >>> eq = closed_loop_equilibrium(wb.Backstepping(), boom, wb.OperatingPoint((2.0, 0.3)))
+    >>> bool(abs(eq.x[0] - 2.0) < 1e-12 and eq.residual < 1e-8)
     True
     """
-    params = params or plant.params
+    at = resolve(at, plant)
+    params = at.params
     lin = linearizer or LoopLinearizer(controller, plant)
-    xd = set_point(theta1, theta2)
+    xd = at.set_point()
     if lin.continuous:
         x, u, z, res, it = solve_steady_states(lin, xd[None, :], params.to_vector()[None, :])
         x, u, z, res = x[0], u[0], z[0], float(res[0])
         ref = ConstantReference(tuple(float(v) for v in xd))
     else:
         x, u, z, ref, res, it, _ = _sampled_operating_point(lin, xd, params)
-    return OperatingPoint(
-        theta1=float(theta1),
-        theta2=float(theta2),
+    return ClosedLoopEquilibrium(
+        at=at,
         x=x,
         u=u,
         z=np.asarray(z, dtype=float),
         reference=ref,
-        params=params,
         residual=res,
         iterations=it,
     )
@@ -749,7 +741,7 @@ def operating_point(
 
 def linearize_controller(
     controller: Controller,
-    op: OperatingPoint,
+    op: ClosedLoopEquilibrium,
     *,
     linearizer: LoopLinearizer | None = None,
     plant: FlexibleBoom | None = None,
@@ -761,8 +753,8 @@ def linearize_controller(
     Parameters
     ----------
     controller : Controller
-    op : OperatingPoint
-        From :func:`operating_point`.
+    op : ClosedLoopEquilibrium
+        From :func:`closed_loop_equilibrium`.
     linearizer : LoopLinearizer, optional
         Reuse compiled functions.
     plant : FlexibleBoom, optional
@@ -825,7 +817,7 @@ def _sampled_linearization(lin, x, z, reference, *, check, scheme, t: float = 0.
 
 def closed_loop_jacobian(
     controller: Controller,
-    op: OperatingPoint,
+    op: ClosedLoopEquilibrium,
     *,
     linearizer: LoopLinearizer | None = None,
     plant: FlexibleBoom | None = None,

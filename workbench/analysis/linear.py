@@ -17,6 +17,7 @@ import control
 import numpy as np
 
 from ..model.boom import FlexibleBoom, _check_vector
+from ..model.operating_point import OperatingPoint, resolve
 from ..params import PlatformParams
 
 __all__ = ["linearize", "modal_analysis", "ModalAnalysis", "Mode", "beam_frequencies"]
@@ -190,9 +191,7 @@ def _clean_damping(z: float) -> float:
 
 def modal_analysis(
     plant: FlexibleBoom,
-    theta1: float = 2 * np.pi / 3,
-    theta2: float = 0.0,
-    params: PlatformParams | None = None,
+    at: OperatingPoint | None = None,
     *,
     constrain_rigid: bool = False,
 ) -> ModalAnalysis:
@@ -201,10 +200,9 @@ def modal_analysis(
     Parameters
     ----------
     plant : FlexibleBoom
-    theta1, theta2 : float
-        Beam angles of the equilibrium in rad (default: the paper's 2 pi/3, 0).
-    params : PlatformParams, optional
-        Parameters (default: the plant's).
+    at : OperatingPoint, optional
+        Joint angles of the equilibrium and plant parameters (default:
+        :meth:`OperatingPoint.paper` with the plant's parameters).
     constrain_rigid : bool
         Clamp the beam angles (remove the rigid coordinates): the remaining modal
         subsystem is the uncoupled beams, whose frequencies are the beam-theory ones.
@@ -213,8 +211,9 @@ def modal_analysis(
     -------
     ModalAnalysis
     """
-    p = params or plant.params
-    eq = plant.equilibrium(theta1, theta2, p)
+    at = resolve(at, plant)
+    p = at.params
+    eq = plant.equilibrium(*at.joints, p)
     sys = linearize(plant, eq.x, eq.u, p)
     A = sys.A
     n_dyn = getattr(plant, "n_dynamic_states", plant.n_states)
@@ -287,8 +286,8 @@ def modal_analysis(
     modes.sort(key=lambda m: m.frequency_hz)
     rigid.sort(key=lambda m: m.frequency_hz)
     return ModalAnalysis(
-        theta1=float(theta1),
-        theta2=float(theta2),
+        theta1=at.joints[0],
+        theta2=at.joints[1],
         load_mass=float(p.load_mass),
         modes=tuple(modes),
         rigid_modes=tuple(rigid),

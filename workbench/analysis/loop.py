@@ -10,7 +10,6 @@ See docs/design/margins.md.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -20,15 +19,15 @@ import scipy.linalg
 
 from ..controllers.base import Controller
 from ..model.boom import FlexibleBoom
-from ..params import PlatformParams
+from ..model.operating_point import OperatingPoint
 from .closed_loop import (
+    ClosedLoopEquilibrium,
     ControllerLinearization,
     LoopLinearizer,
-    OperatingPoint,
+    closed_loop_equilibrium,
     closed_loop_jacobian,
     linearize_controller,
     loop_state_indices,
-    operating_point,
 )
 from .frequency import LoopBatch
 from .linear import linearize
@@ -175,7 +174,7 @@ class LoopModel:
 
 def loop_model(
     plant: FlexibleBoom,
-    op: OperatingPoint,
+    op: ClosedLoopEquilibrium,
     klin: ControllerLinearization,
     *,
     sampled: str = "discrete",
@@ -188,7 +187,7 @@ def loop_model(
     Parameters
     ----------
     plant : FlexibleBoom
-    op : OperatingPoint
+    op : ClosedLoopEquilibrium
     klin : ControllerLinearization
     sampled : {"discrete", "static", "delay"}
         Model of a sampled controller's loop (ignored for continuous controllers).
@@ -255,9 +254,7 @@ def loop_model(
 def loop_transfer(
     controller: Controller,
     plant: FlexibleBoom | None = None,
-    theta1: float = 2 * math.pi / 3,
-    theta2: float = 0.0,
-    params: PlatformParams | None = None,
+    at: OperatingPoint | None = None,
     *,
     sampled: str = "discrete",
 ) -> control.StateSpace:
@@ -268,7 +265,7 @@ def loop_transfer(
     """
     plant = plant or FlexibleBoom()
     lin = LoopLinearizer(controller, plant)
-    op = operating_point(controller, plant, theta1, theta2, params, linearizer=lin)
+    op = closed_loop_equilibrium(controller, plant, at, linearizer=lin)
     klin = linearize_controller(controller, op, linearizer=lin)
     return loop_model(plant, op, klin, sampled=sampled).statespace()
 
@@ -293,7 +290,7 @@ def _flow_jacobian(plant: FlexibleBoom, T: float):
 def pole_consistency(
     controller: Controller,
     plant: FlexibleBoom,
-    op: OperatingPoint,
+    op: ClosedLoopEquilibrium,
     loop: LoopModel,
     *,
     linearizer: LoopLinearizer | None = None,

@@ -21,8 +21,14 @@ import scipy.optimize
 
 from ..controllers.base import Controller
 from ..model.boom import FlexibleBoom
+from ..model.operating_point import OperatingPoint, resolve
 from ..params import PlatformParams
-from .closed_loop import LoopLinearizer, OperatingPoint, linearize_controller, operating_point
+from .closed_loop import (
+    ClosedLoopEquilibrium,
+    LoopLinearizer,
+    closed_loop_equilibrium,
+    linearize_controller,
+)
 from .frequency import GM_ZERO_LOOP, LoopBatch, disk_margin_from_alpha, evaluate_margins
 from .loop import LoopModel, loop_model, pole_consistency
 
@@ -495,7 +501,7 @@ def _disk_and_peak(loop: LoopModel, L: control.StateSpace, omega: np.ndarray):
     return disk, peak, wpeak
 
 
-def _op_summary(op: OperatingPoint) -> dict:
+def _op_summary(op: ClosedLoopEquilibrium) -> dict:
     return {
         "set_point": [float(v) for v in op.reference.value],
         "offset": [float(v) for v in op.offset],
@@ -513,9 +519,7 @@ def _nominal_load(controller) -> float | None:
 def margin_report(
     controller: Controller,
     plant: FlexibleBoom | None = None,
-    theta1: float = 2 * math.pi / 3,
-    theta2: float = 0.0,
-    params: PlatformParams | None = None,
+    at: OperatingPoint | None = None,
     *,
     sampled: str = "discrete",
     omega: np.ndarray | None = None,
@@ -529,10 +533,9 @@ def margin_report(
     controller : Controller
     plant : FlexibleBoom, optional
         The true plant (default: the paper model with a 200 kg load).
-    theta1, theta2 : float
-        Configuration of the set point in rad (default: the paper's 2 pi/3, 0).
-    params : PlatformParams, optional
-        Plant parameters (default: the plant's).
+    at : OperatingPoint, optional
+        Configuration of the set point and plant parameters (default:
+        :meth:`OperatingPoint.paper` with the plant's parameters).
     sampled : {"discrete", "static", "delay"}
         Model of a sampled controller's loop (:func:`~workbench.analysis.loop.loop_model`).
     omega : array_like, optional
@@ -558,9 +561,9 @@ def margin_report(
     (True, [-20.0])
     """
     plant = plant or FlexibleBoom()
-    params = params or plant.params
+    at = resolve(at, plant)
     lin = linearizer or LoopLinearizer(controller, plant)
-    op = operating_point(controller, plant, theta1, theta2, params, linearizer=lin)
+    op = closed_loop_equilibrium(controller, plant, at, linearizer=lin)
     klin = linearize_controller(controller, op, linearizer=lin)
     loop = loop_model(plant, op, klin, sampled=sampled)
     dt = loop.dt
@@ -578,8 +581,7 @@ def margin_report(
         err = pole_consistency(controller, plant, op, loop, linearizer=lin, sampled=sampled)
     return _loop_report(
         controller.name,
-        theta1,
-        theta2,
+        at,
         loop,
         lb,
         w_grid,
@@ -588,13 +590,14 @@ def margin_report(
         fd_error=klin.fd_error,
         pole_check_error=err,
         operating_point=_op_summary(op),
-        plant_load_mass=float(params.load_mass),
+        plant_load_mass=float(at.params.load_mass),
         nominal_load_mass=_nominal_load(controller),
     )
 
 
-def _loop_report(name, theta1, theta2, loop, lb, w_grid, omega=None, **fields) -> MarginReport:
-    """The :class:`MarginReport` of a linearized ``loop`` (``lb = loop.batch()``).
+def _loop_report(name, at, loop, lb, w_grid, omega=None, **fields) -> MarginReport:
+    """The :class:`MarginReport` of a linearized ``loop`` (``lb = loop.batch()``) at the
+    operating point ``at``.
 
     Loop-at-a-time margins come from the frequency data on ``w_grid``; the disk margin
     and peak sensitivity are refined on ``omega`` (default: a grid about the batch
@@ -614,8 +617,8 @@ def _loop_report(name, theta1, theta2, loop, lb, w_grid, omega=None, **fields) -
         disk, peak, wpeak = DiskMargin(0.0, 0.0, 0.0), _INF, float("nan")
     return MarginReport(
         controller=name,
-        theta1=float(theta1),
-        theta2=float(theta2),
+        theta1=at.joints[0],
+        theta2=at.joints[1],
         closed_loop_stable=stable,
         channels=channels,
         disk_margin=disk,

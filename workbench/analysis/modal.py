@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from ..model.boom import FlexibleBoom
+from ..model.operating_point import operating_grid
 from .linear import beam_frequencies
 
 __all__ = ["ModalMap", "modal_map"]
@@ -125,8 +126,7 @@ def _split(M, rows: int, cols: int, n: int) -> np.ndarray:
 
 def modal_map(
     plant: FlexibleBoom,
-    theta1,
-    theta2,
+    axes,
     load_masses=None,
 ) -> ModalMap:
     """Modal analysis of the linearized boom over a grid of configurations and loads.
@@ -135,8 +135,8 @@ def modal_map(
     ----------
     plant : FlexibleBoom
         The plant model; its parameters give everything but the load mass.
-    theta1, theta2 : array_like
-        Grid axes in rad.
+    axes : sequence of array_like
+        The grid axes in rad, one per joint of the plant (``[theta1, theta2]``).
     load_masses : array_like, optional
         Load masses in kg (default: the plant's).
 
@@ -147,12 +147,11 @@ def modal_map(
     Examples
     --------
     >>> import numpy as np, workbench as wb
-    >>> mm = modal_map(wb.FlexibleBoom(), [2 * np.pi / 3], [0.0], [0.0, 300.0])
+    >>> mm = modal_map(wb.FlexibleBoom(), [[wb.PAPER_JOINTS[0]], [0.0]], [0.0, 300.0])
     >>> bool(np.all(mm.frequency_hz[1] <= mm.frequency_hz[0]))  # heavier: lower
     True
     """
-    t1 = np.atleast_1d(np.asarray(theta1, dtype=float))
-    t2 = np.atleast_1d(np.asarray(theta2, dtype=float))
+    (t1, t2), points = operating_grid(axes, plant)
     loads = (
         np.array([plant.params.load_mass])
         if load_masses is None
@@ -172,13 +171,10 @@ def modal_map(
     clamped = np.zeros(shape + (nq,))
     rigid = np.zeros(shape + (4,), dtype=complex)
     ambiguous = np.zeros(shape, dtype=bool)
-    T1, T2 = np.meshgrid(t1, t2, indexing="ij")
     for a, m in enumerate(loads):
         params = plant.params.replace(load_mass=float(m))
         p = params.to_vector()
-        eqs = [
-            plant.equilibrium(x1, x2, params) for x1, x2 in zip(T1.ravel(), T2.ravel(), strict=True)
-        ]
+        eqs = [plant.equilibrium(*at.joints, params) for at in points]
         X = np.array([e.x for e in eqs])
         U = np.array([e.u for e in eqs])
         A, H, K = fn(X.T, U.T, np.tile(p[:, None], (1, G)))

@@ -19,7 +19,6 @@ says which channels observe which modes. See docs/design/output_feedback.md.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import control
@@ -27,6 +26,7 @@ import numpy as np
 import scipy.linalg
 
 from ..model.boom import FlexibleBoom
+from ..model.operating_point import OperatingPoint, operating_grid, resolve
 from ..params import ConfigurationError, PlatformParams
 from ..sensors import SensorSet
 
@@ -117,9 +117,10 @@ class Observability:
         }
 
 
-def _linear_system(plant, sensors, theta1, theta2, params, channels):
+def _linear_system(plant, sensors, at, channels):
+    params = at.params
     p = plant.param_vector(params)
-    eq = plant.equilibrium(theta1, theta2, params)
+    eq = plant.equilibrium(*at.joints, params)
     A, _ = plant.jacobians(eq.x, eq.u, params)
     h = sensors.measurement_function(plant)
     import casadi as ca
@@ -147,25 +148,24 @@ def _linear_system(plant, sensors, theta1, theta2, params, channels):
 def observability(
     plant: FlexibleBoom,
     sensors: SensorSet,
-    theta1: float = 2 * math.pi / 3,
-    theta2: float = 0.0,
+    at: OperatingPoint | None = None,
     *,
-    params: PlatformParams | None = None,
     channels=None,
     tol: float = 1e-9,
     shift: float = SHIFT,
     rank_period: float = 3e-3,
     rank_tol: float = 1e-10,
 ) -> Observability:
-    """Observability of the boom linearized at the equilibrium ``(theta1, theta2)``.
+    """Observability of the boom linearized at its static equilibrium at ``at``.
 
     Parameters
     ----------
     plant : FlexibleBoom
     sensors : SensorSet
         Not ``"full-state"``.
-    theta1, theta2 : float
-    params : PlatformParams, optional
+    at : OperatingPoint, optional
+        Configuration and plant parameters (default: :meth:`OperatingPoint.paper` with
+        the plant's parameters).
     channels : sequence of str, optional
         A subset of the set's channels (default all).
     tol : float
@@ -179,7 +179,8 @@ def observability(
     """
     if sensors.is_full_state:
         raise ConfigurationError("observability needs a sensor set, not 'full-state'", "sensors")
-    As, Cs, names = _linear_system(plant, sensors, theta1, theta2, params, channels)
+    at = resolve(at, plant)
+    As, Cs, names = _linear_system(plant, sensors, at, channels)
     n = As.shape[0]
     scale = np.linalg.norm(As, 2)
     # rank of python-control's observability matrix of the boom sampled at
@@ -226,7 +227,7 @@ def observability(
     return Observability(
         sensors=sensors.name,
         channels=tuple(names),
-        theta=(float(theta1), float(theta2)),
+        theta=at.joints,
         n_states=n,
         rank=rank,
         gramian_sigma_min=gram_min,
@@ -253,17 +254,15 @@ def observability_table(results) -> list[dict]:
     return rows
 
 
-def observability_map(plant, sensors: SensorSet, theta1_grid, theta2_grid, **kwargs):
-    """:func:`observability` over the grid; ``(rank, gramian_sigma_min)`` arrays
-    ``(len(theta1_grid), len(theta2_grid))`` and the results."""
-    t1 = np.asarray(theta1_grid, dtype=float)
-    t2 = np.asarray(theta2_grid, dtype=float)
-    rank = np.zeros((t1.size, t2.size), dtype=int)
-    gmin = np.zeros((t1.size, t2.size))
-    results = []
-    for i, a in enumerate(t1):
-        for j, b in enumerate(t2):
-            r = observability(plant, sensors, a, b, **kwargs)
-            rank[i, j], gmin[i, j] = r.rank, r.gramian_sigma_min
-            results.append(r)
+def observability_map(
+    plant, sensors: SensorSet, axes, *, params: PlatformParams | None = None, **kwargs
+):
+    """:func:`observability` over the grid of joint configurations ``axes`` (one axis per
+    joint, :func:`~workbench.model.operating_point.operating_grid`) with ``params``;
+    ``(rank, gramian_sigma_min)`` arrays shaped like the grid and the results (row-major)."""
+    arrays, points = operating_grid(axes, plant, params)
+    shape = tuple(a.size for a in arrays)
+    results = [observability(plant, sensors, at, **kwargs) for at in points]
+    rank = np.array([r.rank for r in results], dtype=int).reshape(shape)
+    gmin = np.array([r.gramian_sigma_min for r in results]).reshape(shape)
     return rank, gmin, results

@@ -21,8 +21,9 @@ import numpy as np
 from ..controllers.output_feedback import OutputFeedback
 from ..estimators.kalman import stationary_gain
 from ..model.boom import FlexibleBoom
-from ..params import ConfigurationError, PlatformParams
-from .closed_loop import LoopLinearizer, linearize_controller, operating_point
+from ..model.operating_point import OperatingPoint, resolve
+from ..params import ConfigurationError
+from .closed_loop import LoopLinearizer, closed_loop_equilibrium, linearize_controller
 from .linear import linearize
 from .loop import LoopModel, _minimal, _zoh
 from .margins import (
@@ -115,11 +116,10 @@ def output_feedback_loop(controller: OutputFeedback, plant, op, klin) -> LoopMod
 def output_feedback_margins(
     controller: OutputFeedback,
     plant: FlexibleBoom | None = None,
-    theta1: float = 2 * math.pi / 3,
-    theta2: float = 0.0,
-    params: PlatformParams | None = None,
+    at: OperatingPoint | None = None,
 ) -> MarginReport:
-    """Margins of ``controller`` (an :class:`OutputFeedback`) at one configuration.
+    """Margins of ``controller`` (an :class:`OutputFeedback`) at one operating point
+    ``at`` (default: :meth:`OperatingPoint.paper` with the plant's parameters).
 
     The operating point is the inner controller's on the full state (the estimate
     equals the state there); the report has the fields of
@@ -132,10 +132,10 @@ def output_feedback_margins(
             controller,
         )
     plant = plant or FlexibleBoom()
-    params = params or plant.params
+    at = resolve(at, plant)
     inner = controller.inner
     lin = LoopLinearizer(inner, plant)
-    op = operating_point(inner, plant, theta1, theta2, params, linearizer=lin)
+    op = closed_loop_equilibrium(inner, plant, at, linearizer=lin)
     klin = linearize_controller(inner, op, linearizer=lin)
     loop = output_feedback_loop(controller, plant, op, klin)
     lb = loop.batch()
@@ -143,8 +143,7 @@ def output_feedback_margins(
     w_grid = np.unique(w_grid[w_grid > 0])
     return _loop_report(
         controller.name,
-        theta1,
-        theta2,
+        at,
         loop,
         lb,
         w_grid,
@@ -153,6 +152,6 @@ def output_feedback_margins(
         fd_error=klin.fd_error,
         pole_check_error=None,
         operating_point=_op_summary(op),
-        plant_load_mass=float(params.load_mass),
+        plant_load_mass=float(at.params.load_mass),
         nominal_load_mass=_nominal_load(inner),
     )

@@ -37,8 +37,6 @@ from workbench.analysis import plots_linear
 
 __all__ = ["run"]
 
-PAPER_THETA1 = 2 * math.pi / 3
-
 
 def _grid(quick: bool):
     n = 5 if quick else 20
@@ -75,14 +73,14 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
     th1, th2 = _grid(quick)
     loads = [0.0, 200.0, 300.0] if quick else [0.0, 100.0, 200.0, 300.0]
     t0 = time.perf_counter()
-    mm = wb.modal_map(boom, th1, th2, loads)
+    mm = wb.modal_map(boom, [th1, th2], loads)
     timings["modal_map_s"] = time.perf_counter() - t0
     log(f"  modal map {len(loads)} x {th1.size} x {th2.size}: {timings['modal_map_s']:.2f} s")
     path = out / "modal_map.csv"
     mm.to_pandas().to_csv(path, index=False)
     written["modal_map"] = str(path)
     written["modal_vs_theta2"] = plots.save(
-        plots_linear.plot_modal_frequencies(mm, axis="theta2", at=PAPER_THETA1),
+        plots_linear.plot_modal_frequencies(mm, axis="theta2", at=wb.PAPER_JOINTS[0]),
         out / "modal_vs_theta2.png",
     )
     written["modal_vs_theta1"] = plots.save(
@@ -92,7 +90,7 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
     written["modal_heatmap"] = plots.save(
         plots_linear.plot_modal_heatmaps(mm, load_mass=200.0), out / "modal_heatmap.png"
     )
-    analysis = wb.modal_analysis(boom, PAPER_THETA1, 0.0)
+    analysis = wb.modal_analysis(boom, wb.OperatingPoint.paper())
     written["mode_shapes"] = plots.save(
         plots_linear.plot_mode_shapes(analysis), out / "mode_shapes.png"
     )
@@ -103,7 +101,7 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
     for name in wb.CONTROLLERS:
         controller = wb.make_controller(name, nominal=sc.nominal)
         t0 = time.perf_counter()
-        m = wb.margin_map(controller, boom, th1, th2)
+        m = wb.margin_map(controller, boom, [th1, th2])
         timings[f"margin_map_{name}_s"] = time.perf_counter() - t0
         log(
             f"  margin map {name:<16} {th1.size} x {th2.size}: "
@@ -130,9 +128,10 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
     rows = []
     for name in wb.CONTROLLERS:
         controller = wb.make_controller(name, nominal=sc.nominal)
-        params = [sc.params.replace(load_mass=float(m)) for m in plant_loads]
-        n = plant_loads.size
-        b = wb.margin_batch(controller, boom, np.full(n, PAPER_THETA1), np.zeros(n), params)
+        points = [
+            wb.OperatingPoint.paper(sc.params.replace(load_mass=float(m))) for m in plant_loads
+        ]
+        b = wb.margin_batch(controller, boom, points)
         batches[name] = b
         rows.append(b.to_pandas())
     path = out / "margins_vs_load.csv"
@@ -148,9 +147,8 @@ def run(out: str | Path, quick: bool = False, *, verbose: bool = True) -> dict:
         s = wb.get_scenario(scen)
         for name in wb.CONTROLLERS:
             rep = wb.margin_report(
-                wb.make_controller(name, nominal=s.nominal), wb.FlexibleBoom(s.params),
-                PAPER_THETA1, 0.0,
-            )  # fmt: skip
+                wb.make_controller(name, nominal=s.nominal), wb.FlexibleBoom(s.params)
+            )
             reports[f"{scen}/{name}"] = rep
     path = out / "margins_paper.json"
     path.write_text(

@@ -170,9 +170,12 @@ def _margins(out: Path, controllers, sensors) -> pd.DataFrame:
             ctrl = wb.scenario_controller(sc, c)
             try:
                 if s == "full-state":
-                    rep = wb.margin_report(ctrl, sc.plant_model(), params=sc.params)
+                    rep = wb.margin_report(
+                        ctrl, sc.plant_model(), wb.OperatingPoint.paper(sc.params)
+                    )
                 else:
-                    rep = output_feedback_margins(ctrl, sc.plant_model(), params=sc.params)
+                    at = wb.OperatingPoint.paper(sc.params)
+                    rep = output_feedback_margins(ctrl, sc.plant_model(), at)
                 row = {
                     "controller": c,
                     "sensors": s,

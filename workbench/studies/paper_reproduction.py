@@ -155,13 +155,12 @@ def q2_spectrum(result: wb.SimResult, band: tuple[float, float], t_from: float =
 def ringing_pole(
     controller: wb.Controller,
     plant: wb.FlexibleBoom,
-    theta1: float,
-    theta2: float,
+    at: wb.OperatingPoint,
     band: tuple[float, float],
 ) -> dict:
     """Least-damped pole of the linearized closed loop with its frequency inside ``band``.
 
-    The loop is linearized at the configuration by :func:`workbench.margin_report`
+    The loop is linearized at the operating point ``at`` by :func:`workbench.margin_report`
     (plant, controller and the controller's states, the network's weights included).
 
     Returns
@@ -169,7 +168,7 @@ def ringing_pole(
     dict
         ``frequency_hz`` (imaginary part / 2 pi), ``damping_ratio``, ``real``, ``imag``.
     """
-    rep = wb.margin_report(controller, plant, theta1, theta2)
+    rep = wb.margin_report(controller, plant, at)
     p = np.asarray(rep.poles, dtype=complex)
     f = p.imag / (2 * np.pi)
     p = p[(f >= band[0]) & (f <= band[1])]
@@ -195,7 +194,10 @@ def q2_ringing(result: wb.SimResult, scenario: wb.Scenario, controller, t_from: 
     spec = q2_spectrum(result, band, t_from)
     plant = wb.FlexibleBoom(scenario.params)
     theta1 = scenario.reference.theta1
-    poles = {th2: ringing_pole(controller, plant, theta1, th2, band) for th2 in (-1.0, 0.0, 1.0)}
+    poles = {
+        th2: ringing_pole(controller, plant, wb.OperatingPoint((theta1, th2)), band)
+        for th2 in (-1.0, 0.0, 1.0)
+    }
     f_pole = poles[0.0]["frequency_hz"]
     span = [
         min(p["frequency_hz"] for p in poles.values()),

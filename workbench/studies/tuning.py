@@ -81,9 +81,11 @@ def _margins(controller: str, options: dict) -> dict:
     """Disk margin at the paper's configuration and the smallest over the requirement grid."""
     sc = wb.get_scenario(SCENARIO)
     ctrl = wb.scenario_controller(sc, controller, **options)
-    rep = wb.margin_report(ctrl, sc.plant_model(), params=sc.params, check_poles=False)
-    conf = np.array(wb.Requirements().configurations)
-    mb = wb.margin_batch(ctrl, sc.plant_model(), conf[:, 0], conf[:, 1], sc.params)
+    rep = wb.margin_report(
+        ctrl, sc.plant_model(), wb.OperatingPoint.paper(sc.params), check_poles=False
+    )
+    conf = [wb.OperatingPoint(c, sc.params) for c in wb.Requirements().configurations]
+    mb = wb.margin_batch(ctrl, sc.plant_model(), conf)
     alpha = np.where(mb.stable, mb.disk_alpha, 0.0)
     return {
         "disk_margin": rep.disk_margin.alpha if rep.closed_loop_stable else 0.0,
