@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .model.operating_point import PAPER_JOINTS
+
 __all__ = ["Reference", "PaperReference", "ConstantReference", "PointToPointReference"]
 
 
@@ -50,7 +52,7 @@ class PaperReference(Reference):
         Angular frequency of the sine in rad/s (1).
     """
 
-    theta1: float = 2 * math.pi / 3
+    theta1: float = PAPER_JOINTS[0]
     amplitude: float = 1.0
     frequency: float = 1.0
 
@@ -73,7 +75,7 @@ class PaperReference(Reference):
 class ConstantReference(Reference):
     """A constant set point for the six coordinates (zero rate and acceleration)."""
 
-    value: tuple = (2 * math.pi / 3, 0.0, 0.0, 0.0, 0.0, 0.0)
+    value: tuple = (*PAPER_JOINTS, 0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         v = np.asarray(self.value, dtype=float)
@@ -103,7 +105,7 @@ class PointToPointReference(Reference):
         Start time and duration of the move in s.
     """
 
-    start: tuple = (2 * math.pi / 3, 0.0)
+    start: tuple = PAPER_JOINTS
     goal: tuple = (math.pi / 2, 0.6)
     t_start: float = 1.0
     duration: float = 4.0

@@ -36,6 +36,7 @@ import numpy as np
 
 from .model.boom import FlexibleBoom
 from .model.cylinders import CylinderGeometry
+from .model.operating_point import PAPER_JOINTS
 from .model.variant import PlantVariant
 from .params import ConfigurationError, PlatformParams
 from .reference import ConstantReference, PaperReference, PointToPointReference, Reference
@@ -66,7 +67,7 @@ def paper_initial_state(modes: int = 2) -> np.ndarray:
     """
     nc = 2 + 2 * int(modes)
     x0 = np.zeros(2 * nc)
-    x0[0], x0[nc + 1] = 2 * math.pi / 3, 1.0
+    x0[0], x0[nc + 1] = PAPER_JOINTS[0], 1.0
     return x0
 
 
@@ -411,7 +412,7 @@ _PAPER_LIBRARY: dict[str, Scenario] = {
         params=_TABLE1,
         nominal=_UNKNOWN_LOAD,
         reference=PointToPointReference(),
-        x0=tuple(np.r_[2 * math.pi / 3, 0.0, np.zeros(10)]),
+        x0=tuple(np.r_[PAPER_JOINTS, np.zeros(10)]),
     ),
 }
 
@@ -485,7 +486,7 @@ HYDRAULIC_SCENARIO_NAMES = (
 """Duty cycles of the hydraulic boom (:func:`hydraulic_scenarios`)."""
 
 HYDRAULIC_MOVE = PointToPointReference(
-    start=(2 * math.pi / 3, 0.0), goal=(2 * math.pi / 3 - 0.05, 0.2), t_start=1.0, duration=9.0
+    start=PAPER_JOINTS, goal=(PAPER_JOINTS[0] - 0.05, 0.2), t_start=1.0, duration=9.0
 )
 """A 1.87 m platform move in 9 s: peak speed 0.39 m/s, peak acceleration 0.14 m/s^2
 (MEWP drives stay well below 1 m/s; docs/design/hydraulics.md)."""
@@ -511,7 +512,7 @@ def hydraulic_scenarios() -> dict[str, Scenario]:
     from .model.hydraulics import HydraulicParams
 
     boom = FlexibleBoom.from_variant(HYDRAULIC)
-    x_start = boom.equilibrium(2 * math.pi / 3, 0.0, _TABLE1).x
+    x_start = boom.equilibrium(*PAPER_JOINTS, _TABLE1).x
     stop = dataclasses.replace(HYDRAULIC, hydraulics=HydraulicParams(emergency_stop=5.0))
     base = (
         "The realistic boom (energy model, 2 modes per beam, 2 % damping) with its two "

@@ -14,6 +14,8 @@ matplotlib.use("Agg", force=False)
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..model.operating_point import PAPER_JOINTS  # noqa: E402
+
 __all__ = [
     "plot_modal_frequencies",
     "plot_modal_heatmaps",
@@ -40,7 +42,7 @@ def plot_modal_frequencies(mm, *, axis: str = "theta2", at: float | None = None)
     fig, axes = plt.subplots(1, nq, figsize=(3.2 * nq, 3.2), constrained_layout=True)
     axes = np.atleast_1d(axes)
     if axis == "theta2":
-        at = 2 * math.pi / 3 if at is None else at
+        at = PAPER_JOINTS[0] if at is None else at
         i = int(np.argmin(np.abs(mm.theta1 - at)))
         x, data, other = mm.theta2, mm.frequency_hz[:, i, :, :], ("theta1", mm.theta1[i])
         clamped = mm.clamped_hz[:, i, :, :]

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..model.boom import FlexibleBoom
 from ..model.linalg import solve2
+from ..model.operating_point import PAPER_JOINTS
 from ..model.saturation import saturate
 from ..model.variant import PlantVariant
 from ..params import ConfigurationError, PlatformParams
@@ -174,7 +175,7 @@ def base_gains(
         )
     plant = FlexibleBoom.from_variant(variant, nominal)
     n = plant.n_coordinates
-    eq = plant.equilibrium(2 * np.pi / 3, 0.0, nominal)
+    eq = plant.equilibrium(*PAPER_JOINTS, nominal)
     inertia = np.diag(plant.mass(eq.x, nominal)).copy()
     stiffness = np.diag(plant.bias_jacobians(eq.x, nominal)[0]).copy()
     w = float(bandwidth)
@@ -199,7 +200,7 @@ def cylinder_base_gains(model: CollocatedModel, nominal: PlatformParams, bandwid
     """
     plant = model.plant
     x = np.zeros(plant.n_states)
-    x[0] = 2 * np.pi / 3
+    x[0] = PAPER_JOINTS[0]
     A = np.asarray(model.function(x, nominal.to_vector())[2])
     if model.output == "angles":
         inertia = np.diag(plant.mass(x, nominal))[:2].copy()

@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from ..model.linalg import solve2
+from ..model.operating_point import PAPER_JOINTS
 from ..model.saturation import saturate
 from ..model.variant import PlantVariant
 from ..params import ConfigurationError, PlatformParams
@@ -123,7 +124,7 @@ def spread_centers(n_per_axis: int = 5, width: float = 0.6) -> RBFNetwork:
     for th2 in g:
         for dth2 in g:
             c = np.zeros(12)
-            c[0], c[1], c[7] = 2 * np.pi / 3, th2, dth2
+            c[0], c[1], c[7] = PAPER_JOINTS[0], th2, dth2
             centers.append(c)
     return RBFNetwork(centers=np.array(centers), widths=np.full(len(centers), width))
 

@@ -10,12 +10,12 @@ stability margins analyse.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 
+from ..model.operating_point import PAPER_JOINTS
 from ..params import ConfigurationError
 from .base import BoundEstimator, Estimator
 
@@ -75,7 +75,7 @@ class SteadyStateKalman(Estimator):
         reference centre, ``(2 pi/3, 0)``).
     """
 
-    operating_point: tuple = (2 * math.pi / 3, 0.0)
+    operating_point: tuple = PAPER_JOINTS
 
     name = "kalman"
 

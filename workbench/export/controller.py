@@ -40,6 +40,7 @@ import numpy as np
 from .._version import __version__
 from ..controllers.base import CompiledStep, Controller, ReferenceSignals, StepInfo
 from ..io import atomic_write_text, dumps_json, loads_json
+from ..model.operating_point import PAPER_JOINTS
 from .csource import fill, generate, template
 from .errors import configuration_error
 from .step import StepFunctions
@@ -294,7 +295,7 @@ def export_controller(
     plant = plant or nominal_plant
     if x0 is None:
         x0 = np.zeros(plant.n_states)
-        x0[0], x0[plant.n_coordinates + 1] = 2 * np.pi / 3, 1.0
+        x0[0], x0[plant.n_coordinates + 1] = PAPER_JOINTS[0], 1.0
     ref_fn = reference_vector(reference, fns.reference_offsets)
     rows = _replay(controller, period, reference, x0, params, plant, replay_steps, ref_fn)
     header = (

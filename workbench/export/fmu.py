@@ -33,7 +33,7 @@ import numpy as np
 
 from .._version import __version__
 from ..integrators.dopri import _DRIVER as DOPRI_DRIVER
-from ..model import FlexibleBoom
+from ..model import PAPER_JOINTS, FlexibleBoom
 from ..params import PARAM_NAMES, PlatformParams
 from .csource import fill, generate, template
 from .errors import configuration_error
@@ -297,7 +297,7 @@ def export_fmu(
     nx, nu, npar = plant.n_states, plant.n_inputs, plant.n_params
     if x0 is None:
         x0 = np.zeros(nx)
-        x0[0], x0[plant.n_coordinates + 1] = 2 * np.pi / 3, 1.0
+        x0[0], x0[plant.n_coordinates + 1] = PAPER_JOINTS[0], 1.0
     x0 = np.asarray(x0, dtype=float).ravel()
     if x0.shape != (nx,) or not np.all(np.isfinite(x0)):
         raise configuration_error(f"x0 must be {nx} finite values, got shape {x0.shape}", "x0", x0)

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..controllers import nmpc_build
 from ..controllers.base import ReferenceSignals, coordinate_reference
+from ..model.operating_point import PAPER_JOINTS
 from .errors import configuration_error
 from .step import StepFunctions
 
@@ -32,7 +33,7 @@ def _squarings_and_balance(ctrl):
     import scipy.linalg
 
     plant = ctrl.nominal_boom
-    eq = plant.equilibrium(2 * math.pi / 3, 0.0)
+    eq = plant.equilibrium(*PAPER_JOINTS)
     A, _ = plant.jacobians(eq.x, eq.u)
     _, (bal, _) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
     Ab = A * bal[None, :] / bal[:, None]

@@ -196,7 +196,7 @@ class FlexibleBoom:
     Examples
     --------
     >>> boom = FlexibleBoom()
-    >>> eq = boom.equilibrium(2 * np.pi / 3, 0.0)
+    >>> eq = boom.equilibrium(2.0, 0.3)
     >>> bool(np.allclose(boom.rhs(eq.x, eq.u), 0.0))
     True
     >>> FlexibleBoom(model="lagrange", modes=3, actuation="cylinders").input_names

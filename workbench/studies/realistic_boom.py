@@ -324,7 +324,7 @@ def _answer(tab: pd.DataFrame, t_settle: float = T_SETTLE) -> list[str]:
             )
         )
         sc = wb.get_scenario(s)
-        eq = sc.plant_model().equilibrium(2 * np.pi / 3, 0.0, sc.params)
+        eq = sc.plant_model().equilibrium(*wb.PAPER_JOINTS, sc.params)
         static = abs(eq.x[list(sc.plant_model().state_names).index("delta21")])
         ex = get("realistic-exact", bs, "late_rms_modal_rates_m_s")
         v_mpc = get(s, "nmpc (200 Hz, N=40)", "late_rms_modal_rates_m_s")
