@@ -28,7 +28,7 @@ def _print_json(obj) -> None:
 
 
 def _cmd_modal(args) -> int:
-    from . import FlexibleBoom, PlatformParams, modal_analysis
+    from . import FlexibleBoom, OperatingPoint, PlatformParams, modal_analysis
 
     params = PlatformParams(load_mass=args.load_mass)
     boom = FlexibleBoom(
@@ -38,7 +38,7 @@ def _cmd_modal(args) -> int:
         damping_ratio=args.damping_ratio,
         actuation=args.actuation,
     )
-    res = modal_analysis(boom, args.theta1, args.theta2)
+    res = modal_analysis(boom, OperatingPoint((args.theta1, args.theta2)))
     if args.json:
         _print_json(res.to_dict())
     else:
@@ -292,27 +292,19 @@ def _cmd_report(args) -> int:
 
 def _cmd_margins(args) -> int:
     """Stability margins of a controller at one configuration."""
-    from . import margin_report
+    from . import OperatingPoint, margin_report
 
     _, gains = _gains_file(args, args.controller)
     design = _design(args, gains)
+    at = OperatingPoint((args.theta1, args.theta2), design.params)
     if design.sensors != "full-state":
         # the estimator inside the controller: the observer-based loop
         from .analysis.output_margins import output_feedback_margins
 
-        rep = output_feedback_margins(
-            design.controller, design.plant, args.theta1, args.theta2, params=design.params
-        )
+        rep = output_feedback_margins(design.controller, design.plant, at)
     else:
         # the design's controller (its nominal model and variant) on its true plant
-        rep = margin_report(
-            design.controller,
-            design.plant,
-            args.theta1,
-            args.theta2,
-            params=design.params,
-            sampled=args.sampled,
-        )
+        rep = margin_report(design.controller, design.plant, at, sampled=args.sampled)
     if args.json:
         _print_json({"scenario": args.scenario, **rep.to_dict()})
     else:

@@ -33,6 +33,7 @@ from .controllers.tunable import GainError, Tunable, gain_options, tunables
 from .design import compose, controller_config
 from .io import FileFormatError, atomic_write_text, dumps_json, loads_json
 from .metrics import is_success
+from .model.operating_point import PAPER_JOINTS, OperatingPoint
 from .params import ConfigurationError
 from .runner import Study
 from .scenarios import Scenario, get_scenario
@@ -59,7 +60,7 @@ FAILED_RUN_ERROR_M = 1.0
 SAMPLERS = ("tpe", "cmaes")
 GAINS_FORMAT = "workbench-gains/1"
 STUDY_NAME = "workbench-tune"
-_TWO_PI_3 = 2 * math.pi / 3
+_THETA1 = PAPER_JOINTS[0]
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,7 @@ class Requirements:
     """
 
     min_disk_margin: float = 0.05
-    configurations: tuple = ((_TWO_PI_3, -1.0), (_TWO_PI_3, 0.0), (_TWO_PI_3, 1.0))
+    configurations: tuple = ((_THETA1, -1.0), (_THETA1, 0.0), (_THETA1, 1.0))
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.min_disk_margin) and 0 <= self.min_disk_margin < 1):
@@ -278,10 +279,10 @@ def _holding_input(scenario) -> np.ndarray:
 
 def _margins(controller: str, scenario, options: dict, req: Requirements) -> tuple[int, float]:
     """(unstable configurations, smallest disk margin) of the linearized loop."""
-    conf = np.array(req.configurations)
+    conf = [OperatingPoint(c, scenario.params) for c in req.configurations]
     try:
         ctrl = compose(scenario, controller, **options).controller
-        mb = margin_batch(ctrl, scenario.plant_model(), conf[:, 0], conf[:, 1], scenario.params)
+        mb = margin_batch(ctrl, scenario.plant_model(), conf)
     except (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError):
         return len(conf), 0.0  # no operating point or no linearization: not a tuning
     stable = np.asarray(mb.stable, dtype=bool)
