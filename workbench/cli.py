@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import errno
 import json
-import math
 import os
 import sys
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .io import to_jsonable
+from .model.operating_point import PAPER_JOINTS
 
 __all__ = ["main"]
 
@@ -53,7 +53,7 @@ def _cmd_demo(args) -> int:
     boom = FlexibleBoom()
     print(f"Model: {boom!r}\n")
     print(linear.modal_analysis(boom).table())
-    eq = boom.equilibrium(2 * np.pi / 3, 0.0)
+    eq = boom.equilibrium(*PAPER_JOINTS)
     u = eq.u.copy()
     u[1] += 1000.0  # a 1 kN m step on the beam-2 joint torque
     res = simulate(boom, x0=eq.x, u=u, t_final=1.0, dt=0.01)
@@ -435,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("modal", help="modal table of the linearized boom at an equilibrium")
-    p.add_argument("--theta1", type=float, default=2 * math.pi / 3, help="rad (default 2 pi/3)")
+    p.add_argument("--theta1", type=float, default=PAPER_JOINTS[0], help="rad (default 2 pi/3)")
     p.add_argument("--theta2", type=float, default=0.0, help="rad (default 0)")
     p.add_argument("--load-mass", type=float, default=200.0, help="kg (default 200)")
     p.add_argument("--model", default="paper", choices=["paper", "lagrange"])
@@ -501,7 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("margins", help="stability margins of a controller at a configuration")
     p.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
-    p.add_argument("--theta1", type=float, default=2 * math.pi / 3, help="rad (default 2 pi/3)")
+    p.add_argument("--theta1", type=float, default=PAPER_JOINTS[0], help="rad (default 2 pi/3)")
     p.add_argument("--theta2", type=float, default=0.0, help="rad (default 0)")
     p.add_argument(
         "--scenario", default="paper", choices=scenario_names(), help="plant and nominal model"

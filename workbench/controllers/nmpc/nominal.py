@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ...model.operating_point import PAPER_JOINTS
 from ...model.variant import PlantVariant
 from ...params import ConfigurationError, PlatformParams
 from ..base import (
@@ -436,7 +437,7 @@ class NMPC(Controller):
 
         # balancing and number of squarings of the exponential scheme, from the Jacobian
         # at the rest position of the paper (the stiffness sets the norm, not the pose)
-        eq = self._plant.equilibrium(2 * math.pi / 3, 0.0)
+        eq = self._plant.equilibrium(*PAPER_JOINTS)
         A, _ = self._plant.jacobians(eq.x, eq.u)
         import scipy.linalg  # setup only
 
