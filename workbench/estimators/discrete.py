@@ -16,13 +16,11 @@ Augmentations (the estimator's extra states, random walks):
 
 from __future__ import annotations
 
-import hashlib
-
 import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from ..integrators.cache import compile_library
+from ..integrators.cache import compiled_functions
 from ..params import ConfigurationError
 
 __all__ = ["AUGMENTATIONS", "DISCRETIZATIONS", "DiscreteModel", "compiled_functions"]
@@ -36,20 +34,6 @@ the model linearized at the current estimate."""
 
 _LOAD = 4  # index of the load mass in the parameter vector
 _CACHE: dict = {}
-
-
-def compiled_functions(functions, name: str):
-    """``functions`` compiled to C through the compile cache (the same functions,
-    uncompiled, when no compiler is available: same results, slower)."""
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    for f in functions:
-        gen.add(f)
-    src = gen.dump()
-    tag = hashlib.sha256(src.encode()).hexdigest()[:8]
-    lib = compile_library(src, f"{name}_{tag}")
-    if lib is None:
-        return list(functions)
-    return [ca.external(f.name(), str(lib)) for f in functions]
 
 
 class DiscreteModel:

@@ -32,6 +32,7 @@ import casadi as ca
 
 __all__ = [
     "compile_library",
+    "compiled_functions",
     "load_library",
     "verify_library",
     "cache_dir",
@@ -333,3 +334,17 @@ def load_library(src: str, name: str, load: Callable[[str], object], flags=FLAGS
             )
             _remove(so, _record_path(so))
     return None
+
+
+def compiled_functions(functions, name: str):
+    """CasADi ``functions`` compiled to C in one library through the cache (the same
+    functions, uncompiled, when no compiler is available: same results, slower)."""
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    src = gen.dump()
+    tag = hashlib.sha256(src.encode()).hexdigest()[:8]
+    lib = compile_library(src, f"{name}_{tag}")
+    if lib is None:
+        return list(functions)
+    return [ca.external(f.name(), str(lib)) for f in functions]
