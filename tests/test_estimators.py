@@ -71,7 +71,6 @@ def test_noiseless_estimate_converges_to_the_true_state():
         wb.scenario_controller(sc, "backstepping"),
         sensors,
         ExtendedKalmanFilter(initial_std=(3e-3, 1e-4, 1e-2, 1e-2)),
-        plant_params=sc.params,
         initial_offset=offset,
     )
     res = wb.run_scenario(sc, c, t_final=0.3)
@@ -128,7 +127,6 @@ def test_augmented_estimate_finds_the_unknown_load(augment):
     c = output_feedback(
         wb.scenario_controller(sc, "backstepping"),
         "standard",
-        plant_params=sc.params,
         augment=augment,
     )
     res = wb.run_scenario(sc, c, t_final=0.5)

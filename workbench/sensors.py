@@ -6,9 +6,12 @@ noise, bias and quantization where physical. Its measurement function
 ``h(x, u, p)`` (:meth:`SensorSet.measurement_function`) is a CasADi function of the
 boom model; :meth:`SensorSet.measure` adds the noise of sample ``k`` (drawn from
 ``numpy.random.default_rng([seed, k])``, so a resumed run draws the same noise), the
-bias and the quantization. Named sets: :func:`sensor_set` (``"full-state"``, today's
-behaviour, ``"standard"``, ``"encoders"``, ``"cylinder"``). The derivation of every
-channel is in docs/design/output_feedback.md.
+bias and the quantization. The simulator reads the sensors of a controller that has
+them (``controller.sensors``) on the true plant with the run's parameters, and hands
+the readings to the controller as a :class:`Measurement`. Named sets:
+:func:`sensor_set` (``"full-state"``, today's behaviour, ``"standard"``,
+``"encoders"``, ``"cylinder"``). The derivation of every channel is in
+docs/design/output_feedback.md.
 
 >>> s = sensor_set("standard")
 >>> s.channels
@@ -23,6 +26,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .integrators.cache import compiled_functions
 from .model.boom import FlexibleBoom
 from .params import ConfigurationError
 
@@ -32,6 +36,7 @@ __all__ = [
     "PlatformIMU",
     "CylinderTransducers",
     "SensorSet",
+    "Measurement",
     "SENSOR_SETS",
     "sensor_set",
     "strain_gain",
@@ -331,6 +336,35 @@ class CylinderTransducers:
 
 
 _H_CACHE: dict = {}
+_H_COMPILED: dict = {}
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the simulator hands a controller with sensors at one sample.
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        The readings of every channel (:meth:`SensorSet.measure` of the true plant's
+        ``h(x, u, p)``); only the channels in ``available`` reported at this sample.
+    available : numpy.ndarray
+        Indices of the channels that report at this sample (:meth:`SensorSet.available`).
+    u : numpy.ndarray
+        The input the plant received over the last period (the readings depend on it),
+        after the simulator's input limits.
+    k : int
+        The sample's index (its noise is drawn from ``default_rng([seed, k])``).
+    input_limits : numpy.ndarray or None
+        The limits the simulator clips the controller's input to (None: none), so that an
+        estimator predicts with the input the plant will receive.
+    """
+
+    y: np.ndarray
+    available: np.ndarray
+    u: np.ndarray
+    k: int
+    input_limits: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -447,6 +481,22 @@ class SensorSet:
                 "measurement", [xs, us, ps], [ca.vertcat(*y)], ["x", "u", "p"], ["y"]
             )
         return _H_CACHE[key]
+
+    def compiled_measurement(self, plant: FlexibleBoom):
+        """:meth:`measurement_function` compiled to C (cached per plant variant and set;
+        the function itself where nothing compiles)."""
+        key = (plant.variant, self.sensors)
+        if key not in _H_COMPILED:
+            h = self.measurement_function(plant)
+            _H_COMPILED[key] = compiled_functions([h], "sensors")[0]
+        return _H_COMPILED[key]
+
+    def read(self, h, x, u, p, k: int, input_limits=None) -> Measurement:
+        """The :class:`Measurement` of sample ``k``: ``h(x, u, p)`` (a function of
+        :meth:`compiled_measurement`) with the noise, bias and quantization of
+        :meth:`measure`."""
+        y = self.measure(np.asarray(h(x, u, p)).ravel(), k)
+        return Measurement(y, self.available(k), np.asarray(u, dtype=float), int(k), input_limits)
 
     def measure(self, y_true, k: int) -> np.ndarray:
         """The readings of sample ``k``: ``y_true`` plus bias and seeded noise, quantized."""

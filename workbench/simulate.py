@@ -4,8 +4,13 @@
 of :class:`SolverOptions` (:mod:`workbench.integrators`). A continuous controller's law
 (CasADi) joins the plant in one closed-loop ODE over ``[x; z]``; a sampled controller is
 stepped once per period with a zero-order hold while the plant is integrated in between,
-the whole loop in C where the controller's step compiles (``compiled_loop``). The run's
-outputs are evaluated by one compiled call. :func:`simulate_batch` runs many true
+the whole loop in C where the controller's step compiles (``compiled_loop``). A controller
+with sensors (``controller.sensors``, output feedback) is handed a
+:class:`~workbench.sensors.Measurement` at each sample instead of the state: the
+simulator reads the sensors on the plant, ``h(x, u_prev, p)`` with the run's true
+parameters at that instant (after a ``param_change`` the new ones) and the set's seeded
+noise, bias and quantization, and records the readings (signal ``"measurement"``). The
+run's outputs are evaluated by one compiled call. :func:`simulate_batch` runs many true
 parameter sets of one configuration from one build. An integrator failure or a diverging
 state never raises out of :func:`simulate`: the result says so, with the time reached and
 the trajectory up to there.
@@ -151,7 +156,8 @@ def simulate(
         example a wind force on the platform mapped through the platform Jacobian.
     measurement_noise : callable, optional
         ``measurement_noise(t)`` returning one value per state, added to the state the controller
-        measures (CasADi expressions of time; for example seeded band-limited noise).
+        measures (CasADi expressions of time; for example seeded band-limited noise); for
+        a controller with sensors, to the state its sensors read.
     param_change : (float, PlatformParams), optional
         The plant's parameters switch to the given ones at the given time (a payload
         change in mid-motion).
@@ -159,8 +165,9 @@ def simulate(
         Sampled-data runs only. None (default): the whole loop (controller step,
         zero-order hold, integration between samples) runs in C when the integrator is
         DOPRI5, the controller's step compiles (:meth:`Controller.step_function` or
-        :meth:`Controller.compiled_step`) and there is no measurement noise; otherwise
-        the controller is called from Python once per sample. False: always the Python
+        :meth:`Controller.compiled_step`), there is no measurement noise and the
+        controller reads no sensors; otherwise the controller is called from Python once
+        per sample. False: always the Python
         loop. True: the compiled loop or a ``ConfigurationError`` saying why not. Both
         loops give the same result (``stats["compiled_loop"]`` tells which ran).
 
@@ -241,6 +248,13 @@ def _run_spec(
                 f"param_change must be (finite time, PlatformParams), got {param_change!r}"
             )
     extras = _Extras(disturbance, measurement_noise, param_change)
+    if controller is not None and controller.reads_sensors and controller.is_continuous:
+        raise ConfigurationError(
+            f"{controller.name}: a controller with sensors must be sampled (it is handed "
+            "measurements, not the state), but it has a continuous law",
+            "controller",
+            controller,
+        )
     sampled = controller is not None and (sample_period is not None or not controller.is_continuous)
     period = None
     if sampled:
@@ -693,6 +707,7 @@ class _SampledSetup:
     limits: object
     extras: object
     points: object = None
+    measurement: object = None  # the sensors' compiled h(x, u, p), or None
 
 
 _SAMPLED_CACHE: dict = {}
@@ -746,11 +761,23 @@ def _sampled_setup(plant, controller, tgrid, reference, solver, period, limits, 
         [ts2, xs, zs2],
         [ca.vec(ca.vertcat(ref_sig.xd))] + [ca.reshape(v, -1, 1) for v in mons.values()],
     )
+    measurement = None
+    if controller.reads_sensors:
+        measurement = controller.sensors.compiled_measurement(plant)
+        if tgrid[0] < 0:
+            raise ConfigurationError(
+                f"t[0] must be >= 0 with sensors (sample k = t / period draws the noise of "
+                f"sample k), got {tgrid[0]!r}",
+                "t",
+                tgrid[0],
+            )
     native = None
     if compiled_loop is not False:
         why = None
         if not isinstance(integrator, DopriIntegrator):
             why = f"the integrator is {integrator.name!r}, not a compiled DOPRI5"
+        elif measurement is not None:
+            why = f"{controller.name!r} reads sensors, which only the Python loop evaluates"
         elif n_samples > 0:
             native = _native_step(controller, reference, period, nx, noise_fn)
             if native is None:
@@ -768,7 +795,7 @@ def _sampled_setup(plant, controller, tgrid, reference, solver, period, limits, 
         points = pointwise.compile_pointwise(fn, "sampled")
     setup = _SampledSetup(
         integrator, noise_fn, mon_fn, mon_names, idx_out, n_samples, native, reference, solver,
-        period, limits, extras, points,
+        period, limits, extras, points, measurement,
     )  # fmt: skip
     if key is not None:
         if len(_SAMPLED_CACHE) >= _BUILD_CACHE_SIZE:
@@ -797,11 +824,12 @@ def _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time):
             p_extra, s.limits, s.solver,
         )  # fmt: skip
         X, Z, U, solve_times, status, message = run["X"], run["Z"], run["U"], *run["out"]
+        Y = None
         stats.update(run["stats"])
     else:
-        X, Z, U, solve_times, status, message = _python_loop(
+        X, Z, U, solve_times, status, message, Y = _python_loop(
             s.integrator, controller, tgrid[0], s.period, s.n_samples, x0, z, s.reference,
-            p_true, p_extra, s.limits, s.solver, s.noise_fn, stats,
+            p_true, p_extra, s.limits, s.solver, s.noise_fn, stats, s.measurement,
         )  # fmt: skip
     wall = time.perf_counter() - wall_start
     n_done = len(X)
@@ -815,9 +843,10 @@ def _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time):
     Ua = np.asarray(U)[keep]
     tg = tgrid[: len(keep)]
     stats["compiled_loop"] = int(s.native is not None)
+    readings = None if Y is None else np.asarray(Y).reshape(n_done, -1)[keep]
     return _sampled_result(
         plant, controller, tg, Xa, Za, Ua, keep, s.mon_fn, s.mon_names, solve_times, stats,
-        s.period, status, message, wall, build_time, s.integrator, p_true, s.points,
+        s.period, status, message, wall, build_time, s.integrator, p_true, s.points, readings,
     )  # fmt: skip
 
 
@@ -922,17 +951,33 @@ def _python_loop(
     solver,
     noise_fn,
     stats,
+    measurement=None,
 ):
-    """The sampled loop with one Python call of the controller per sample."""
+    """The sampled loop with one Python call of the controller per sample.
+
+    With ``measurement`` (the compiled ``h(x, u, p)`` of the controller's sensors) the
+    controller is handed the readings of the plant at each sample (:func:`_read`);
+    they are returned as ``Y``, one row per state of ``X`` (else ``Y`` is None).
+    """
     X = [x0.copy()]
     Z = [z.copy()]
     U = []
     infos = []
     x = x0.copy()
     status, message = Status.OK, "integrated to the final time"
+    Y = None
+    if measurement is not None:
+        Y = []
+        k0 = int(round(t0 / period))
+        u_prev = _initial_input(controller, x0, integrator.problem, p_true, p_extra, limits)
     for k in range(n_samples):
         tk = t0 + k * period
         x_meas = x if noise_fn is None else x + np.asarray(noise_fn(tk)).ravel()
+        if Y is not None:
+            obs = _read(controller.sensors, measurement, x_meas, u_prev, tk, k0 + k, p_true,
+                        p_extra, limits)  # fmt: skip
+            Y.append(obs.y)
+            x_meas = obs
         uk, zn, info = controller.discrete_step(tk, x_meas, z, reference, period)
         uk = np.asarray(uk, dtype=float).ravel()
         if limits is not None:
@@ -941,6 +986,8 @@ def _python_loop(
         if not info.success:
             stats["failed_steps"] += 1
         U.append(uk)
+        if Y is not None:
+            u_prev = uk
         p = np.concatenate([p_true, [tk], uk, p_extra])
         step = integrator.integrate(x, p)
         if not step.success:
@@ -966,9 +1013,46 @@ def _python_loop(
             X.pop()
             Z.pop()
             break
+    if Y is not None and len(Y) < len(X):  # the readings of the last state reached
+        k = len(X) - 1
+        tk = t0 + k * period
+        x_meas = X[-1] if noise_fn is None else X[-1] + np.asarray(noise_fn(tk)).ravel()
+        obs = _read(controller.sensors, measurement, x_meas, u_prev, tk, k0 + k, p_true,
+                    p_extra, limits)  # fmt: skip
+        Y.append(obs.y)
+    Y = Y if Y is None else np.array(Y[: len(X)])
     solve_times = [i.solve_time_s for i in infos]
     Uarr = np.array(U) if U else np.zeros((0, 0))
-    return np.array(X), np.array(Z).reshape(len(X), -1), Uarr, solve_times, status, message
+    X, Z = np.array(X), np.array(Z).reshape(len(X), -1)
+    return X, Z, Uarr, solve_times, status, message, Y
+
+
+def _params_at(t, p_true, p_extra):
+    """The plant's parameters at time ``t`` (``p_extra``: a ``param_change``'s new
+    parameters and time, as :meth:`_Extras.param_values` packs them; empty: none)."""
+    n = p_true.size
+    if p_extra.size and t >= p_extra[n]:
+        return p_extra[:n]
+    return p_true
+
+
+def _read(sensors, h, x, u_prev, t, k, p_true, p_extra, limits):
+    """The :class:`~workbench.sensors.Measurement` of sample ``k`` at ``t``: the sensors
+    on the plant with the true parameters of that instant."""
+    return sensors.read(h, x, u_prev, _params_at(t, p_true, p_extra), k, limits)
+
+
+def _initial_input(controller, x0, problem, p_true, p_extra, limits):
+    """The input before the start (:meth:`Controller.initial_input`, zero if None),
+    clipped to the input limits."""
+    nu = problem.n_params - p_true.size - 1 - p_extra.size
+    u0 = controller.initial_input(x0)
+    u0 = np.zeros(nu) if u0 is None else np.asarray(u0, dtype=float).ravel()
+    if u0.shape != (nu,) or not np.all(np.isfinite(u0)):
+        raise ValueError(
+            f"{controller.name}: initial_input must be {nu} finite numbers, got {u0!r}"
+        )
+    return saturate(u0, limits)
 
 
 def _sampled_result(
@@ -991,8 +1075,10 @@ def _sampled_result(
     integrator,
     p_true,
     points=None,
+    readings=None,
 ):
-    """Outputs, monitors and timing statistics of a sampled run, packed as a SimResult."""
+    """Outputs, monitors and timing statistics of a sampled run, packed as a SimResult
+    (``readings``: the sensors' readings at the output times, signal ``"measurement"``)."""
     if points is not None and len(tg):
         vals = points(tg, np.hstack([Xa, Za]), p_true)
         outs = {"u": Ua, "platform": vals[0], "reference": vals[1]}
@@ -1010,6 +1096,8 @@ def _sampled_result(
             outs["reference"] = np.asarray(mres[0]).T
             for name, v in zip(mon_names, mres[1:], strict=True):
                 outs[name] = np.asarray(v).T
+    if readings is not None:
+        outs["measurement"] = readings
     if len(solve_times):
         stats["solve_time_median_s"] = float(np.median(solve_times))
         stats["solve_time_max_s"] = float(np.max(solve_times))

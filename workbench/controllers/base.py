@@ -11,6 +11,13 @@ object. Two kinds exist:
 * a natively **sampled** controller (NMPC) sets ``sample_period`` and overrides
   :meth:`Controller.discrete_step`; the plant is integrated between its samples.
 
+A controller reads the plant state unless it sets :attr:`Controller.sensors` (a
+:class:`~workbench.sensors.SensorSet`): then it is sampled and the simulator reads the
+sensors on the true plant, ``y = h(x, u, p_true)`` with the run's parameters, noise,
+bias and quantization, and passes a :class:`~workbench.sensors.Measurement` to
+:meth:`Controller.discrete_step` in place of the state (output feedback,
+:mod:`.output_feedback`).
+
 Every controller carries its nominal plant variant, ``variant`` (a
 :class:`~workbench.model.PlantVariant`, default the paper's plant), and builds its
 nominal boom from it (:func:`build_nominal_boom`, :attr:`Controller.nominal_boom`).
@@ -417,6 +424,19 @@ class Controller:
     name: str = "controller"
     #: None for a continuous controller; the period in s of a natively sampled one
     sample_period: float | None = None
+    #: None: the controller reads the plant state; a SensorSet: the simulator reads these
+    #: sensors and passes a Measurement to discrete_step instead (module docstring)
+    sensors = None
+
+    @property
+    def reads_sensors(self) -> bool:
+        """True if the simulator hands this controller measurements, not the state."""
+        return self.sensors is not None and not self.sensors.is_full_state
+
+    def initial_input(self, x0: np.ndarray):
+        """The input that held the plant before the start (the first readings of a
+        controller with sensors depend on it); None: zero."""
+        return None
 
     # ------------------------------------------------------------------ state
     @property
@@ -474,8 +494,11 @@ class Controller:
         ----------
         t : float
             Sample instant.
-        x, z : numpy.ndarray
-            Measured plant state and controller state at ``t``.
+        x : numpy.ndarray or Measurement
+            Measured plant state at ``t`` (a :class:`~workbench.sensors.Measurement`
+            for a controller with :attr:`sensors`).
+        z : numpy.ndarray
+            Controller state at ``t``.
         reference : workbench.reference.Reference
         period : float
             Sample period in s.

@@ -1,10 +1,14 @@
 """Output feedback: a controller on the estimates of an estimator fed by sensors.
 
 :class:`OutputFeedback` wraps any controller. It is natively sampled at the sensor
-rate: at each sample it reads the sensors (``y = h(x_true, u_prev, p_true)`` plus the
-seeded noise, bias and quantization of :mod:`workbench.sensors`), updates the
-estimate, calls the inner controller's law on the estimate and predicts the estimate
-over the next period with the input it applies. Its controller state is
+rate and never sees the true plant: it declares its :attr:`~OutputFeedback.sensors`,
+and at each sample the simulator reads them on the true plant (``y = h(x, u_prev,
+p_true)`` with the run's parameters, plus the seeded noise, bias and quantization of
+:mod:`workbench.sensors`) and passes the :class:`~workbench.sensors.Measurement`. The
+controller updates the estimate with it, calls the inner controller's law on the
+estimate and predicts the estimate over the next period with the input the plant
+receives (clipped to the simulator's input limits, which the measurement carries).
+Its controller state is
 ``z = [inner controller state; x_hat (and augmentation); P flattened; u_prev; k]``, so
 sampled-data simulation, studies and resume work unchanged. A sampled inner controller
 (NMPC) is stepped every ``inner.sample_period / period`` samples, its input held in
@@ -23,12 +27,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..estimators import Estimator, make_estimator
-from ..estimators.discrete import compiled_functions
-from ..model.boom import FlexibleBoom
 from ..model.saturation import saturate
-from ..model.variant import PlantVariant
-from ..params import ConfigurationError, PlatformParams
-from ..sensors import SensorSet, sensor_set
+from ..params import ConfigurationError
+from ..sensors import Measurement, SensorSet, sensor_set
 from .base import Controller, StepInfo, project_state
 
 __all__ = [
@@ -58,14 +59,6 @@ class OutputFeedback(Controller):
         What the machine measures (not ``"full-state"``).
     estimator : Estimator
         The estimator's configuration; it runs on the inner controller's nominal model.
-    plant_params : PlatformParams, optional
-        The true plant's parameters, which the sensors' readings follow (default: the
-        inner controller's nominal ones).
-    plant_variant : PlantVariant, optional
-        The true plant's variant (default: the inner controller's).
-    input_limits : array_like, optional
-        Limits the applied input is clipped to (so the estimator predicts with the
-        input the plant receives).
     initial_offset : array_like, optional
         Error of the initial estimate (added to the true initial state; default 0).
     """
@@ -75,9 +68,6 @@ class OutputFeedback(Controller):
         controller: Controller,
         sensors: SensorSet,
         estimator: Estimator,
-        plant_params: PlatformParams | None = None,
-        plant_variant: PlantVariant | None = None,
-        input_limits=None,
         initial_offset=None,
     ) -> None:
         if not isinstance(controller, Controller) or isinstance(controller, OutputFeedback):
@@ -111,12 +101,6 @@ class OutputFeedback(Controller):
         self.estimator = estimator
         self.name = controller.name
         self.sample_period = sensors.sample_period
-        self.plant_params = plant_params if plant_params is not None else controller.nominal
-        self.plant_variant = plant_variant if plant_variant is not None else nominal.variant
-        self.true_plant = FlexibleBoom.from_variant(self.plant_variant)
-        self._p_true = self.plant_params.to_vector()
-        self._h_true = _true_measurement(sensors, self.true_plant)
-        self.input_limits = None if input_limits is None else np.asarray(input_limits, float)
         n_nom = nominal.n_states
         off = np.zeros(n_nom) if initial_offset is None else np.asarray(initial_offset, float)
         if off.shape != (n_nom,) or not np.all(np.isfinite(off)):
@@ -179,10 +163,6 @@ class OutputFeedback(Controller):
         unames = tuple(f"uprev_{n}" for n in nb.input_names)
         return (*self.inner.state_names, *xnames, *pnames, *unames, "sample")
 
-    @property
-    def n_plant_states(self) -> int:
-        return self.true_plant.n_states
-
     def initial_state(self, x0: np.ndarray) -> np.ndarray:
         """Inner state, the estimate ``x0`` (projected on the nominal coordinates) with
         its initial covariance, sample 0, and as the previous input the nominal model's
@@ -190,12 +170,16 @@ class OutputFeedback(Controller):
         x0n = project_state(np.asarray(x0, dtype=float).ravel(), self.nominal_boom.modes)
         z_in = np.asarray(self.inner.initial_state(x0n), dtype=float).ravel()
         xa, P = self.bound.initial(x0n + self.initial_offset)
-        nb = self.nominal_boom
+        return np.concatenate([z_in, xa, P.ravel(), self.initial_input(x0), [0.0]])
+
+    def initial_input(self, x0: np.ndarray) -> np.ndarray:
+        """The nominal model's holding input at ``x0``'s angles (what held the boom
+        before the start; zero where a cylinder line runs through its pivot)."""
+        x0n = project_state(np.asarray(x0, dtype=float).ravel(), self.nominal_boom.modes)
         try:
-            u0 = nb.equilibrium(x0n[0], x0n[1], params=self.nominal).u
+            return self.nominal_boom.equilibrium(x0n[0], x0n[1], params=self.nominal).u
         except ValueError:  # a cylinder line through its pivot: no holding input
-            u0 = np.zeros(self._nu)
-        return np.concatenate([z_in, xa, P.ravel(), u0, [0.0]])
+            return np.zeros(self._nu)
 
     def split_state(self, z):
         """``(z_inner, xa, P, u_prev, k)`` of a controller state (or rows of states)."""
@@ -205,16 +189,30 @@ class OutputFeedback(Controller):
         P = z[..., s["P"]].reshape(*z.shape[:-1], na, na)
         return z[..., s["inner"]], z[..., s["xhat"]], P, z[..., s["u"]], z[..., s["k"]]
 
-    def discrete_step(self, t, x, z, reference, period):
-        """Measure, update, control on the estimate, predict (module docstring)."""
-        x = np.asarray(x, dtype=float).ravel()
-        z_in, xa, P, u_prev, k = self.split_state(np.asarray(z, dtype=float).ravel())
+    def discrete_step(self, t, y, z, reference, period):
+        """Update with the measurement ``y``, control on the estimate, predict (module
+        docstring).
+
+        Parameters
+        ----------
+        t : float
+        y : Measurement
+            The simulator's readings of this sample (:attr:`sensors`).
+        z : numpy.ndarray
+            Controller state.
+        reference : workbench.reference.Reference
+        period : float
+        """
+        if not isinstance(y, Measurement):
+            raise TypeError(
+                f"{self!r}.discrete_step reads sensors: y must be a Measurement (the "
+                f"simulator's), got {type(y).__name__}"
+            )
+        z_in, xa, P, _, k = self.split_state(np.asarray(z, dtype=float).ravel())
         k = int(round(float(k)))
-        y_true = np.asarray(self._h_true(x, u_prev, self._p_true)).ravel()
-        y = self.sensors.measure(y_true, k)
-        idx = self.sensors.available(k)
+        idx = y.available
         try:
-            xa, P = self.bound.update(xa, P, y[idx], idx, u_prev)
+            xa, P = self.bound.update(xa, P, y.y[idx], idx, y.u)
         except (ValueError, np.linalg.LinAlgError) as err:
             # a diverged estimate: a non-finite input makes the simulation stop and say so
             nan = np.full(self._nu, np.nan)
@@ -226,9 +224,9 @@ class OutputFeedback(Controller):
             u, z_in, info = self.inner.discrete_step(t, xhat, z_in, reference, inner_period)
             u = np.asarray(u, dtype=float).ravel()
         else:
-            u = u_prev
-        if self.input_limits is not None:
-            u = saturate(u, self.input_limits)
+            u = y.u
+        # predict with the input the plant receives
+        u = saturate(u, y.input_limits)
         xa_n, P_n = self.bound.predict(xa, P, u)
         zn = np.concatenate([np.asarray(z_in, float).ravel(), xa_n, P_n.ravel(), u, [k + 1.0]])
         return u, zn, info
@@ -240,25 +238,11 @@ class OutputFeedback(Controller):
         )
 
 
-_H_TRUE: dict = {}
-
-
-def _true_measurement(sensors, plant):
-    """The sensors' readings of the true plant, compiled once per variant and set."""
-    key = (plant.variant, sensors.sensors)
-    if key not in _H_TRUE:
-        _H_TRUE[key] = compiled_functions([sensors.measurement_function(plant)], "sensors")[0]
-    return _H_TRUE[key]
-
-
 def output_feedback(
     controller: Controller,
     sensors: str | SensorSet = "standard",
     estimator: str | Estimator = "ekf",
     *,
-    plant_params: PlatformParams | None = None,
-    plant_variant: PlantVariant | None = None,
-    input_limits=None,
     initial_offset=None,
     seed: int = 0,
     **estimator_options,
@@ -279,9 +263,6 @@ def output_feedback(
         controller,
         sensors,
         est,
-        plant_params=plant_params,
-        plant_variant=plant_variant,
-        input_limits=input_limits,
         initial_offset=initial_offset,
     )
 
