@@ -166,8 +166,8 @@ def test_resume_skips_the_finished_cases_of_a_batch(tmp_path, count_batches):
     assert recs == [saved[c.key()] for c in full.cases()]
 
 
-def test_output_feedback_cases_run_one_by_one(tmp_path, count_batches):
-    """Each case's estimator reads its own true plant: no shared controller, no batch."""
+def test_output_feedback_cases_batch_with_one_controller(tmp_path, count_batches):
+    """The simulator reads each case's true plant: one controller, one batch."""
     st = wb.Study(
         scenarios=("paper",),
         controllers=("backstepping",),
@@ -178,7 +178,7 @@ def test_output_feedback_cases_run_one_by_one(tmp_path, count_batches):
     )
     alone = st.run(None, executor="serial", progress=False, batch_size=1)
     batched = st.run(None, executor="serial", progress=False)
-    assert count_batches == []
+    assert count_batches == [2]
     _same_records(alone, batched)
 
 

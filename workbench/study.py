@@ -202,9 +202,7 @@ def scenario_controller(scenario: Scenario, name: str, **options):
     sensors = options.pop("sensors", scenario.sensors)
     estimator = options.pop("estimator", "ekf")
     opts = {**scenario.controller_options(), **_sensor_options(name, sensors), **options}
-    return _with_sensors(
-        make_controller(name, scenario.nominal, **opts), scenario, sensors, estimator
-    )
+    return _with_sensors(make_controller(name, scenario.nominal, **opts), sensors, estimator)
 
 
 def _sensor_options(name: str, sensors: str) -> dict:
@@ -216,20 +214,14 @@ def _sensor_options(name: str, sensors: str) -> dict:
     return dict(OUTPUT_FEEDBACK_OPTIONS.get(name, {}))
 
 
-def _with_sensors(controller, scenario: Scenario, sensors: str, estimator="ekf"):
-    """``controller`` on the estimates of ``sensors`` on ``scenario``'s true plant."""
+def _with_sensors(controller, sensors: str, estimator="ekf"):
+    """``controller`` on the estimates of ``sensors`` (the simulator reads them on the
+    run's true plant)."""
     if sensors == "full-state":
         return controller
     from .controllers.output_feedback import output_feedback
 
-    return output_feedback(
-        controller,
-        sensors,
-        estimator,
-        plant_params=scenario.params,
-        plant_variant=scenario.variant,
-        input_limits=scenario.input_limits,
-    )
+    return output_feedback(controller, sensors, estimator)
 
 
 def run_scenario(scenario: Scenario, controller=None, **kwargs):
@@ -279,6 +271,8 @@ def _controller_for(case: Case, scenario: Scenario):
         repr(scenario.controller_variant),
         case.controller_options,
         scenario.input_limits,
+        sensors,
+        estimator,
     )
     if key not in _CONTROLLER_CACHE:
         opts = {
@@ -289,9 +283,9 @@ def _controller_for(case: Case, scenario: Scenario):
         fields = {f.name for f in dataclasses.fields(controller_class(case.controller))}
         if scenario.input_limits is not None and "input_limits" in fields:
             opts.setdefault("input_limits", tuple(scenario.input_limits))
-        _CONTROLLER_CACHE[key] = make_controller(case.controller, scenario.nominal, **opts)
-    # the sensors read the case's true plant: the wrapper is built per case
-    return _with_sensors(_CONTROLLER_CACHE[key], scenario, sensors, estimator)
+        inner = make_controller(case.controller, scenario.nominal, **opts)
+        _CONTROLLER_CACHE[key] = _with_sensors(inner, sensors, estimator)
+    return _CONTROLLER_CACHE[key]
 
 
 def run_case(
@@ -386,8 +380,8 @@ def _group_key(case: Case) -> tuple:
 def _simulate_cases(cases: Sequence[Case]) -> list | None:
     """The simulations of ``cases`` (one group) by one ``simulate_batch`` call.
 
-    None where the cases cannot share one call: a controller object per case (the
-    sensors and estimator of output feedback read each case's own true plant).
+    None where the cases cannot share one call (a controller object per case). Output
+    feedback batches too: the simulator reads the sensors on each case's true plant.
     """
     scenarios = [_case_scenario(c) for c in cases]
     controllers = [_controller_for(c, s) for c, s in zip(cases, scenarios, strict=True)]
