@@ -184,7 +184,13 @@ def simulate(
 
 @dataclass(frozen=True)
 class _RunSpec:
-    """The validated arguments of one run (shared by the samples of a batch)."""
+    """The validated arguments of one run (shared by the samples of a batch): what every
+    stage below :func:`simulate` reads, passed as this one object.
+
+    ``p_true`` is the first sample's parameters; the stages take the true parameters of
+    the run they integrate as their own argument. ``period`` is None for a continuous
+    loop, else the sampled law's period.
+    """
 
     tgrid: np.ndarray
     x0: np.ndarray
@@ -266,15 +272,9 @@ def _run_spec(
 
 
 def _dispatch(plant, controller, spec: _RunSpec, p_true, compiled_loop):
-    s = spec
-    if s.period is not None:
-        return _simulate_sampled(
-            plant, controller, s.tgrid, s.x0, s.reference, p_true, s.solver, s.period, s.limits,
-            s.extras, compiled_loop,
-        )  # fmt: skip
-    return _simulate_continuous(
-        plant, controller, s.tgrid, s.x0, s.u, s.reference, p_true, s.solver, s.limits, s.extras
-    )
+    if spec.period is not None:
+        return _simulate_sampled(plant, controller, spec, p_true, compiled_loop)
+    return _simulate_continuous(plant, controller, spec, p_true)
 
 
 _DEFAULTS = {
@@ -368,30 +368,27 @@ def _build_key(*parts):
     return key
 
 
-def _simulate_continuous(
-    plant, controller, tgrid, x0, u, reference, p_true, solver, limits, extras
-):
+def _continuous_params(spec: _RunSpec, p_true) -> np.ndarray:
+    """The closed loop's ODE parameters of a run: ``[p_true; t0; extras]``."""
+    return np.concatenate([p_true, [spec.tgrid[0]], spec.extras.param_values(p_true)])
+
+
+def _simulate_continuous(plant, controller, spec: _RunSpec, p_true):
     build_start = time.perf_counter()
-    built, w0 = _continuous_setup(
-        plant, controller, tgrid, x0, u, reference, solver, limits, extras
-    )
-    pnum = np.concatenate([p_true, [tgrid[0]], extras.param_values(p_true)])
+    built, w0 = _continuous_setup(plant, controller, spec)
+    pnum = _continuous_params(spec, p_true)
     build_time = time.perf_counter() - build_start
     wall_start = time.perf_counter()
     run = built[0].integrate(w0, pnum)
     wall = time.perf_counter() - wall_start
-    return _continuous_result(plant, controller, built, tgrid, run, pnum, p_true, solver, wall,
-                              build_time)  # fmt: skip
+    return _continuous_result(plant, controller, built, spec, run, pnum, p_true, wall, build_time)
 
 
-def _continuous_batch(plant, controller, spec, p_all):
+def _continuous_batch(plant, controller, spec: _RunSpec, p_all):
     """:func:`simulate_batch` of a continuous closed loop: one DOPRI5 call for all samples."""
-    s = spec
     build_start = time.perf_counter()
-    built, w0 = _continuous_setup(
-        plant, controller, s.tgrid, s.x0, s.u, s.reference, s.solver, s.limits, s.extras
-    )
-    P = np.array([np.concatenate([p, [s.tgrid[0]], s.extras.param_values(p)]) for p in p_all])
+    built, w0 = _continuous_setup(plant, controller, spec)
+    P = np.array([_continuous_params(spec, p) for p in p_all])
     build_time = time.perf_counter() - build_start
     integrator = built[0]
     wall_start = time.perf_counter()
@@ -401,31 +398,30 @@ def _continuous_batch(plant, controller, spec, p_all):
         runs = [integrator.integrate(w0, pn) for pn in P]
     wall = (time.perf_counter() - wall_start) / len(p_all)
     return [
-        _continuous_result(
-            plant, controller, built, s.tgrid, run, pn, p, s.solver, wall, build_time
-        )  # fmt: skip
+        _continuous_result(plant, controller, built, spec, run, pn, p, wall, build_time)
         for run, pn, p in zip(runs, P, p_all, strict=True)
     ]
 
 
-def _continuous_setup(plant, controller, tgrid, x0, u, reference, solver, limits, extras):
+def _continuous_setup(plant, controller, spec: _RunSpec):
     """The built closed loop (cached) and the initial state ``[x0; z0]``."""
+    s = spec
     nz = controller.n_states if controller is not None else 0
-    rel = tgrid - tgrid[0]
+    rel = s.tgrid - s.tgrid[0]
     key = None
-    if controller is not None and not callable(u):
+    if controller is not None and not callable(s.u):
         key = _build_key(
             plant.variant,
             controller,
-            reference,
-            solver,
-            None if limits is None else tuple(limits),
-            extras.key(),
+            s.reference,
+            s.solver,
+            None if s.limits is None else tuple(s.limits),
+            s.extras.key(),
             rel.tobytes(),
         )
     cached = _BUILD_CACHE.get(key) if key is not None else None
     if cached is None:
-        built = _build_continuous(plant, controller, rel, u, reference, solver, limits, extras)
+        built = _build_continuous(plant, controller, spec)
         if key is not None:
             if len(_BUILD_CACHE) >= _BUILD_CACHE_SIZE:
                 _BUILD_CACHE.pop(next(iter(_BUILD_CACHE)))
@@ -435,20 +431,21 @@ def _continuous_setup(plant, controller, tgrid, x0, u, reference, solver, limits
     if controller is None:
         z0 = np.zeros(0)
     else:
-        z0 = np.asarray(controller.initial_state(x0), dtype=float).ravel()
+        z0 = np.asarray(controller.initial_state(s.x0), dtype=float).ravel()
         if z0.shape != (nz,):
             raise ValueError(f"{controller.name}: initial_state must have {nz} entries")
-    return built, np.concatenate([x0, z0])
+    return built, np.concatenate([s.x0, z0])
 
 
-def _continuous_result(plant, controller, built, tgrid, run, pnum, p_true, solver, wall,
+def _continuous_result(plant, controller, built, spec: _RunSpec, run, pnum, p_true, wall,
                        build_time):  # fmt: skip
     """Pack one integration of the continuous closed loop as a SimResult."""
     integrator, out_fn, out_names, points = built
     nx = plant.n_states
+    tgrid = spec.tgrid
     rel = tgrid - tgrid[0]
     W, status, message = _check_divergence(
-        run.x.T, tgrid, Status(run.status.value), run.message, solver.divergence_bound
+        run.x.T, tgrid, Status(run.status.value), run.message, spec.solver.divergence_bound
     )
     n_ok = W.shape[1]
     tg = tgrid[:n_ok]
@@ -481,8 +478,12 @@ def _continuous_result(plant, controller, built, tgrid, run, pnum, p_true, solve
     )
 
 
-def _build_continuous(plant, controller, rel, u, reference, solver, limits, extras):
+def _build_continuous(plant, controller, spec: _RunSpec):
     """Build the closed-loop ODE, its integrator and the output function."""
+    rel = spec.tgrid - spec.tgrid[0]
+    u, reference, solver, limits, extras = (
+        spec.u, spec.reference, spec.solver, spec.limits, spec.extras
+    )  # fmt: skip
     nx = plant.n_states
     nz = controller.n_states if controller is not None else 0
     xs = ca.SX.sym("x", nx)
@@ -668,32 +669,26 @@ def _make_result(
 
 
 # ---------------------------------------------------------------------- sampled-data
-def _simulate_sampled(
-    plant, controller, tgrid, x0, reference, p_true, solver, period, limits, extras,
-    compiled_loop=None,
-):  # fmt: skip
+def _simulate_sampled(plant, controller, spec: _RunSpec, p_true, compiled_loop=None):
     build_start = time.perf_counter()
-    setup = _sampled_setup(
-        plant, controller, tgrid, reference, solver, period, limits, extras, compiled_loop
-    )
+    setup = _sampled_setup(plant, controller, spec, compiled_loop)
     build_time = time.perf_counter() - build_start
-    return _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time)
+    return _sampled_run(plant, controller, setup, spec, p_true, build_time)
 
 
-def _sampled_batch(plant, controller, spec, p_all, compiled_loop):
+def _sampled_batch(plant, controller, spec: _RunSpec, p_all, compiled_loop):
     """:func:`simulate_batch` of a sampled loop: built once, each sample's loop one C call."""
-    s = spec
     build_start = time.perf_counter()
-    setup = _sampled_setup(
-        plant, controller, s.tgrid, s.reference, s.solver, s.period, s.limits, s.extras,
-        compiled_loop,
-    )  # fmt: skip
+    setup = _sampled_setup(plant, controller, spec, compiled_loop)
     build_time = time.perf_counter() - build_start
-    return [_sampled_run(plant, controller, setup, s.tgrid, s.x0, p, build_time) for p in p_all]
+    return [_sampled_run(plant, controller, setup, spec, p, build_time) for p in p_all]
 
 
 @dataclass(frozen=True)
 class _SampledSetup:
+    """What a sampled run builds from its :class:`_RunSpec` but ``x0`` and the true
+    parameters (cached; shared by the runs of a batch)."""
+
     integrator: object
     noise_fn: object
     mon_fn: object
@@ -701,21 +696,36 @@ class _SampledSetup:
     idx_out: np.ndarray
     n_samples: int
     native: object
-    reference: Reference
-    solver: SolverOptions
-    period: float
-    limits: object
-    extras: object
     points: object = None
     measurement: object = None  # the sensors' compiled h(x, u, p), or None
+
+
+@dataclass(frozen=True)
+class _LoopRun:
+    """What a sampled loop (:func:`_python_loop`, :func:`_run_native`) returns: the
+    plant and controller states of every sample reached (``X``, ``Z``), the inputs
+    applied (``U``, one row per step taken), the step solve times, the status and its
+    message, the loop's statistics, and the sensors' readings (``Y``, one row per row of
+    ``X``; None without sensors)."""
+
+    X: np.ndarray
+    Z: np.ndarray
+    U: np.ndarray
+    solve_times: object
+    status: Status
+    message: str
+    stats: dict
+    Y: np.ndarray | None = None
 
 
 _SAMPLED_CACHE: dict = {}
 
 
-def _sampled_setup(plant, controller, tgrid, reference, solver, period, limits, extras,
-                   compiled_loop):  # fmt: skip
+def _sampled_setup(plant, controller, spec: _RunSpec, compiled_loop):
     """Everything of a sampled run that does not depend on ``x0`` and the true parameters."""
+    tgrid, reference, solver, period, limits, extras = (
+        spec.tgrid, spec.reference, spec.solver, spec.period, spec.limits, spec.extras
+    )  # fmt: skip
     nx, nu = plant.n_states, plant.n_inputs
     ratio = (tgrid - tgrid[0]) / period
     if np.any(np.abs(ratio - np.round(ratio)) > 1e-6):
@@ -794,9 +804,8 @@ def _sampled_setup(plant, controller, tgrid, reference, solver, period, limits, 
         fn = ca.Function("sampled_outputs", [ts2, ca.vertcat(xs, zs2), ps], outs)
         points = pointwise.compile_pointwise(fn, "sampled")
     setup = _SampledSetup(
-        integrator, noise_fn, mon_fn, mon_names, idx_out, n_samples, native, reference, solver,
-        period, limits, extras, points, measurement,
-    )  # fmt: skip
+        integrator, noise_fn, mon_fn, mon_names, idx_out, n_samples, native, points, measurement
+    )
     if key is not None:
         if len(_SAMPLED_CACHE) >= _BUILD_CACHE_SIZE:
             _SAMPLED_CACHE.pop(next(iter(_SAMPLED_CACHE)))
@@ -804,50 +813,23 @@ def _sampled_setup(plant, controller, tgrid, reference, solver, period, limits, 
     return setup
 
 
-def _sampled_run(plant, controller, setup, tgrid, x0, p_true, build_time):
-    """One sampled run from ``x0`` with the true parameters ``p_true``."""
+def _sampled_run(plant, controller, setup: _SampledSetup, spec: _RunSpec, p_true, build_time):
+    """One sampled run of ``spec`` with the true parameters ``p_true``."""
     s = setup
-    nu = plant.n_inputs
-    z = np.asarray(controller.initial_state(x0), dtype=float).ravel()
-    p_extra = s.extras.param_values(p_true)
-    stats = {"nsteps": 0, "nfevals": 0, "samples": 0, "failed_steps": 0}
+    z = np.asarray(controller.initial_state(spec.x0), dtype=float).ravel()
     wall_start = time.perf_counter()
     native = s.native
     if native is not None and s.n_samples > 0:
         # a fresh step (its own workspace and memo) for every run, so that runs in
         # several threads never share one; the setup's step proved that it compiles
-        fresh = _native_step(controller, s.reference, s.period, plant.n_states, s.noise_fn)
+        fresh = _native_step(controller, spec.reference, spec.period, plant.n_states, s.noise_fn)
         native = fresh if fresh is not None else native
     if native is not None:
-        run = _run_native(
-            s.integrator, native, controller, tgrid[0], s.period, s.n_samples, x0, z, p_true,
-            p_extra, s.limits, s.solver,
-        )  # fmt: skip
-        X, Z, U, solve_times, status, message = run["X"], run["Z"], run["U"], *run["out"]
-        Y = None
-        stats.update(run["stats"])
+        run = _run_native(setup, native, controller, spec, z, p_true)
     else:
-        X, Z, U, solve_times, status, message, Y = _python_loop(
-            s.integrator, controller, tgrid[0], s.period, s.n_samples, x0, z, s.reference,
-            p_true, p_extra, s.limits, s.solver, s.noise_fn, stats, s.measurement,
-        )  # fmt: skip
+        run = _python_loop(setup, controller, spec, z, p_true)
     wall = time.perf_counter() - wall_start
-    n_done = len(X)
-    if len(U):
-        U = np.vstack([np.asarray(U, dtype=float).reshape(len(U), nu), U[-1:]])
-    else:
-        U = np.zeros((1, nu))
-    keep = s.idx_out[s.idx_out < n_done]
-    Xa = np.asarray(X)[keep]
-    Za = np.asarray(Z)[keep].reshape(len(keep), -1)
-    Ua = np.asarray(U)[keep]
-    tg = tgrid[: len(keep)]
-    stats["compiled_loop"] = int(s.native is not None)
-    readings = None if Y is None else np.asarray(Y).reshape(n_done, -1)[keep]
-    return _sampled_result(
-        plant, controller, tg, Xa, Za, Ua, keep, s.mon_fn, s.mon_names, solve_times, stats,
-        s.period, status, message, wall, build_time, s.integrator, p_true, s.points, readings,
-    )  # fmt: skip
+    return _sampled_result(plant, controller, setup, spec, run, p_true, wall, build_time)
 
 
 _STEP_CACHE: dict = {}
@@ -884,16 +866,18 @@ def _native_step(controller, reference, period: float, nx: int, noise_fn=None):
     return CompiledStep(native.address, ctx.address, keepalive=(native, ctx))
 
 
-def _run_native(
-    integrator, native, controller, t0, period, n, x0, z0, p_true, p_extra, limits, solver
-):
+def _run_native(setup: _SampledSetup, native, controller, spec: _RunSpec, z0, p_true) -> _LoopRun:
     """The sampled loop in C: the same arrays, statuses and messages as :func:`_python_loop`."""
+    integrator, solver, period = setup.integrator, spec.solver, spec.period
+    t0 = spec.tgrid[0]
+    p_extra = spec.extras.param_values(p_true)
     nu = integrator.problem.n_params - p_true.size - 1 - p_extra.size
     pz = np.concatenate([p_true, [0.0], np.zeros(nu), p_extra])
     r = integrator.lib.run_sampled(
-        pz, p_true.size, nu, t0, period, n, x0, z0, native.address, native.context, limits,
-        rtol=solver.rtol, atol=solver.atol, max_step=solver.max_step,
-        max_steps=int(solver.max_num_steps), bound=solver.divergence_bound,
+        pz, p_true.size, nu, t0, period, setup.n_samples, spec.x0, z0, native.address,
+        native.context, spec.limits, rtol=solver.rtol, atol=solver.atol,
+        max_step=solver.max_step, max_steps=int(solver.max_num_steps),
+        bound=solver.divergence_bound,
     )  # fmt: skip
     n_done, calls, result = r["n_done"], int(r["counts"][4]), r["result"]
     status, message = Status.OK, "integrated to the final time"
@@ -921,44 +905,29 @@ def _run_native(
         bound = solver.divergence_bound
         message = f"state left the divergence bound {bound:g} at t = {tk + period:g} s"
     counts = r["counts"]
-    stats = {
-        "samples": int(counts[0]),
+    stats = {  # the order of the Python loop's statistics
         "nsteps": int(counts[1]),
         "nfevals": int(counts[2]),
+        "samples": int(counts[0]),
         "failed_steps": int(counts[3]),
     }
-    return {
-        "X": r["X"][:n_done],
-        "Z": r["Z"][:n_done],
-        "U": r["U"][:calls],
-        "out": (r["solve_times"][:calls], status, message),
-        "stats": stats,
-    }
+    return _LoopRun(
+        r["X"][:n_done], r["Z"][:n_done], r["U"][:calls], r["solve_times"][:calls], status,
+        message, stats,
+    )  # fmt: skip
 
 
-def _python_loop(
-    integrator,
-    controller,
-    t0,
-    period,
-    n_samples,
-    x0,
-    z,
-    reference,
-    p_true,
-    p_extra,
-    limits,
-    solver,
-    noise_fn,
-    stats,
-    measurement=None,
-):
+def _python_loop(setup: _SampledSetup, controller, spec: _RunSpec, z, p_true) -> _LoopRun:
     """The sampled loop with one Python call of the controller per sample.
 
-    With ``measurement`` (the compiled ``h(x, u, p)`` of the controller's sensors) the
-    controller is handed the readings of the plant at each sample (:func:`_read`);
-    they are returned as ``Y``, one row per state of ``X`` (else ``Y`` is None).
+    A controller with sensors is handed the readings of the plant at each sample
+    (``setup.measurement``, :func:`_read`); they are returned as ``Y``.
     """
+    integrator, noise_fn, measurement = setup.integrator, setup.noise_fn, setup.measurement
+    n_samples, reference, limits, solver = setup.n_samples, spec.reference, spec.limits, spec.solver
+    t0, period, x0 = spec.tgrid[0], spec.period, spec.x0
+    p_extra = spec.extras.param_values(p_true)
+    stats = {"nsteps": 0, "nfevals": 0, "samples": 0, "failed_steps": 0}
     X = [x0.copy()]
     Z = [z.copy()]
     U = []
@@ -1024,7 +993,7 @@ def _python_loop(
     solve_times = [i.solve_time_s for i in infos]
     Uarr = np.array(U) if U else np.zeros((0, 0))
     X, Z = np.array(X), np.array(Z).reshape(len(X), -1)
-    return X, Z, Uarr, solve_times, status, message, Y
+    return _LoopRun(X, Z, Uarr, solve_times, status, message, stats, Y)
 
 
 def _params_at(t, p_true, p_extra):
@@ -1055,30 +1024,26 @@ def _initial_input(controller, x0, problem, p_true, p_extra, limits):
     return saturate(u0, limits)
 
 
-def _sampled_result(
-    plant,
-    controller,
-    tg,
-    Xa,
-    Za,
-    Ua,
-    keep,
-    mon_fn,
-    mon_names,
-    solve_times,
-    stats,
-    period,
-    status,
-    message,
-    wall,
-    build_time,
-    integrator,
-    p_true,
-    points=None,
-    readings=None,
-):
-    """Outputs, monitors and timing statistics of a sampled run, packed as a SimResult
-    (``readings``: the sensors' readings at the output times, signal ``"measurement"``)."""
+def _sampled_result(plant, controller, setup: _SampledSetup, spec: _RunSpec, run: _LoopRun,
+                    p_true, wall, build_time):  # fmt: skip
+    """The run's states at the output times, its outputs, monitors (and the sensors'
+    readings, signal ``"measurement"``) and timing statistics, packed as a SimResult."""
+    nu = plant.n_inputs
+    n_done = len(run.X)
+    U = run.U
+    if len(U):
+        U = np.vstack([np.asarray(U, dtype=float).reshape(len(U), nu), U[-1:]])
+    else:
+        U = np.zeros((1, nu))
+    keep = setup.idx_out[setup.idx_out < n_done]
+    Xa = np.asarray(run.X)[keep]
+    Za = np.asarray(run.Z)[keep].reshape(len(keep), -1)
+    Ua = np.asarray(U)[keep]
+    tg = spec.tgrid[: len(keep)]
+    stats = dict(run.stats)
+    stats["compiled_loop"] = int(setup.native is not None)
+    points, mon_fn, mon_names = setup.points, setup.mon_fn, setup.mon_names
+    solve_times = run.solve_times
     if points is not None and len(tg):
         vals = points(tg, np.hstack([Xa, Za]), p_true)
         outs = {"u": Ua, "platform": vals[0], "reference": vals[1]}
@@ -1096,12 +1061,12 @@ def _sampled_result(
             outs["reference"] = np.asarray(mres[0]).T
             for name, v in zip(mon_names, mres[1:], strict=True):
                 outs[name] = np.asarray(v).T
-    if readings is not None:
-        outs["measurement"] = readings
+    if run.Y is not None:
+        outs["measurement"] = np.asarray(run.Y).reshape(n_done, -1)[keep]
     if len(solve_times):
         stats["solve_time_median_s"] = float(np.median(solve_times))
         stats["solve_time_max_s"] = float(np.max(solve_times))
-    stats["sample_period"] = period
+    stats["sample_period"] = spec.period
     return _make_result(
         plant=plant,
         controller=controller,
@@ -1109,11 +1074,11 @@ def _sampled_result(
         x=Xa,
         z=Za,
         outputs=outs,
-        status=status,
-        message=message,
+        status=run.status,
+        message=run.message,
         wall_time_s=wall,
         build_time_s=build_time,
         stats=stats,
-        integrator=integrator.name,
+        integrator=setup.integrator.name,
         p_true=p_true,
     )
