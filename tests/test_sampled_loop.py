@@ -251,3 +251,14 @@ def test_simulate_batch_takes_every_argument_of_simulate_with_its_default():
     shared.pop("params")
     shared.pop("compiled_loop")
     assert sim._DEFAULTS == shared
+
+
+def test_sampled_loop_result_codes_are_the_c_defines():
+    import re
+
+    from workbench.integrators.dopri import _SAMPLED_DRIVER, SampledResult
+
+    defines = dict(re.findall(r"#define WB_SAMPLED_(\w+) (-?\d+)", _SAMPLED_DRIVER))
+    assert {k: int(v) for k, v in defines.items()} == {r.name: r.value for r in SampledResult}
+    body = _SAMPLED_DRIVER[_SAMPLED_DRIVER.index("int wb_sampled(") :]
+    assert not re.search(r"result = \d", body)  # every return value by its name

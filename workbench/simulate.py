@@ -27,7 +27,7 @@ import numpy as np
 
 from .controllers.base import CompiledStep, Controller, ReferenceSignals
 from .integrators import OdeProblem, SolverOptions, make_integrator, pointwise, steps
-from .integrators.dopri import DopriIntegrator
+from .integrators.dopri import DopriIntegrator, SampledResult
 from .model.boom import FlexibleBoom, _check_vector
 from .model.saturation import saturate
 from .params import ConfigurationError, PlatformParams
@@ -881,13 +881,13 @@ def _run_native(setup: _SampledSetup, native, controller, spec: _RunSpec, z0, p_
     )  # fmt: skip
     n_done, calls, result = r["n_done"], int(r["counts"][4]), r["result"]
     status, message = Status.OK, "integrated to the final time"
-    if result == 3:
+    if result == SampledResult.CONTROLLER_ERROR:
         k = calls - 1
         raise RuntimeError(
             f"{controller.name}: the compiled controller step failed at t = {t0 + k * period:g}"
             f" s: {native.status(r['codes'][k])}"
         )
-    if result == 1:
+    if result == SampledResult.INTEGRATOR_FAILED:
         # the failing integration once more, for the integrator's own status and reason
         k = calls - 1
         tk = t0 + k * period
@@ -899,7 +899,7 @@ def _run_native(setup: _SampledSetup, native, controller, spec: _RunSpec, z0, p_
             f"samples at t = {tk:g} s: {step.reason}. The loop may be diverging; check the "
             "gains, period and input limits."
         )
-    elif result == 2:
+    elif result == SampledResult.LEFT_BOUND:
         status = Status.DIVERGED
         tk = t0 + (calls - 1) * period
         bound = solver.divergence_bound

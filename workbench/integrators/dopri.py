@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import warnings
+from enum import IntEnum
 
 import casadi as ca
 import numpy as np
@@ -27,6 +28,7 @@ __all__ = [
     "dopri_source",
     "make_dopri5",
     "DOPRI_STATUS",
+    "SampledResult",
     "FLAGS",
     "OPTIONS",
 ]
@@ -45,6 +47,23 @@ DOPRI_STATUS = {
     3: "non-finite state",
     4: "state beyond the divergence bound",
 }
+
+
+class SampledResult(IntEnum):
+    """How the compiled sampled-data loop ``wb_sampled`` ended (its return value).
+
+    Mirrored by the ``WB_SAMPLED_*`` defines of its C source (a test keeps them equal).
+    """
+
+    OK = 0
+    """Every sample done."""
+    INTEGRATOR_FAILED = 1
+    """DOPRI5 failed between two samples (its code in ``int_code``)."""
+    LEFT_BOUND = 2
+    """The state left the divergence bound (or became non-finite) after a step."""
+    CONTROLLER_ERROR = 3
+    """The controller step returned an error (a negative code)."""
+
 
 _DRIVER = r"""
 #include <math.h>
@@ -210,6 +229,12 @@ _SAMPLED_DRIVER = r"""
 
 typedef int (*wb_ctrl_fn)(void*, double, const double*, const double*, double*, double*);
 
+/* the return values of wb_sampled (SampledResult in dopri.py) */
+#define WB_SAMPLED_OK 0
+#define WB_SAMPLED_INTEGRATOR_FAILED 1
+#define WB_SAMPLED_LEFT_BOUND 2
+#define WB_SAMPLED_CONTROLLER_ERROR 3
+
 static double wb_now(void) {
   struct timespec ts;
   clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -220,9 +245,10 @@ static double wb_now(void) {
    to lim if given), held while DOPRI5 integrates the plant over [t_k, t_k + period].
    pz: the ODE parameters [p_plant (np_plant), t_offset, u (nu), extra]; the time offset
    and u are written here. X (n+1 rows of NX), Z (n+1 rows of nz), U (n rows of nu).
-   Returns 0 (all samples), 1 (integrator failed at sample *n_done - 1; its DOPRI5 code in
-   *int_code), 2 (state left the bound after a step), 3 (controller error, code in
-   codes[k]). counts: [samples, nsteps, nfevals, failed_steps, controller calls]. */
+   Returns WB_SAMPLED_OK (all samples), WB_SAMPLED_INTEGRATOR_FAILED (at sample
+   *n_done - 1; its DOPRI5 code in *int_code), WB_SAMPLED_LEFT_BOUND (state left the bound
+   after a step) or WB_SAMPLED_CONTROLLER_ERROR (code in codes[k]).
+   counts: [samples, nsteps, nfevals, failed_steps, controller calls]. */
 int wb_sampled(const double* pz_in, int npz, int np_plant, int nu, int nz, double t0,
                double period, int n, const double* x0, const double* z0, wb_ctrl_fn step,
                void* ctx, const double* lim, double rtol, double atol, double max_step,
@@ -234,7 +260,7 @@ int wb_sampled(const double* pz_in, int npz, int np_plant, int nu, int nz, doubl
   const double tout[2] = {0.0, period};
   long st[5];
   double t_reached;
-  int result = 0, k, i;
+  int result = WB_SAMPLED_OK, k, i;
   memcpy(pz, pz_in, sizeof(double) * npz);
   memcpy(X, x0, sizeof(double) * NX);
   if (nz) memcpy(Z, z0, sizeof(double) * nz);
@@ -249,7 +275,7 @@ int wb_sampled(const double* pz_in, int npz, int np_plant, int nu, int nz, doubl
     solve_times[k] = wb_now() - ts;
     codes[k] = c;
     counts[4]++;
-    if (c < 0) { result = 3; break; }
+    if (c < 0) { result = WB_SAMPLED_CONTROLLER_ERROR; break; }
     if (lim)
       for (i = 0; i < nu; i++) {
         if (u[i] < -lim[i]) u[i] = -lim[i];
@@ -260,7 +286,7 @@ int wb_sampled(const double* pz_in, int npz, int np_plant, int nu, int nz, doubl
     for (i = 0; i < nu; i++) pz[np_plant + 1 + i] = u[i];
     int s = wb_dopri5(pz, 0.0, tout, 2, x, xo, rtol, atol, max_step, max_steps, bound, st,
                       &t_reached);
-    if (s != 0 || st[4] < 2) { *int_code = s; result = 1; break; }
+    if (s != 0 || st[4] < 2) { *int_code = s; result = WB_SAMPLED_INTEGRATOR_FAILED; break; }
     counts[1] += st[0];
     counts[2] += st[3];
     double* xn = X + (size_t)(k + 1) * NX;
@@ -269,7 +295,7 @@ int wb_sampled(const double* pz_in, int npz, int np_plant, int nu, int nz, doubl
     counts[0]++;
     int bad = 0;
     for (i = 0; i < NX; i++) if (!isfinite(xn[i]) || fabs(xn[i]) > bound) bad = 1;
-    if (bad) { result = 2; break; }
+    if (bad) { result = WB_SAMPLED_LEFT_BOUND; break; }
     *n_done = k + 2;
   }
   free(pz); free(zn);
@@ -445,8 +471,8 @@ class CompiledDopri:
         ``step_address`` and ``context`` are a :class:`~workbench.controllers.base.CompiledStep`'s.
         Returns a dict of the arrays ``X, Z, U, codes, solve_times`` (the first rows
         valid), ``counts`` (samples, nsteps, nfevals, failed_steps, calls), ``n_done``,
-        ``result`` (0 all samples, 1 integrator failure, 2 bound left, 3 controller
-        error) and ``int_code`` (the DOPRI5 code of a failure).
+        ``result`` (a :class:`SampledResult`) and ``int_code`` (the DOPRI5 code of a
+        failure).
         """
         pz = np.ascontiguousarray(pz, dtype=float).ravel()
         x0 = np.ascontiguousarray(x0, dtype=float).ravel()
@@ -473,7 +499,8 @@ class CompiledDopri:
         )  # fmt: skip
         return {
             "X": X, "Z": Z, "U": U, "codes": codes, "solve_times": times, "counts": counts,
-            "n_done": int(n_done.value), "result": int(result), "int_code": int(int_code.value),
+            "n_done": int(n_done.value), "result": SampledResult(result),
+            "int_code": int(int_code.value),
         }  # fmt: skip
 
 
