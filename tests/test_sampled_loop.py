@@ -262,3 +262,21 @@ def test_sampled_loop_result_codes_are_the_c_defines():
     assert {k: int(v) for k, v in defines.items()} == {r.name: r.value for r in SampledResult}
     body = _SAMPLED_DRIVER[_SAMPLED_DRIVER.index("int wb_sampled(") :]
     assert not re.search(r"result = \d", body)  # every return value by its name
+
+
+def test_a_sampled_law_is_bound_to_its_own_period_once():
+    from workbench.controllers.base import same_period
+
+    c = wb.scenario_controller(SC, "nmpc")
+    with pytest.raises(ConfigurationError, match="run samples every") as err:
+        wb.run_scenario(SC, c, sample_period=2 * c.sample_period, t_final=0.1)
+    assert err.value.field == "sample_period" and err.value.value == 2 * c.sample_period
+    # within the tolerance the law keeps its own period, bit for bit
+    assert c.run_period(c.sample_period * (1 + 1e-12)) == c.sample_period
+    assert c.run_period() == c.sample_period
+    assert same_period(0.001, 1 / 1000.0) and not same_period(0.001, 0.0011)
+    b = wb.scenario_controller(SC, "backstepping")
+    assert b.run_period() is None and b.run_period(0.002) == 0.002
+    of = wb.scenario_controller(SC.with_sensors("encoders"), "backstepping")
+    with pytest.raises(ConfigurationError, match="sample_period"):
+        wb.run_scenario(SC, of, sample_period=0.002, t_final=0.01)

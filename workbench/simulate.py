@@ -261,13 +261,7 @@ def _run_spec(
             "controller",
             controller,
         )
-    sampled = controller is not None and (sample_period is not None or not controller.is_continuous)
-    period = None
-    if sampled:
-        period = sample_period if sample_period is not None else controller.sample_period
-        if period is None or not (np.isfinite(period) and period > 0):
-            raise ValueError(f"sample_period must be finite and > 0, got {period!r}")
-        period = float(period)
+    period = None if controller is None else controller.run_period(sample_period)
     return _RunSpec(tgrid, x0, u, reference, p_true, solver, limits, extras, period)
 
 

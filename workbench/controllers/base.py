@@ -55,7 +55,19 @@ __all__ = [
     "CollocatedModel",
     "CYLINDER_OUTPUTS",
     "INVERSIONS",
+    "PERIOD_RTOL",
+    "same_period",
 ]
+
+PERIOD_RTOL = 1e-9
+"""Relative tolerance within which two sample periods are one (:func:`same_period`)."""
+
+
+def same_period(period, own) -> bool:
+    """True if ``period`` is the period ``own`` (within :data:`PERIOD_RTOL` of it): the
+    one test of a sampled law's period (a period computed as ``1 / rate`` may differ from
+    ``own`` in its last bits)."""
+    return abs(float(period) - float(own)) <= PERIOD_RTOL * abs(float(own))
 
 
 def build_nominal_boom(owner: str, nominal, variant):
@@ -432,6 +444,38 @@ class Controller:
     def reads_sensors(self) -> bool:
         """True if the simulator hands this controller measurements, not the state."""
         return self.sensors is not None and not self.sensors.is_full_state
+
+    def run_period(self, sample_period: float | None = None) -> float | None:
+        """The period a run samples this controller at, checked once for the run.
+
+        A controller with its own :attr:`sample_period` runs at it (a given
+        ``sample_period`` must be the same, :func:`same_period`); a continuous law runs
+        sampled-data at the given ``sample_period``, or continuously (None).
+
+        Raises
+        ------
+        ConfigurationError
+            ``field="sample_period"``: another period than the controller's own, or a
+            period that is not finite and > 0.
+        """
+        own = self.sample_period
+        if sample_period is None and own is None and self.is_continuous:
+            return None
+        if own is not None and sample_period is not None and not same_period(sample_period, own):
+            raise ConfigurationError(
+                f"{type(self).__name__}.sample_period is {own:g} s but the run samples every "
+                f"{sample_period:g} s; run it with its own sample_period",
+                "sample_period",
+                sample_period,
+            )
+        if sample_period is None and self.is_continuous:
+            return None  # a continuous law with a period of its own runs continuously
+        period = own if own is not None else sample_period
+        if period is None or not (np.isfinite(period) and period > 0):
+            raise ConfigurationError(
+                f"sample_period must be finite and > 0, got {period!r}", "sample_period", period
+            )
+        return float(period)
 
     def initial_input(self, x0: np.ndarray):
         """The input that held the plant before the start (the first readings of a

@@ -38,7 +38,13 @@ import casadi as ca
 import numpy as np
 
 from .._version import __version__
-from ..controllers.base import CompiledStep, Controller, ReferenceSignals, StepInfo
+from ..controllers.base import (
+    CompiledStep,
+    Controller,
+    ReferenceSignals,
+    StepInfo,
+    same_period,
+)
 from ..io import atomic_write_text, dumps_json, loads_json
 from .csource import fill, generate, template
 from .errors import configuration_error
@@ -536,7 +542,7 @@ class ExportedController(Controller):
         from ..integrators.cache import load_library
 
         m = self.manifest
-        if abs(float(period) - self.sample_period) > 1e-12 * self.sample_period:
+        if not same_period(period, self.sample_period):
             return None
         if int(n_x) != int(m["n_measurement"]):
             return None
@@ -561,7 +567,7 @@ class ExportedController(Controller):
         return CompiledStep(glue.address, glue.context, codes, (glue, self))
 
     def discrete_step(self, t, x, z, reference, period):
-        if abs(float(period) - self.sample_period) > 1e-12 * self.sample_period:
+        if not same_period(period, self.sample_period):
             raise ValueError(
                 f"{self.name} was exported for the period {self.sample_period:g} s, "
                 f"the simulation samples every {period:g} s"

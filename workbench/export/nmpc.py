@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 
 from ..controllers import nmpc_build
-from ..controllers.base import ReferenceSignals, coordinate_reference
+from ..controllers.base import ReferenceSignals, coordinate_reference, same_period
 from .errors import configuration_error
 from .step import StepFunctions
 
@@ -50,7 +50,7 @@ def nmpc_step(ctrl, period: float) -> StepFunctions:
         If ``period`` is not the NMPC's ``sample_period``, or the configuration is one
         the export does not cover: input limits (the DAQP path) or ``mode="ipopt"``.
     """
-    if abs(period - ctrl.sample_period) > 1e-12 * ctrl.sample_period:
+    if not same_period(period, ctrl.sample_period):
         raise configuration_error(
             f"NMPC.sample_period is {ctrl.sample_period:g} s; export it at that period "
             f"(got {period:g}) or build it with sample_period={period:g}",
