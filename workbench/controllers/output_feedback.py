@@ -30,7 +30,7 @@ from ..estimators import Estimator, make_estimator
 from ..model.saturation import saturate
 from ..params import ConfigurationError
 from ..sensors import Measurement, SensorSet, sensor_set
-from .base import Controller, StepInfo, project_state
+from .base import PERIOD_RTOL, Controller, StepInfo, project_state
 
 __all__ = [
     "OutputFeedback",
@@ -117,7 +117,7 @@ class OutputFeedback(Controller):
         self.hold = 1
         if controller.sample_period is not None:
             ratio = controller.sample_period / self.sample_period
-            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            if abs(ratio - round(ratio)) > PERIOD_RTOL * ratio or round(ratio) < 1:
                 raise ConfigurationError(
                     f"OutputFeedback: the inner controller's sample_period "
                     f"{controller.sample_period!r} must be a multiple of the sensor period "
@@ -207,6 +207,11 @@ class OutputFeedback(Controller):
             raise TypeError(
                 f"{self!r}.discrete_step reads sensors: y must be a Measurement (the "
                 f"simulator's), got {type(y).__name__}"
+            )
+        if np.shape(y.y) != (self.sensors.n_outputs,):
+            raise ValueError(
+                f"{self!r}: the measurement has {np.size(y.y)} readings, its sensors "
+                f"{self.sensors.name!r} {self.sensors.n_outputs}"
             )
         z_in, xa, P, _, k = self.split_state(np.asarray(z, dtype=float).ravel())
         k = int(round(float(k)))
