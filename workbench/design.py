@@ -157,21 +157,21 @@ class Design:
     # ------------------------------------------------------------------ built objects
     @functools.cached_property
     def controller(self) -> Controller:
-        """The built controller (its compiled parts shared by equal configurations)."""
+        """The built controller, one object per configuration and process (its compiled
+        parts reused; the Monte Carlo samples of a study share it and batch). Under
+        output feedback it reads the sensors, which the simulator evaluates on each
+        run's true plant."""
         inner = _build(self.controller_name, self.config)
         if self.sensors == "full-state":
             return inner
-        from .controllers.output_feedback import output_feedback
+        key = ("output-feedback", self.controller_name, repr(self.config), self.sensors)
+        key += (repr(self.estimator),)
+        wrapped = _BUILT.get(key)
+        if wrapped is None:
+            from .controllers.output_feedback import output_feedback
 
-        # the sensors read this design's true plant
-        return output_feedback(
-            inner,
-            self.sensors,
-            self.estimator,
-            plant_params=self.scenario.params,
-            plant_variant=self.scenario.variant,
-            input_limits=self.scenario.input_limits,
-        )
+            wrapped = _BUILT[key] = output_feedback(inner, self.sensors, self.estimator)
+        return wrapped
 
     def with_params(self, **changes: float) -> Design:
         """The same design on a true plant with some parameters changed (a sample)."""

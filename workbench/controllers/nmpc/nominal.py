@@ -47,6 +47,7 @@ from ..base import (
     build_nominal_boom,
     coordinate_reference,
     project_state,
+    same_period,
 )
 from ..tunable import Tunable
 from . import build
@@ -793,7 +794,7 @@ class NMPC(Controller):
         return Xn, Un, ok, status
 
     def _check_period(self, period) -> None:
-        if abs(float(period) - self.sample_period) > 1e-9 * self.sample_period:
+        if not same_period(period, self.sample_period):
             raise ValueError(
                 f"{type(self).__name__}.sample_period is {self.sample_period:g} s but the "
                 f"simulation samples every {period:g} s; run it with its own sample_period"
