@@ -57,9 +57,12 @@ def test_sweep_json(tmp_path, capsys):
 
 
 def test_unknown_controller_is_an_argparse_error(capsys):
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as err:
         main(["simulate", "--controller", "pid9000"])
-    assert "invalid choice" in capsys.readouterr().err
+    assert err.value.code == 2
+    msg = capsys.readouterr().err
+    assert "argument --controller" in msg and "'pid9000' is neither one of" in msg
+    assert "nn-backstepping" in msg  # the names it could have been
 
 
 def test_cache_command_reports_and_clears(tmp_path, monkeypatch, capsys):

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .controllers.registry import controller_arg as controller_name
 from .io import to_jsonable
 from .model.operating_point import PAPER_JOINTS
 
@@ -225,10 +226,14 @@ def _cmd_sweep(args) -> int:
         controllers = [c.strip() for c in args.controllers.split(",")]
         if not all(controllers):
             _flag_error("--controllers", args.controllers, "a comma-separated list of names")
-        unknown = [c for c in controllers if c not in CONTROLLERS]
+        from .controllers.registry import is_controller
+
+        unknown = [c for c in controllers if not is_controller(c)]
         if unknown:
             _flag_error(
-                "--controllers", args.controllers, f"names from {', '.join(sorted(CONTROLLERS))}"
+                "--controllers",
+                args.controllers,
+                f"names from {', '.join(sorted(CONTROLLERS))} or 'module:attribute'",
             )
         if len(set(controllers)) != len(controllers):
             _flag_error("--controllers", args.controllers, "names given once each")
@@ -445,11 +450,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_modal)
 
-    from .controllers import CONTROLLERS
     from .scenarios import SCENARIOS, scenario_names
 
     p = sub.add_parser("simulate", help="run a controller on a scenario")
-    p.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
+    p.add_argument("--controller", required=True, type=controller_name, metavar="NAME")
     p.add_argument("--scenario", default="paper", choices=scenario_names())
     # the plant variant (default: the scenario's); the controller's nominal model follows it
     p.add_argument("--model", default=None, choices=["paper", "lagrange"])
@@ -500,7 +504,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("margins", help="stability margins of a controller at a configuration")
-    p.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
+    p.add_argument("--controller", required=True, type=controller_name, metavar="NAME")
     p.add_argument("--theta1", type=float, default=PAPER_JOINTS[0], help="rad (default 2 pi/3)")
     p.add_argument("--theta2", type=float, default=0.0, help="rad (default 0)")
     p.add_argument(
@@ -518,7 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_margins)
 
     p = sub.add_parser("tune", help="tune a controller's gains against requirements (Optuna)")
-    p.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
+    p.add_argument("--controller", required=True, type=controller_name, metavar="NAME")
     p.add_argument("--scenario", default="paper", choices=scenario_names())
     p.add_argument("--samples", type=int, default=8, help="Monte Carlo plants (default 8)")
     p.add_argument("--trials", type=int, default=20, help="completed trials in total")

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers.base import Controller
-from .controllers.registry import CONTROLLERS, controller_class, make_controller
+from .controllers.registry import CONTROLLERS, controller_class, is_controller, make_controller
 from .controllers.tunable import gain_options
 from .estimators import ESTIMATORS, Estimator
 from .integrators import SolverOptions
@@ -275,7 +275,9 @@ def compose(
     scenario : str or Scenario
         A registered scenario's name (:data:`workbench.SCENARIOS`) or a scenario.
     controller : str
-        A registered controller (:data:`workbench.CONTROLLERS`).
+        A built-in controller (:data:`workbench.CONTROLLERS`), a name given to
+        :func:`workbench.register_controller`, or ``"module:attribute"`` (a user's
+        controller class, factory or instance, imported on first use).
     sensors : str, optional
         A sensor set (:data:`workbench.SENSOR_SETS`; default: the scenario's).
     estimator : str or Estimator
@@ -304,9 +306,10 @@ def compose(
         scenario = get_scenario(scenario)
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario or a name, got {type(scenario).__name__}")
-    if not isinstance(controller, str) or controller not in CONTROLLERS:
+    if not is_controller(controller):
         raise ConfigurationError(
-            f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}",
+            f"controller must be one of {', '.join(CONTROLLERS)}, a registered name "
+            f"(register_controller) or 'module:attribute', got {controller!r}",
             "controller",
             controller,
         )

@@ -1,10 +1,21 @@
 """Controllers: one file per controller, one interface (:mod:`workbench.controllers.base`)."""
 
+from .adapters import (
+    controller_from_function,
+    controller_from_iosystem,
+    controller_from_statespace,
+)
 from .backstepping import Backstepping
 from .base import CompiledStep, Controller, ReferenceSignals, StepInfo
 from .nn_backstepping import NNBackstepping, RBFNetwork, spread_centers
 from .output_feedback import OutputFeedback, output_feedback
-from .registry import CONTROLLERS, PAPER_CONTROLLERS, make_controller
+from .registry import (
+    CONTROLLERS,
+    PAPER_CONTROLLERS,
+    is_controller,
+    make_controller,
+    register_controller,
+)
 from .tunable import GainError, Tunable, gain_options, tunables
 
 __all__ = [
@@ -20,8 +31,13 @@ __all__ = [
     "StepInfo",
     "CompiledStep",
     "Tunable",
+    "controller_from_function",
+    "controller_from_iosystem",
+    "controller_from_statespace",
     "gain_options",
+    "is_controller",
     "make_controller",
+    "register_controller",
     "output_feedback",
     "spread_centers",
     "tunables",

@@ -67,14 +67,14 @@ def _cmd_plant(args) -> int:
 
 def add_parser(sub) -> None:
     """Add ``export controller`` and ``export plant`` to the CLI's subparsers."""
-    from ..controllers.registry import CONTROLLERS
+    from ..controllers.registry import controller_arg as controller_name
     from ..scenarios import scenario_names
 
     p = sub.add_parser("export", help="controllers as embeddable C, the plant as an FMU")
     what = p.add_subparsers(dest="what", required=True)
 
     c = what.add_parser("controller", help="a controller's discrete step as a C99 library")
-    c.add_argument("--controller", required=True, choices=sorted(CONTROLLERS))
+    c.add_argument("--controller", required=True, type=controller_name, metavar="NAME")
     c.add_argument("--scenario", default="paper", choices=scenario_names())
     c.add_argument("--period", type=float, required=True, help="sample period in s")
     c.add_argument("--out", required=True, help="output directory")

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .._version import __version__
+from ..controllers.registry import controller_source
 from ..design import Design, compose
 from ..params import ConfigurationError, PlatformParams
 from ..scenarios import Scenario, get_scenario
@@ -134,6 +135,17 @@ _KEYS: dict[str, str] = {}
 _KEYS_SIZE = 1 << 16
 
 
+def _user_code(name: str) -> str | None:
+    """SHA-256 of a user's controller's source file (None for a built-in)."""
+    path = controller_source(name)
+    if path is None:
+        return None
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
 def _case_key(case: Case) -> str:
     text = json.dumps(
         {
@@ -142,6 +154,8 @@ def _case_key(case: Case) -> str:
             "code": code_fingerprint(),
             "case": dataclasses.asdict(case),
             "scenario": repr(get_scenario(case.scenario)),
+            # a user's controller: its own source, so an edited one is run again
+            **({} if (u := _user_code(case.controller)) is None else {"controller_code": u}),
         },
         sort_keys=True,
         default=repr,

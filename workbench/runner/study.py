@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..controllers.registry import CONTROLLERS
+from ..controllers.registry import CONTROLLERS, is_controller
 from ..io import atomic_write
 from ..params import ConfigurationError
 from ..scenarios import get_scenario
@@ -77,7 +77,7 @@ class Study:
                 try:
                     if known is None:
                         get_scenario(v)
-                    elif v not in CONTROLLERS:
+                    elif not is_controller(v):
                         raise ValueError(f"unknown controller {v!r}; choose from {known}")
                 except ValueError as err:
                     raise ConfigurationError(f"Study.{name}: {err}", name, v) from None
