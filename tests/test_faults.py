@@ -480,7 +480,8 @@ def test_a_read_only_or_full_output_is_one_line_before_any_simulation(
 ):
     import types
 
-    from workbench import io, study
+    from workbench import io
+    from workbench.runner import executor as study
 
     def refuse(*args, **kwargs):
         raise OSError(err, os.strerror(err))
@@ -595,7 +596,8 @@ def test_simulate_json_carries_the_study_success_flag(monkeypatch, capsys):
     assert out["success_threshold_platform_error_m"] == wb.SUCCESS_PLATFORM_ERROR_M
     assert out["success"] is (err < wb.SUCCESS_PLATFORM_ERROR_M)
     for threshold, success in ((err * 2, True), (err / 2, False)):
-        monkeypatch.setattr(wb, "SUCCESS_PLATFORM_ERROR_M", threshold)
+        # the one definition of the rule (workbench.metrics.is_success reads it)
+        monkeypatch.setattr(wb.metrics, "SUCCESS_PLATFORM_ERROR_M", threshold)
         assert main(argv) == 0  # finished
         out = json.loads(capsys.readouterr().out)
         assert out["success"] is success

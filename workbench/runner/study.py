@@ -161,7 +161,7 @@ class Study:
             Save each case's trajectory (NetCDF) beside its record.
         batch_size : int, optional
             Most cases of one scenario and controller simulated by one compiled call
-            (:func:`run_batch`; default ``workbench.study.BATCH_SIZE``); 1 runs every
+            (:func:`run_batch`; default ``workbench.runner.BATCH_SIZE``); 1 runs every
             case alone.
             The records are the same either way but for their timings.
         """
