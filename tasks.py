@@ -21,6 +21,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import venv
 from pathlib import Path
 
@@ -41,6 +42,20 @@ def _install_key() -> str:
     return hashlib.sha256(text).hexdigest()
 
 
+def _pip(py: Path, args: list[str], what: str) -> None:
+    """``pip install args`` with a line before and after and pip's own progress.
+
+    pip prints a line per package it collects, builds and installs, and a download bar
+    for the large wheels; the lines here say which step runs and how long it took.
+    """
+    print(f"[tasks] {what} (pip install {' '.join(args)}) ...", flush=True)
+    t0 = time.perf_counter()
+    subprocess.check_call(
+        [str(py), "-m", "pip", "install", "--progress-bar", "on", *args], cwd=ROOT
+    )
+    print(f"[tasks] {what}: done in {time.perf_counter() - t0:.0f} s", flush=True)
+
+
 def ensure_env() -> Path:
     """Create the virtual environment and install the package if needed."""
     py = _venv_python()
@@ -55,21 +70,16 @@ def ensure_env() -> Path:
     )
     if not has_pip:
         # a missing or broken environment (e.g. created without pip) is made anew
-        print(f"[tasks] creating virtual environment in {VENV}", flush=True)
+        print(f"[tasks] creating virtual environment in {VENV} (with pip) ...", flush=True)
+        t0 = time.perf_counter()
         venv.EnvBuilder(with_pip=True, clear=True).create(VENV)
+        print(f"[tasks] virtual environment created in {time.perf_counter() - t0:.0f} s")
         if MARKER.exists():
             MARKER.unlink()
     key = _install_key()
     if not MARKER.exists() or MARKER.read_text().strip() != key:
-        print("[tasks] installing the workbench and its dependencies", flush=True)
-        subprocess.check_call(
-            [str(py), "-m", "pip", "install", "--quiet", "--upgrade", "pip"],
-            cwd=ROOT,
-        )
-        subprocess.check_call(
-            [str(py), "-m", "pip", "install", "--quiet", "-e", f".[{EXTRAS}]"],
-            cwd=ROOT,
-        )
+        _pip(py, ["--upgrade", "pip"], "upgrading pip")
+        _pip(py, ["-e", f".[{EXTRAS}]"], f"installing the workbench and its extras ({EXTRAS})")
         MARKER.write_text(key)
     return py
 
@@ -94,11 +104,7 @@ def main(argv: list[str]) -> int:
             [str(py), "-c", "import mutmut"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
         if has != 0:
-            print("[tasks] installing the mutation extra", flush=True)
-            subprocess.check_call(
-                [str(py), "-m", "pip", "install", "--quiet", "-e", f".[{EXTRAS},mutation]"],
-                cwd=ROOT,
-            )
+            _pip(py, ["-e", f".[{EXTRAS},mutation]"], "installing the mutation extra")
         return subprocess.call([str(py), str(ROOT / "tools" / "mutate.py"), *rest], cwd=ROOT)
     if cmd == "main":
         # the main job: modal table, then the paper reproduction study
