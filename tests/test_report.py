@@ -38,3 +38,8 @@ def test_report_pages_failures_and_code_pages(tmp_path, capfd):
     # the kernels run over IPC and are shut down cleanly: nothing printed about them
     err = capfd.readouterr().err
     assert "WARNING" not in err and "Traceback" not in err
+    # a line per notebook started and finished, with its time, on stderr
+    assert "report: [1/3] a_ok.ipynb: running" in err
+    assert "report: [1/3] a_ok.ipynb: ok in " in err
+    assert "report: [2/3] b_raise.ipynb: FAILED (ValueError" in err
+    assert "report: [3/3] c_broken.ipynb: FAILED (unreadable notebook" in err

@@ -14,6 +14,7 @@ import html
 import os
 import re
 import shutil
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -52,7 +53,12 @@ def _title(nb) -> str:
 
 
 def build_report(
-    out: str | os.PathLike, *, quick: bool = False, notebooks=None, timeout: int = 3600
+    out: str | os.PathLike,
+    *,
+    quick: bool = False,
+    notebooks=None,
+    timeout: int = 3600,
+    progress=True,
 ) -> list[ReportPage]:
     """Execute the notebooks and write HTML pages and an index into ``out``.
 
@@ -66,6 +72,10 @@ def build_report(
         Default: every ``*.ipynb`` of :func:`notebooks_dir`, sorted.
     timeout : int
         Seconds allowed per cell.
+    progress : bool or callable
+        A line as each notebook starts and finishes (with its time): True prints it on
+        stderr (the default: a full report runs for minutes), a callable is called with
+        each line, False is silent.
 
     Returns
     -------
@@ -104,9 +114,16 @@ def build_report(
     exporter = HTMLExporter(template_name="lab", exclude_input=True, exclude_input_prompt=True)
     code_exporter = HTMLExporter(template_name="lab")
     pages = []
+    if progress is True:
+        say = _stderr_line
+    elif callable(progress):
+        say = progress
+    else:
+        say = lambda line: None  # noqa: E731
     try:
-        for path in paths:
+        for n, path in enumerate(paths, 1):
             path = Path(path)
+            say(f"[{n}/{len(paths)}] {path.name}: running")
             t0 = time.perf_counter()
             try:
                 nb = nbformat.read(path, as_version=4)
@@ -121,9 +138,12 @@ def build_report(
             target.write_text(body, encoding="utf-8")
             code_body, _ = code_exporter.from_notebook_node(nb)
             (out / f"{path.stem}.code.html").write_text(code_body, encoding="utf-8")
-            pages.append(
-                ReportPage(path.name, target.name, _title(nb), time.perf_counter() - t0, ok, error)
+            page = ReportPage(
+                path.name, target.name, _title(nb), time.perf_counter() - t0, ok, error
             )
+            pages.append(page)
+            state = "ok" if ok else f"FAILED ({error})"
+            say(f"[{n}/{len(paths)}] {path.name}: {state} in {page.seconds:.1f} s")
     finally:
         for k, v in env_before.items():
             if v is None:
@@ -132,6 +152,10 @@ def build_report(
                 os.environ[k] = v
     _index(out, pages, quick)
     return pages
+
+
+def _stderr_line(line: str) -> None:
+    print(f"report: {line}", file=sys.stderr, flush=True)
 
 
 KERNEL_NAME = "workbench-python"
