@@ -90,7 +90,7 @@ _LAZY_NAMES = {
     ),
     "tuning": (
         "CONSTRAINT_NAMES", "Evaluation", "FAILED_RUN_ERROR_M", "Objective", "Requirements",
-        "SAMPLERS", "TuneResult", "evaluate_gains", "load_gains", "read_gains", "save_gains",
+        "SAMPLERS", "TrialProgress", "TuneResult", "evaluate_gains", "load_gains", "read_gains", "save_gains",
         "tune", "tuned_options",
     ),
 }  # fmt: skip

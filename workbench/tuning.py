@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time
 import warnings
 from collections.abc import Mapping, Sequence
@@ -52,6 +53,7 @@ __all__ = [
     "save_gains",
     "FAILED_RUN_ERROR_M",
     "SAMPLERS",
+    "TrialProgress",
 ]
 
 FAILED_RUN_ERROR_M = 1.0
@@ -187,6 +189,48 @@ class Evaluation:
         )
         kw["constraints"] = tuple(kw["constraints"])
         return cls(**kw)
+
+
+class TrialProgress:
+    """An Optuna callback that prints one line per finished trial (on stderr by default).
+
+    The line gives the trial's number and state, its objective, tracking error and
+    constraints, the best objective so far and how many of the wanted trials are complete.
+
+    Parameters
+    ----------
+    trials : int
+        Completed trials wanted in total.
+    write : callable, optional
+        Called with each line (default: print on stderr).
+    """
+
+    def __init__(self, trials: int, write=None):
+        self.trials = int(trials)
+        self.write = write or _stderr_line
+        self.t0 = time.perf_counter()
+
+    def __call__(self, study, trial) -> None:
+        import optuna
+
+        complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+        elapsed = time.perf_counter() - self.t0
+        head = f"trial {trial.number}: {trial.state.name.lower()}"
+        ev = trial.user_attrs.get("evaluation")
+        if ev is not None:
+            ev = Evaluation.from_dict(ev)
+            head += (
+                f", objective {ev.objective:.4g}, p90 platform error {ev.tracking:.4g} m, "
+                f"constraints {'met' if ev.feasible else 'violated'}"
+            )
+        done = [Evaluation.from_dict(t.user_attrs["evaluation"]) for t in complete]
+        if done:
+            head += f"; best {min(e.objective for e in done):.4g}"
+        self.write(f"{head} [{len(complete)}/{self.trials} complete, {elapsed:.0f} s]")
+
+
+def _stderr_line(line: str) -> None:
+    print(f"tune: {line}", file=sys.stderr, flush=True)
 
 
 # ---------------------------------------------------------------------- gains
@@ -491,6 +535,7 @@ def tune(
     workers: int | None = None,
     scheduler: str | None = None,
     callbacks: Sequence = (),
+    progress: bool = False,
 ) -> TuneResult:
     """Tune ``controller`` on ``scenario``: Optuna over its ``TUNABLES``.
 
@@ -525,6 +570,9 @@ def tune(
         Where each evaluation's runs go (:func:`evaluate_gains`).
     callbacks : sequence
         Optuna callbacks ``f(study, frozen_trial)``.
+    progress : bool
+        Print a line on stderr as the starting gains are evaluated and as each trial
+        finishes (:class:`TrialProgress`).
 
     Returns
     -------
@@ -618,8 +666,12 @@ def tune(
         scheduler=scheduler,
     )
     if "default" not in probe.user_attrs:
+        if progress:
+            _stderr_line(f"evaluating the starting gains of {controller} on {scenario!r}")
         ev0 = evaluate_gains(controller, scenario, start, **kwargs)
         probe.set_user_attr("default", ev0.to_dict())
+        if progress:
+            _stderr_line(f"starting gains: objective {ev0.objective:.4g}")
     study = optuna.create_study(
         storage=storage,
         study_name=STUDY_NAME,
@@ -651,6 +703,8 @@ def tune(
 
     if n_complete() < trials:
         stop = optuna.study.MaxTrialsCallback(int(trials), states=complete)
+        if progress:
+            callbacks = [*callbacks, TrialProgress(trials)]
         with warnings.catch_warnings():  # CMA-ES: the constraints are the penalty
             warnings.filterwarnings("ignore", "Constraints have been set, but CmaEsSampler")
             study.optimize(run_trial, n_trials=None, callbacks=[stop, *callbacks])
