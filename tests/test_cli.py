@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+import pandas as pd
 import pytest
 
 import workbench as wb
@@ -164,3 +166,46 @@ def test_sweep_runs_the_paper_controllers_unless_told(monkeypatch, tmp_path, fla
     got = seen["controllers"]
     assert tuple(got or wb.PAPER_CONTROLLERS) == tuple(expected)
     assert tuple(wb.PAPER_CONTROLLERS) == ("backstepping", "nn-backstepping", "fuzzy-pid", "nmpc")
+
+
+@pytest.mark.parametrize("suffix", [".nc", ".csv"])
+def test_simulate_save_round_trips(suffix, tmp_path, capsys):
+    path = tmp_path / "sub" / f"run{suffix}"
+    args = ["simulate", "--controller", "backstepping", "--t-final", "0.2", "--save", str(path)]
+    assert main(args) == 0
+    res = wb.compose("paper", "backstepping").run(t_final=0.2)
+    if suffix == ".nc":
+        from workbench.io import read_netcdf
+
+        ds = read_netcdf(path)
+        assert ds.attrs["Conventions"] == "CF-1.8"
+        np.testing.assert_array_equal(ds["t"].values, res.t)
+        np.testing.assert_array_equal(ds["x"].values, res.x)
+        np.testing.assert_array_equal(ds["u"].values, res.u)
+        assert list(ds["state"].values) == list(res.state_names)
+    else:
+        df = pd.read_csv(path, index_col="t")
+        np.testing.assert_array_equal(df.index.values, res.t)
+        np.testing.assert_array_equal(df[list(res.state_names)].values, res.x)
+        np.testing.assert_array_equal(df[list(res.input_names)].values, res.u)
+    assert oct(path.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def _umask() -> int:
+    import os
+
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def test_simulate_save_refuses_bad_files(tmp_path, capsys):
+    base = ["simulate", "--controller", "backstepping", "--t-final", "0.1", "--save"]
+    assert main([*base, str(tmp_path / "run.mat")]) == 2
+    err = capsys.readouterr().err
+    assert "--save must be a file name ending in .nc (NetCDF) or .csv" in err and "run.mat" in err
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main([*base, str(blocker / "run.nc")]) == 2
+    assert "a file is where an output folder is expected" in capsys.readouterr().err
+    assert main([*base, str(tmp_path) + "/"]) == 2

@@ -133,16 +133,47 @@ def _plant_variant(args, scenario_name: str):
     return PlantVariant(**{**opts, **given})
 
 
+SAVE_SUFFIXES = (".nc", ".csv")
+
+
+def _check_save(path: str | None) -> None:
+    """Check ``--save FILE`` before anything runs: a known suffix, a writable folder."""
+    if path is None:
+        return
+    suffix = Path(path).suffix.lower()
+    if suffix not in SAVE_SUFFIXES:
+        _flag_error("--save", path, "a file name ending in .nc (NetCDF) or .csv")
+    if Path(path).is_dir():
+        raise OSError(errno.EISDIR, "--save names a folder, not a file", path)
+    _check_output(str(Path(path).absolute().parent), "--save")
+
+
+def _save_result(res, path: str) -> None:
+    """Write ``res`` to ``path``: NetCDF (CF units, :func:`workbench.io.result_netcdf_bytes`)
+    or CSV (one row per output time, a column per state, input and platform axis)."""
+    from .io import atomic_write, atomic_write_text, result_netcdf_bytes
+
+    if Path(path).suffix.lower() == ".nc":
+        data = result_netcdf_bytes(res)
+        atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+    else:
+        atomic_write_text(path, res.to_pandas().to_csv())
+
+
 def _cmd_simulate(args) -> int:
     import time
 
+    _check_save(args.save)
     _, gains = _gains_file(args, args.controller)
     sim = {} if args.t_final is None else {"t_final": args.t_final}
     design = _design(args, gains)
     t0 = time.perf_counter()
     _ = design.controller  # built (and compiled) here: counted in the build time
     construct = time.perf_counter() - t0
-    out = design.summary(design.run(**sim))
+    res = design.run(**sim)
+    if args.save is not None:
+        _save_result(res, args.save)
+    out = design.summary(res)
     out["build_time_s"] += construct
     if args.json:
         _print_json(out)
@@ -330,6 +361,7 @@ def _cmd_tune(args) -> int:
         requirements=Requirements(min_disk_margin=args.min_disk_margin),
         workers=args.workers,
         scheduler=args.scheduler,
+        progress=True,  # on stderr: the JSON on stdout stays one object
     )
     if args.json:
         _print_json(res.to_dict())
@@ -459,6 +491,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--t-final", type=float, default=None, help="s (default: the scenario's)")
     p.add_argument("--gains", default=None, help=GAINS_HELP)
     _add_sensors_flag(p)
+    p.add_argument(
+        "--save", default=None, metavar="FILE", help="keep the trajectory (.nc NetCDF or .csv)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_simulate)
 
