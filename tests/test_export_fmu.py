@@ -3,7 +3,9 @@ workbench.simulate, and the closed loop with an exported C controller."""
 
 import ctypes
 import math
+import os
 import shutil
+import stat
 import zipfile
 
 import numpy as np
@@ -26,8 +28,19 @@ TIGHT = wb.SolverOptions(rtol=1e-12, atol=1e-16)
 @pytest.fixture(scope="module")
 def paper_fmu(tmp_path_factory):
     path = tmp_path_factory.mktemp("fmu") / "boom.fmu"
-    info = export_fmu(path)
+    umask = os.umask(0o022)  # the usual umask, whatever the test runner's
+    try:
+        info = export_fmu(path)
+    finally:
+        os.umask(umask)
     return path, info
+
+
+def test_fmu_file_mode_follows_the_umask(paper_fmu):
+    # written like every other output: 0o666 less the umask (not mkstemp's 0o600)
+    path, _ = paper_fmu
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
 
 
 @pytest.fixture(scope="module")

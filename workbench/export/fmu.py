@@ -33,6 +33,7 @@ import numpy as np
 
 from .._version import __version__
 from ..integrators.dopri import _DRIVER as DOPRI_DRIVER
+from ..io import atomic_write
 from ..model import PAPER_JOINTS, FlexibleBoom
 from ..params import PARAM_NAMES, PlatformParams
 from .csource import fill, generate, template
@@ -365,19 +366,16 @@ def export_fmu(
         )
         xml = _model_description(plant, rows, x0, identifier, guid, description, sources)
         (tmp / "modelDescription.xml").write_text(xml)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_zip = tempfile.mkstemp(suffix=".fmu", dir=path.parent)
-        os.close(fd)
-        try:
+
+        def write(tmp_zip: str) -> None:
             with zipfile.ZipFile(tmp_zip, "w", zipfile.ZIP_DEFLATED) as zf:
                 zf.write(tmp / "modelDescription.xml", "modelDescription.xml")
                 for f in sorted(src.iterdir()):
                     zf.write(f, f"sources/{f.name}")
                 zf.write(bindir / f"{identifier}.so", f"binaries/{PLATFORM}/{identifier}.so")
-            os.replace(tmp_zip, path)
-        finally:
-            if os.path.exists(tmp_zip):
-                os.remove(tmp_zip)
+
+        # renamed into place when complete, 0o666 less the umask like every other output
+        atomic_write(path, write)
     return {
         "identifier": identifier,
         "guid": guid,
