@@ -38,6 +38,8 @@ import pandas as pd  # noqa: E402
 
 import workbench as wb  # noqa: E402
 
+from .markdown import markdown_table  # noqa: E402
+
 __all__ = ["run", "CONFIGURATIONS", "case_metrics", "force_driven"]
 
 CONFIGURATIONS: dict[str, tuple[str, dict]] = {
@@ -205,18 +207,6 @@ def _figures(table, runs, out: Path) -> list[str]:
     return written
 
 
-def _markdown(df) -> str:
-    def fmt(v):
-        if isinstance(v, float):
-            return "" if np.isnan(v) else f"{v:.4g}"
-        return str(v)
-
-    head = "| " + " | ".join(df.columns) + " |"
-    rule = "|" + "---|" * len(df.columns)
-    body = ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
-    return "\n".join([head, rule, *body])
-
-
 def _ordering(table, scenario: str, metric: str = "max_platform_error_m") -> list[str]:
     rows = table[table["scenario"] == scenario].copy()
     rows["key"] = np.where(rows["status"] == "ok", rows[metric], np.inf)
@@ -262,7 +252,7 @@ def run(out, *, quick: bool | None = None, verbose: bool = True) -> dict:
         "to the controllers. Rows `force-*` run the same duty cycle on the force-driven "
         "boom.",
         "",
-        _markdown(table[cols]),
+        markdown_table(table[cols]),
         "",
         "## Ordering by maximum platform error",
         "",

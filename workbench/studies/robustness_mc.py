@@ -31,6 +31,8 @@ import pandas as pd  # noqa: E402
 
 import workbench as wb  # noqa: E402
 
+from .markdown import markdown_table  # noqa: E402
+
 __all__ = ["run", "success_table"]
 
 
@@ -220,13 +222,13 @@ def run(
         "Success: the run finishes and the platform error stays below "
         f"{wb.SUCCESS_PLATFORM_ERROR_M * 100:.0f} cm.",
         "",
-        succ.to_string(),
+        markdown_table(succ, index=True),
         "",
         "Worst cases:",
         "",
-        worst.to_string(index=False),
+        markdown_table(worst) if len(worst) else "(none)",
     ]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    wb.io.atomic_write_text(out / "summary.md", "\n".join(lines) + "\n")
     if verbose:
         print(succ.to_string())
     return summary
