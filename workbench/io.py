@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ._version import __version__
 from .model.boom import COORDINATE_NAMES
+from .model.units import quantity, signal_quantity
 
 __all__ = [
     "FileFormatError",
@@ -106,9 +108,31 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def _result_fields(res, attrs: dict | None) -> tuple[dict, dict, dict]:
-    """A result's data variables, coordinates and attributes, in the order they are saved."""
+CONVENTIONS = "CF-1.8"
+"""The metadata conventions of the workbench's NetCDF files."""
+
+
+def _column_units(units) -> dict:
+    """The ``units`` attribute of a variable whose columns have the units ``units``.
+
+    Columns of one unit give that unit; columns of different units (a state of angles
+    and deflections) list each column's unit in brackets, in column order (CF has no
+    per-column units: a strict CF reader sees one string it cannot parse, never a
+    wrong unit).
+    """
+    if len(set(units)) == 1:
+        return {"units": units[0]}
+    return {"units": " ".join(f"[{u}]" for u in units)}
+
+
+def _result_fields(res, attrs: dict | None) -> tuple[dict, dict, dict, dict]:
+    """A result's data variables, coordinates, global attributes and variable attributes
+    (CF ``units`` and ``long_name`` of each variable and coordinate), in saved order."""
     t = np.asarray(res.t)
+    states = list(res.state_names)
+    coordinates = [n for n in states if n.startswith(("theta", "delta"))]
+    state_q = [quantity(n) for n in states]
+    input_q = [quantity(n, coordinates) for n in res.input_names]
     data = {
         "x": (("t", "state"), np.asarray(res.x)),
         "u": (("t", "input"), np.asarray(res.u)),
@@ -116,9 +140,24 @@ def _result_fields(res, attrs: dict | None) -> tuple[dict, dict, dict]:
     }
     coords = {
         "t": t,
-        "state": list(res.state_names),
+        "state": states,
         "input": list(res.input_names),
         "axis": ["x", "y"],
+    }
+    meta = {
+        "x": {
+            "long_name": "plant state (columns: state; units per column)",
+            **_column_units([q[0] for q in state_q]),
+        },
+        "u": {
+            "long_name": "applied plant input after saturation (columns: input)",
+            **_column_units([q[0] for q in input_q]),
+        },
+        "platform": {"long_name": "platform position (columns: axis)", "units": "m"},
+        "t": {"long_name": "time", "units": "s", "standard_name": "time"},
+        "state": {"long_name": "plant state name", "units": "1"},
+        "input": {"long_name": "plant input name", "units": "1"},
+        "axis": {"long_name": "horizontal (x) and vertical (y) axis", "units": "1"},
     }
     if res.reference is not None:
         data["reference"] = (("t", "coordinate"), np.asarray(res.reference))
@@ -126,20 +165,37 @@ def _result_fields(res, attrs: dict | None) -> tuple[dict, dict, dict]:
         n_ref = res.reference.shape[1]
         names = list(COORDINATE_NAMES[:n_ref])
         coords["coordinate"] = names + [f"ref{k}" for k in range(len(names), n_ref)]
+        ref_units = [quantity(n)[0] if n in names else "1" for n in coords["coordinate"]]
+        meta["reference"] = {
+            "long_name": "reference of the generalized coordinates (columns: coordinate)",
+            **_column_units(ref_units),
+        }
+        meta["coordinate"] = {"long_name": "generalized coordinate name", "units": "1"}
     if res.z.shape[1]:
         data["z"] = (("t", "controller_state"), np.asarray(res.z))
         coords["controller_state"] = list(res.controller_state_names)
+        meta["z"] = {
+            "long_name": f"state of the controller {res.controller} (units as it defines them)",
+            "units": "1",
+        }
+        meta["controller_state"] = {"long_name": "controller state name", "units": "1"}
     for k, v in res.signals.items():
         v = np.asarray(v).reshape(len(t), -1)
         data[f"signal_{k}"] = (("t", f"{k}_index"), v)
+        units, text = signal_quantity(k)
+        meta[f"signal_{k}"] = {"long_name": text, "units": units}
     base = {
+        "Conventions": CONVENTIONS,
+        "title": f"closed-loop simulation of the folding boom: {res.controller}",
+        "source": f"workbench {__version__} (integrator {res.integrator})",
+        "history": f"written by workbench {__version__}",
         "status": res.status.value,
         "message": res.message,
         "t_reached": float(res.t_reached),
         "controller": res.controller,
         "integrator": res.integrator,
     }
-    return data, coords, {**base, **(attrs or {})}
+    return data, coords, {**base, **(attrs or {})}, meta
 
 
 def result_to_xarray(res, attrs: dict | None = None):
@@ -153,8 +209,11 @@ def result_to_xarray(res, attrs: dict | None = None):
     """
     import xarray as xr
 
-    data, coords, attrs = _result_fields(res, attrs)
-    return xr.Dataset(data, coords=coords, attrs=attrs)
+    data, coords, attrs, meta = _result_fields(res, attrs)
+    ds = xr.Dataset(data, coords=coords, attrs=attrs)
+    for name, a in meta.items():
+        ds[name].attrs.update(a)
+    return ds
 
 
 def result_netcdf_bytes(res, attrs: dict | None = None) -> bytes:
@@ -170,7 +229,7 @@ def result_netcdf_bytes(res, attrs: dict | None = None) -> bytes:
 
     from scipy.io import netcdf_file
 
-    data, coords, attrs = _result_fields(res, attrs)
+    data, coords, attrs, meta = _result_fields(res, attrs)
     variables = [(k, dims, a) for k, (dims, a) in data.items()]
     variables += [(k, (k,), np.asarray(v) if k == "t" else v) for k, v in coords.items()]
     sizes: dict = {}
@@ -201,11 +260,16 @@ def result_netcdf_bytes(res, attrs: dict | None = None) -> bytes:
     for name, dims, value, char_dim in encoded:
         if char_dim is None:
             v = f.createVariable(name, ">f8", dims)
-            v._attributes["_FillValue"] = np.atleast_1d(np.nan)
         else:
             if char_dim not in f.dimensions:
                 f.createDimension(char_dim, value.shape[1])
             v = f.createVariable(name, "S1", (*dims, char_dim))
+        # as xarray orders them: the variable's attributes, then its encoding
+        for k, a in meta.get(name, {}).items():
+            v._attributes[k] = a.encode("utf-8")
+        if char_dim is None:
+            v._attributes["_FillValue"] = np.atleast_1d(np.nan)
+        else:
             v._attributes["_Encoding"] = b"utf-8"
         v[...] = value
     for k, v in attrs.items():  # as xarray encodes them: UTF-8 bytes, 1-d numbers
@@ -220,10 +284,8 @@ def result_netcdf_bytes(res, attrs: dict | None = None) -> bytes:
 
 
 def _xarray_netcdf_bytes(res, attrs: dict) -> bytes:
-    import xarray as xr
 
-    data, coords, attrs = _result_fields(res, attrs)
-    return bytes(xr.Dataset(data, coords=coords, attrs=attrs).to_netcdf(engine="scipy"))
+    return bytes(result_to_xarray(res, attrs).to_netcdf(engine="scipy"))
 
 
 def read_netcdf(path: str | os.PathLike):
