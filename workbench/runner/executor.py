@@ -253,7 +253,19 @@ def _checked_worker_record(case: Case, rec: dict) -> dict:
     return {**rec, "key": key, "status": "error", "message": f"{message}. ({rec.get('message')})"}
 
 
+def _bar_label(case: Case) -> str:
+    """What a progress bar shows of the case that just finished: scenario, controller,
+    sensors."""
+    sensors = dict(case.controller_options).get("sensors") or "full-state"
+    return f"{case.scenario} / {case.controller} / {sensors}"
+
+
 def _progress(total: int, initial: int, enabled: bool):
+    """A tqdm bar of ``total`` cases (``initial`` already saved), or a silent stand-in.
+
+    The study sets its postfix (:func:`_bar_label`) as each record arrives, so the bar
+    says which scenario, controller and sensor set are running.
+    """
     try:
         from tqdm.auto import tqdm
     except ImportError:  # pragma: no cover - tqdm is a dependency
@@ -262,6 +274,9 @@ def _progress(total: int, initial: int, enabled: bool):
 
         class _Null:
             def update(self, n):
+                pass
+
+            def set_postfix_str(self, s, refresh=True):
                 pass
 
             def close(self):

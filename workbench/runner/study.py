@@ -21,7 +21,8 @@ from ..io import atomic_write
 from ..params import ConfigurationError
 from ..scenarios import get_scenario
 from .cases import Case, Uncertainty, _hashable, _is_real
-from .executor import BATCH_SIZE, _checked_worker_record, _progress, execute
+from .dataset import write_outputs
+from .executor import BATCH_SIZE, _bar_label, _checked_worker_record, _progress, execute
 from .store import StudyResult, _case_paths, _check_writable, _finished, _read_record
 
 __all__ = ["Study"]
@@ -195,12 +196,15 @@ class Study:
                 if c.key() not in pending:
                     records[c.key()] = _read_record(_case_paths(Path(out), c)[0])
         bar = _progress(len(cases), len(cases) - len(todo), progress)
+        if todo:
+            bar.set_postfix_str(_bar_label(todo[0]), refresh=False)
         try:
             for case, rec in execute(
                 todo, out_s, save_trajectories, executor, workers, scheduler, int(batch_size)
             ):
                 # filed under the key computed here: a worker never loses a record
                 records[case.key()] = _checked_worker_record(case, rec)
+                bar.set_postfix_str(_bar_label(case), refresh=False)
                 bar.update(1)
         finally:
             bar.close()
@@ -209,4 +213,6 @@ class Study:
         if out is not None:
             for name, df in (("table.csv", result.table), ("cases.csv", result.cases)):
                 atomic_write(Path(out) / name, lambda p, df=df: df.to_csv(p, index=False))
+            # index.csv, and study.nc of every trajectory, from the verified case files
+            write_outputs(out, cases, ordered, save_trajectories)
         return result
