@@ -90,8 +90,8 @@ _LAZY_NAMES = {
     ),
     "tuning": (
         "CONSTRAINT_NAMES", "Evaluation", "FAILED_RUN_ERROR_M", "Objective", "Requirements",
-        "SAMPLERS", "TrialProgress", "TuneResult", "evaluate_gains", "load_gains", "read_gains", "save_gains",
-        "tune", "tuned_options",
+        "SAMPLERS", "TrialProgress", "TuneResult", "evaluate_gains", "load_gains", "read_gains",
+        "save_gains", "tune", "tuned_options",
     ),
 }  # fmt: skip
 _LAZY = {name: module for module, names in _LAZY_NAMES.items() for name in names}
