@@ -5,7 +5,7 @@ Usage::
 
     python3 tasks.py main      # modal table and the paper reproduction study (out/)
     python3 tasks.py test      # run the whole test suite (with the docstring examples)
-    python3 tasks.py docs      # build the API reference (Sphinx, warnings are errors) -> out/docs
+    python3 tasks.py docs      # build the documentation (Sphinx, warnings are errors) -> out/docs
     python3 tasks.py mutate [module ...]   # mutation testing (tools/mutate.py --list)
 
 Each command creates ``.venv`` next to this file on first use and installs the
@@ -84,10 +84,12 @@ def main(argv: list[str]) -> int:
         return 0
     if cmd == "docs":
         out = rest[0] if rest else "out/docs"
-        # the per-module pages are generated anew, so a moved module leaves no stale page
-        shutil.rmtree(ROOT / "docs" / "api" / "generated", ignore_errors=True)
+        # the per-module pages and the gallery are generated anew, so a moved module or
+        # example leaves no stale page
+        for generated in ("api/generated", "gallery"):
+            shutil.rmtree(ROOT / "docs" / generated, ignore_errors=True)
         build = [str(py), "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html"]
-        return subprocess.call([*build, "docs/api", out], cwd=ROOT)
+        return subprocess.call([*build, "docs", out], cwd=ROOT)
     if cmd == "mutate":
         # the mutation extra (mutmut) is installed on first use, not with the test extras
         has = subprocess.call(
