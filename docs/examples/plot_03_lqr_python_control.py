@@ -14,7 +14,6 @@ scenario (with the 200 kg load the design did not know about).
 # ``plant.equilibrium(theta1, theta2)`` is the static state and holding input at the beam
 # angles; :func:`workbench.linearize` returns a :class:`control.StateSpace` with named
 # states and inputs (the 12 states, the 6 generalized forces ``Q1..Q6``).
-import casadi as ca
 import control
 import matplotlib.pyplot as plt
 import numpy as np
@@ -42,30 +41,14 @@ print("slowest closed-loop pole of the linear design:", round(float(np.max(E.rea
 # %%
 # The law as a workbench controller
 # ---------------------------------
-# A continuous :class:`workbench.Controller` writes its law in CasADi: here
-# ``u = u_eq - K (x - x_ref)``, with ``x_ref = [x_d; dx_d]`` the reference and its
-# derivative (the reference of the modes is zero). The workbench compiles the whole
-# closed loop, so this runs at the speed of C.
-#
-# .. note:: **A shorter way (planned).** Adapters that turn a function or a
-#    :class:`control.StateSpace` gain into a controller (``wb.controller_from_function``,
-#    ``wb.controller_from_statespace``) are being added. Once they are in, the class
-#    below becomes one call; until then it is the way, and it runs as it stands.
-class LQR(wb.Controller):
-    """State feedback about an equilibrium, tracking the reference."""
-
-    name = "lqr"
-
-    def __init__(self, K, x_eq, u_eq):
-        self.K, self.x_eq, self.u_eq = ca.DM(K), ca.DM(x_eq), ca.DM(u_eq)
-
-    def law(self, t, x, z, ref):
-        x_ref = ca.vertcat(ref.xd, ref.dxd)
-        u = self.u_eq - ca.mtimes(self.K, x - x_ref)
-        return u, ca.SX(0, 1)  # no controller state
-
-
-lqr = LQR(K, eq.x, eq.u)
+# :func:`workbench.controller_from_statespace` turns a :class:`control.StateSpace` that
+# reads the tracking error ``e = x_ref - x`` into a controller, ``u = u0 + y``; the
+# static gain ``K`` is ``control.ss([], [], [], K)`` and ``u0`` the holding input of the
+# equilibrium (``x_ref = [x_d; dx_d]`` is the reference and its derivative; the
+# reference of the modes is zero). A continuous system becomes a CasADi law: the
+# workbench compiles the whole closed loop, so this runs at the speed of C, and the
+# margins linearize it like a built-in controller.
+lqr = wb.controller_from_statespace(control.ss([], [], [], K), u0=eq.u, name="lqr")
 
 # %%
 # Run it on the nonlinear boom
@@ -86,3 +69,26 @@ ax.set_ylabel("theta2 error (rad)")
 ax.legend()
 ax.grid(True)
 fig.tight_layout()
+
+# %%
+# A Monte Carlo sweep with the built-in controllers
+# -------------------------------------------------
+# :func:`workbench.register_controller` gives the controller a name, so studies take it
+# like a built-in one (``"module:attribute"`` names it for a study's pool or Dask
+# workers, which are fresh processes). Eight samples of the uncertain plant (load,
+# beam stiffness and masses), serially:
+wb.register_controller("lqr", lambda nominal=None: lqr)
+study = wb.Study(
+    scenarios=("paper",), controllers=("lqr", "nn-backstepping"), samples=8, t_final=3.0
+)
+result = study.run(None, executor="serial", progress=False)
+errors = result.table[result.table.metric == "max_platform_error_m"]
+print(errors.groupby("controller")["value"].describe()[["count", "50%", "max"]])
+
+# %%
+# Stability margins of the LQR loop
+# ---------------------------------
+# The loop broken at the plant input, linearized with the controller (here a static
+# gain) at the paper's configuration and the true plant's parameters:
+report = wb.margin_report(lqr, plant, wb.OperatingPoint.paper(params))
+print(report.table())
