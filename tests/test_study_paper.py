@@ -52,6 +52,17 @@ def test_paper_study_writes_figures_table_and_claims(paper_out):
     assert "200 kg" in (out / "summary.md").read_text()
 
 
+def test_the_main_job_keeps_its_trajectories(paper_out):
+    """The three runs as CF NetCDF, with the metrics the table reports."""
+    m = pd.read_csv(paper_out / "metrics.csv", index_col=0)
+    for name in ("backstepping", "nn-backstepping", "ideal"):
+        ds = wb.io.read_netcdf(paper_out / "trajectories" / f"{name}.nc")
+        assert ds.attrs["case"] == name and ds.attrs["Conventions"] == "CF-1.8"
+        assert ds["t"].values[-1] == pytest.approx(10.0)
+        err = np.max(np.abs(ds["x"].values[:, 1] - ds["reference"].values[:, 1]))
+        assert err == pytest.approx(m.loc[name, "max_abs_error_theta2_rad"], rel=1e-9)
+
+
 def test_claims_quote_the_paper(paper_out):
     """Each claim is a sentence of Section 4, quoted in the summary; no invented claim."""
     claims = json.loads((paper_out / "claims.json").read_text())

@@ -338,7 +338,8 @@ def _ablation(sc: wb.Scenario) -> pd.DataFrame:
 
 
 def run(out: str | Path, *, ablation: bool = True, verbose: bool = True) -> dict:
-    """Run the study and write figures, ``metrics.csv``, ``ablation.csv``, ``summary.md``.
+    """Run the study and write figures, ``metrics.csv``, ``ablation.csv``, ``summary.md`` and
+    the three runs' trajectories (``trajectories/<run>.nc``).
 
     Returns
     -------
@@ -350,13 +351,19 @@ def run(out: str | Path, *, ablation: bool = True, verbose: bool = True) -> dict
     sc = wb.get_scenario("paper")
     exact = wb.get_scenario("paper-exact")
     runs = {
-        "backstepping": wb.run_scenario(sc, wb.Backstepping(sc.nominal)),
-        "nn-backstepping": wb.run_scenario(sc, wb.NNBackstepping(sc.nominal)),
-        "ideal": wb.run_scenario(exact, wb.Backstepping(exact.nominal)),
+        "backstepping": wb.compose(sc, "backstepping").run(),
+        "nn-backstepping": wb.compose(sc, "nn-backstepping").run(),
+        "ideal": wb.compose(exact, "backstepping").run(),
     }
+    # the trajectories are kept (CF NetCDF, one file a run)
+    (out / "trajectories").mkdir(exist_ok=True)
     for name, r in runs.items():
         if verbose:
             print(f"  {name:<16} {r.status.value:<8} integration {r.wall_time_s:.2f} s", flush=True)
+        data = wb.io.result_netcdf_bytes(r, {"case": name})
+        wb.io.atomic_write(
+            out / "trajectories" / f"{name}.nc", lambda p, d=data: Path(p).write_bytes(d)
+        )
     plant = wb.FlexibleBoom(sc.params)
     metrics = pd.DataFrame({k: wb.tracking_metrics(r) for k, r in runs.items()}).T
     metrics.index.name = "case"
