@@ -76,6 +76,11 @@ class MarginBatch:
         Sampled controllers: at the first point, the larger of the central differences'
         step check (``h`` against ``h / 4``) and the forward differences' distance from
         the central ones (the other points use forward differences).
+    poles : tuple of numpy.ndarray
+        Per point, the poles of the minimal loop (z-plane in discrete time; the hidden
+        controller modes, which :class:`MarginReport` also lists, are not in it).
+    sample_period : float or None
+        Of a discrete loop.
     """
 
     controller: str
@@ -96,6 +101,8 @@ class MarginBatch:
     domain: str = "continuous"
     timings: dict = field(default_factory=dict)
     fd_error: float | None = None
+    poles: tuple = ()
+    sample_period: float | None = None
 
     def __len__(self) -> int:
         return len(self.theta1)
@@ -367,6 +374,7 @@ def _margin_batch(
         "stable": np.zeros(G, dtype=bool),
         "maxre": np.full(G, np.nan),
     }
+    poles = [np.zeros(0, complex)] * G
     dt = loops[0].dt
     orders = np.array([lp.A.shape[0] for lp in loops])
     for n in np.unique(orders):
@@ -386,6 +394,8 @@ def _margin_batch(
         out["peak"][idx] = np.where(st, r.peak_sensitivity, _INF)
         out["stable"][idx] = st
         lam = r.poles
+        for j, k in enumerate(idx):
+            poles[k] = np.asarray(lam[j], dtype=complex)
         if dt is None:
             out["maxre"][idx] = np.max(lam.real, axis=1)
         else:
@@ -417,6 +427,8 @@ def _margin_batch(
             "total": t3 - t_start,
         },
         fd_error=fd_error,
+        poles=tuple(poles),
+        sample_period=dt,
     )
 
 
