@@ -294,6 +294,11 @@ def _cmd_margins(args) -> int:
     """Stability margins of a controller at one configuration."""
     from . import OperatingPoint, margin_report
 
+    if args.plot is not None:
+        try:
+            _check_output(args.plot, "--plot")
+        except OSError as err:
+            _flag_error("--plot", args.plot, f"a writable folder ({_one_line(err)})")
     _, gains = _gains_file(args, args.controller)
     design = _design(args, gains)
     at = OperatingPoint((args.theta1, args.theta2), design.params)
@@ -305,10 +310,26 @@ def _cmd_margins(args) -> int:
     else:
         # the design's controller (its nominal model and variant) on its true plant
         rep = margin_report(design.controller, design.plant, at, sampled=args.sampled)
+    written = []
+    if args.plot is not None:
+        from .analysis import plots_frequency
+
+        figs = plots_frequency.margin_figures(
+            design.controller, design.plant, at, report=rep, sampled=args.sampled
+        )
+        try:
+            written = plots_frequency.save_figures(figs, args.plot)
+        except OSError as err:
+            _flag_error("--plot", args.plot, f"a writable folder ({_one_line(err)})")
     if args.json:
-        _print_json({"scenario": args.scenario, **rep.to_dict()})
+        out = {"scenario": args.scenario, **rep.to_dict()}
+        if args.plot is not None:
+            out["plots"] = written
+        _print_json(out)
     else:
         print(rep.table())
+        if written:
+            print(f"{len(written)} figures in {args.plot}: {', '.join(written)}")
     return 0
 
 
@@ -511,6 +532,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="discrete",
         choices=["discrete", "static", "delay"],
         help="loop model of a sampled controller (default: exact zero-order-hold loop)",
+    )
+    p.add_argument(
+        "--plot",
+        default=None,
+        metavar="DIR",
+        help="write Bode, Nyquist, sigma(S, T) and pole-map PNGs into DIR (created)",
     )
     p.add_argument("--gains", default=None, help=GAINS_HELP)
     _add_sensors_flag(p)

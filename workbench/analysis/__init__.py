@@ -10,9 +10,11 @@
 * :mod:`.batch`: the same over grids (:func:`margin_batch`, :func:`margin_map`) with the
   vectorized frequency-domain engine of :mod:`.frequency`;
 * :mod:`.modal`: modal frequencies, damping and mode shapes over the workspace;
-* :mod:`.plots_linear`: their figures.
+* :mod:`.plots_linear`: their figures; :mod:`.plots_frequency`: the loop's Bode,
+  Nyquist and singular-value plots and the pole map over the workspace.
 """
 
+from . import plots_frequency  # noqa: F401  (wb.analysis.plots_frequency)
 from .batch import MarginBatch, MarginMap, margin_batch, margin_map
 from .closed_loop import (
     ClosedLoopEquilibrium,

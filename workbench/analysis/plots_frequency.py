@@ -298,8 +298,8 @@ def plot_pole_map(mm: MarginMap):
     im = hx.pcolormesh(mm.theta2, mm.theta1, decay, shading="auto", cmap="viridis")
     fig.colorbar(im, ax=hx, label="decay rate -max Re s (1/s)")
     e1, e2 = _edges(mm.theta1), _edges(mm.theta2)
-    for a, b in zip(*np.nonzero(~mm.field("stable")), strict=True):
-        hx.add_patch(Rectangle((e2[b], e1[a]), e2[b + 1] - e2[b], e1[a + 1] - e1[a],
+    for r, k in zip(*np.nonzero(~mm.field("stable")), strict=True):
+        hx.add_patch(Rectangle((e2[k], e1[r]), e2[k + 1] - e2[k], e1[r + 1] - e1[r],
                                fill=False, hatch="xx", lw=0, color="k"))  # fmt: skip
     hx.set_xlabel("theta2 (rad)")
     hx.set_ylabel("theta1 (rad)")
