@@ -132,8 +132,37 @@ class Mode:
     kind: str
     beam_theory_hz: float | None
 
+    @property
+    def real(self) -> bool:
+        """Its poles are real (no oscillation: frequency and damping ratio describe none)."""
+        return all(abs(p.imag) <= 1e-9 * max(1.0, abs(p)) for p in self.poles)
+
+    @property
+    def unstable(self) -> bool:
+        """A pole in the right half plane (beyond round-off)."""
+        return any(p.real > 1e-9 * max(1.0, abs(p)) for p in self.poles)
+
+    def describe(self) -> str:
+        """``"unstable, real pole +1.2 1/s"``, ``"neutral, real poles 0 1/s"`` or ``""``
+        (a stable oscillating mode, which its frequency and damping describe)."""
+        if not (self.real or self.unstable):
+            return ""
+        state = "unstable" if self.unstable else ("neutral" if self._neutral() else "stable")
+        if self.real:
+            shown = [p.real for p in self.poles if p.real > 0] if self.unstable else []
+            shown = shown or [p.real for p in self.poles]
+            vals = ", ".join("0" if abs(v) < 1e-9 else f"{v:+.3g}" for v in shown)
+            return f"{state}, real pole{'s' if len(shown) > 1 else ''} {vals} 1/s"
+        p = max(self.poles, key=lambda z: z.real)
+        return f"{state}, poles {p.real:+.3g} +- {abs(p.imag):.3g}j 1/s"
+
+    def _neutral(self) -> bool:
+        return all(abs(p.real) <= 1e-9 * max(1.0, abs(p)) for p in self.poles)
+
     def to_dict(self) -> dict:
         return {
+            "unstable": self.unstable,
+            "real": self.real,
             "frequency_hz": self.frequency_hz,
             "damping_ratio": self.damping_ratio,
             "dominant_coordinate": self.dominant_coordinate,
@@ -171,13 +200,17 @@ class ModalAnalysis:
             f"Modal analysis at theta1 = {self.theta1:.4f} rad, theta2 = {self.theta2:.4f} rad, "
             f"load = {self.load_mass:g} kg"
             + (" (rigid coordinates clamped)" if self.constrained else ""),
-            f"{'kind':<8}{'dominant':<10}{'f (Hz)':>10}{'zeta':>10}{'beam theory (Hz)':>18}",
+            f"{'kind':<8} {'dominant':<10} {'f (Hz)':>10} {'zeta':>10} {'beam theory (Hz)':>16}",
         ]
         for m in (*self.modes, *self.rigid_modes):
-            bt = f"{m.beam_theory_hz:18.2f}" if m.beam_theory_hz is not None else f"{'-':>18}"
+            bt = f"{m.beam_theory_hz:16.2f}" if m.beam_theory_hz is not None else f"{'-':>16}"
+            # a real or unstable pole pair has no frequency and damping ratio to speak of
+            f, z = (("-", "-") if m.real or m.unstable
+                    else (f"{m.frequency_hz:.2f}", f"{m.damping_ratio:.4f}"))  # fmt: skip
+            note = m.describe()
             lines.append(
-                f"{m.kind:<8}{m.dominant_coordinate:<10}{m.frequency_hz:10.2f}"
-                f"{m.damping_ratio:10.4f}{bt}"
+                f"{m.kind:<8} {m.dominant_coordinate:<10} {f:>10} {z:>10} {bt}"
+                + (f"  {note}" if note else "")
             )
         return "\n".join(lines)
 

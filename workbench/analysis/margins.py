@@ -260,14 +260,19 @@ class MarginReport:
             f"(plant load {self.plant_load_mass} kg, nominal {self.nominal_load_mass} kg); "
             f"{self.domain} loop, closed loop "
             + ("stable" if self.closed_loop_stable else "UNSTABLE"),
-            f"{'input':<6}{'GM (dB)':>10}{'PM (deg)':>10}{'DM (ms)':>10}{'w_pc':>10}{'w_gc':>10}",
+            f"{'input':<6} {'GM (dB)':>9} {'PM (deg)':>9} {'DM (ms)':>9} {'w_pc':>9} {'w_gc':>9}",
         ]
         for c in self.channels:
-            lines.append(
-                f"{c.input:<6}{f(c.gain_margin_db, '.2f'):>10}{f(c.phase_margin_deg, '.2f'):>10}"
-                f"{f(c.delay_margin_s * 1e3, '.3f'):>10}{f(c.phase_crossover_rad_s, '.4g'):>10}"
-                f"{f(c.gain_crossover_rad_s, '.4g'):>10}"
+            # one space between columns however wide a value is
+            cells = (
+                f"{c.input:<6}",
+                f"{f(c.gain_margin_db, '.2f'):>9}",
+                f"{f(c.phase_margin_deg, '.2f'):>9}",
+                f"{f(c.delay_margin_s * 1e3, '.3f'):>9}",
+                f"{f(c.phase_crossover_rad_s, '.4g'):>9}",
+                f"{f(c.gain_crossover_rad_s, '.4g'):>9}",
             )
+            lines.append(" ".join(cells))
         lines.append(
             f"disk margin alpha = {f(dm.alpha, '.4f')} (+-{f(dm.gain_margin_db, '.2f')} dB, "
             f"+-{f(dm.phase_margin_deg, '.1f')} deg at {f(dm.frequency_rad_s, '.4g')} rad/s); "
