@@ -92,3 +92,13 @@ print(errors.groupby("controller")["value"].describe()[["count", "50%", "max"]])
 # gain) at the paper's configuration and the true plant's parameters:
 report = wb.margin_report(lqr, plant, wb.OperatingPoint.paper(params))
 print(report.table())
+
+# %%
+# The loop in the frequency domain, drawn with python-control's plotting functions:
+# the Bode plot of the loop of ``Q2`` (the other channels closed) with the report's
+# margins marked, its Nyquist plot, and the singular values of ``S`` and ``T``.
+pf = wb.analysis.plots_frequency
+loop = pf.margin_loop(lqr, plant, wb.OperatingPoint.paper(params))
+pf.plot_loop_bode(loop, 1, report)
+pf.plot_loop_nyquist(loop, 1)
+pf.plot_sensitivities(loop, report)
