@@ -111,3 +111,13 @@ def test_is_success():
     assert not wb.is_success(True, wb.SUCCESS_PLATFORM_ERROR_M)
     assert not wb.is_success(False, 0.01)
     assert not wb.is_success(True, None)
+
+
+def test_hydraulic_spool_limits_are_not_force_limits():
+    """The hydraulic scenarios limit the spool commands (|u| <= 1) of the plant; the
+    controller's law computes forces for the inner force loop, so it gets no limits."""
+    d = wb.compose("hydraulic-payload-change", "fuzzy-pid")
+    assert d.scenario.input_limits == (1.0, 1.0)
+    assert "input_limits" not in d.options
+    assert d.simulate_options()["input_limits"] == (1.0, 1.0)  # the plant saturates
+    assert wb.Case("hydraulic-payload-change", "fuzzy-pid").design() == d

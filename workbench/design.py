@@ -55,14 +55,19 @@ def controller_config(scenario: Scenario, name: str, sensors: str = "full-state"
 
     The scenario's nominal parameters (``nominal``) and nominal plant variant
     (``variant``, omitted for the paper's plant), its ``input_limits`` for a controller
-    that has that field (the NMPC family, the fuzzy PID), and under output feedback the
+    that has that field (the NMPC family, the fuzzy PID) and whose output is the plant's
+    input (not under hydraulic actuation, where the limits bound the spool commands of
+    the inner force loop and the law computes forces), and under output feedback the
     controller's :data:`~workbench.controllers.output_feedback.OUTPUT_FEEDBACK_OPTIONS`.
     Options given to :func:`compose` override these.
     """
     cls = controller_class(name)
     opts: dict = {"nominal": scenario.nominal, **scenario.controller_options()}
     fields = {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
-    if scenario.input_limits is not None and "input_limits" in fields:
+    # the limits are the plant's inputs'; with hydraulic actuation those are the spool
+    # commands of the inner force loop, not the forces the law computes
+    hydraulic = scenario.controller_variant.actuation == "hydraulic"
+    if scenario.input_limits is not None and "input_limits" in fields and not hydraulic:
         opts["input_limits"] = tuple(scenario.input_limits)
     if sensors != "full-state":
         from .controllers.output_feedback import OUTPUT_FEEDBACK_OPTIONS
