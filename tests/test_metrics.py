@@ -24,7 +24,9 @@ def _platform(th1, th2):
     )
 
 
-def synthetic(t, x, xd, u=None, status=wb.Status.OK, t_reached=None, names=wb.STATE_NAMES):
+def synthetic(
+    t, x, xd, u=None, status=wb.Status.OK, t_reached=None, names=wb.STATE_NAMES, inputs=None
+):
     """A closed-loop SimResult with the platform computed from the angles."""
     t = np.asarray(t, float)
     x = np.asarray(x, float)
@@ -37,7 +39,7 @@ def synthetic(t, x, xd, u=None, status=wb.Status.OK, t_reached=None, names=wb.ST
         z=np.zeros((len(t), 0)),
         platform=_platform(x[:, 0], x[:, 1]),
         state_names=tuple(names),
-        input_names=wb.INPUT_NAMES[: u.shape[1]],
+        input_names=tuple(inputs) if inputs is not None else wb.INPUT_NAMES[: u.shape[1]],
         reference=xd,
         reference_platform=_platform(xd[:, 0], xd[:, 1]),
         status=status,
@@ -247,6 +249,28 @@ def test_cylinder_inputs_are_the_first_two_columns():
     m = wb.tracking_metrics(synthetic(T, state_from(xd), xd, u=u))
     assert m["peak_abs_Q1"] == pytest.approx(3e5)
     assert m["peak_abs_Q2"] == pytest.approx(1e5)
+
+
+@pytest.mark.parametrize(
+    "inputs, keys",
+    [
+        (("u1", "u2"), ("peak_abs_u1", "peak_abs_u2")),
+        (("F1", "F2"), ("peak_abs_F1", "peak_abs_F2")),
+    ],
+)
+def test_input_peaks_are_named_by_the_plant_inputs(inputs, keys):
+    """Spool commands and cylinder forces get keys of their own names; the Q1/Q2 keys
+    stay as aliases (stored records and the tuning read them) and say so."""
+    from workbench.metrics import input_peak_keys, is_alias
+
+    xd = reference_motion(T)
+    u = np.column_stack([np.full(len(T), -0.7), np.linspace(0, 0.4, len(T))])
+    m = wb.tracking_metrics(synthetic(T, state_from(xd), xd, u=u, inputs=inputs))
+    assert input_peak_keys(inputs) == keys
+    assert m[keys[0]] == pytest.approx(0.7) and m[keys[1]] == pytest.approx(0.4)
+    assert m["peak_abs_Q1"] == m[keys[0]] and m["peak_abs_Q2"] == m[keys[1]]
+    assert is_alias("peak_abs_Q1", inputs) and not is_alias(keys[0], inputs)
+    assert not is_alias("peak_abs_Q1", wb.INPUT_NAMES)
 
 
 def test_a_failed_run_reports_t_reached_and_its_data():

@@ -6,7 +6,14 @@ import numpy as np
 
 from .result import SimResult
 
-__all__ = ["tracking_metrics", "is_success", "SUCCESS_PLATFORM_ERROR_M"]
+__all__ = [
+    "tracking_metrics",
+    "is_success",
+    "input_peak_keys",
+    "is_alias",
+    "SUCCESS_PLATFORM_ERROR_M",
+    "PEAK_ALIAS_KEYS",
+]
 
 SUCCESS_PLATFORM_ERROR_M = 0.05
 """A run succeeds if it finishes with a max platform error below this (m)."""
@@ -18,6 +25,38 @@ def is_success(finished: bool, max_platform_error_m) -> bool:
     if not finished or max_platform_error_m is None:
         return False
     return bool(max_platform_error_m < SUCCESS_PLATFORM_ERROR_M)
+
+
+PEAK_ALIAS_KEYS = ("peak_abs_Q1", "peak_abs_Q2")
+"""Keys of the peaks of the first two inputs, whatever the plant calls them.
+
+On the paper's plant they name its joint torques; on other plants they are aliases of
+the peaks named by the plant's own inputs (see :func:`input_peak_keys`), kept because
+stored records and the tuning's effort term read them."""
+
+
+def input_peak_keys(input_names) -> tuple[str, ...]:
+    """Keys of the peaks of the first two inputs, named by the plant's inputs.
+
+    Parameters
+    ----------
+    input_names : sequence of str
+        ``SimResult.input_names``.
+
+    Returns
+    -------
+    tuple of str
+        ``("peak_abs_Q1", "peak_abs_Q2")`` on a plant driven by joint torques,
+        ``("peak_abs_u1", "peak_abs_u2")`` on the valve-driven boom,
+        ``("peak_abs_F1", "peak_abs_F2")`` on the cylinder-force boom.
+    """
+    return tuple(f"peak_abs_{n}" for n in tuple(input_names)[:2])
+
+
+def is_alias(key: str, input_names) -> bool:
+    """Whether ``key`` is a ``peak_abs_Q1``/``peak_abs_Q2`` alias on this plant (a key
+    that names inputs the plant does not have, to be left out where a person reads)."""
+    return key in PEAK_ALIAS_KEYS and key not in input_peak_keys(input_names)
 
 
 AFTER_TRANSIENT_S = 2.0
@@ -50,8 +89,14 @@ def tracking_metrics(result: SimResult, t_settle: float = 1.0) -> dict[str, floa
         (max ``|e_theta2|`` over t >= 2 s, the error left after the transient; nan for a
         run shorter than 2 s), ``max_platform_error_m`` (Euclidean),
         ``rms_platform_error_m`` (t >= t_settle), ``max_abs_delta_m`` per mode
-        (``max_abs_delta11_m`` ...), ``peak_abs_Q1``, ``peak_abs_Q2``,
-        ``final_abs_delta21_m``, ``t_reached_s``.
+        (``max_abs_delta11_m`` ...), the peaks of the first two inputs named by the
+        plant's inputs (``peak_abs_Q1``, ``peak_abs_Q2`` on the paper's plant;
+        ``peak_abs_u1``, ``peak_abs_u2``, the spool commands, on the valve-driven boom;
+        ``peak_abs_F1``, ``peak_abs_F2`` on the cylinder-force boom),
+        ``final_abs_delta21_m``, ``t_reached_s``. On a plant whose inputs are not
+        ``Q1, Q2`` the keys ``peak_abs_Q1``, ``peak_abs_Q2`` are kept as aliases of its
+        first two input peaks (:data:`PEAK_ALIAS_KEYS`, read by stored records and the
+        tuning); :func:`is_alias` tells them apart for text meant for a person.
     """
     if result.reference is None:
         raise ValueError("tracking_metrics needs a closed-loop result with a reference")
@@ -73,8 +118,12 @@ def tracking_metrics(result: SimResult, t_settle: float = 1.0) -> dict[str, floa
     if "delta21" in result.state_names:
         i21 = result.state_names.index("delta21")
         m["final_abs_delta21_m"] = float(abs(result.x[-1, i21])) if len(result.t) else np.nan
-    # the first two inputs: joint torques Q1, Q2 (full actuation) or cylinder forces F1, F2
-    m["peak_abs_Q1"] = _max(result.u[:, 0])
-    m["peak_abs_Q2"] = _max(result.u[:, 1])
+    # the first two inputs by the plant's names (torques, cylinder forces, spool commands)
+    peaks = [_max(result.u[:, i]) for i in range(2)]
+    names = tuple(result.input_names)[:2]
+    keys = input_peak_keys(names) if len(names) == 2 else PEAK_ALIAS_KEYS
+    for key, alias, peak in zip(keys, PEAK_ALIAS_KEYS, peaks, strict=True):
+        m[key] = peak
+        m.setdefault(alias, peak)
     m["t_reached_s"] = float(result.t_reached)
     return m
