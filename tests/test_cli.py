@@ -212,3 +212,40 @@ def test_simulate_save_refuses_bad_files(tmp_path, capsys):
     assert main([*base, str(blocker / "run.nc")]) == 2
     assert "a file is where an output folder is expected" in capsys.readouterr().err
     assert main([*base, str(tmp_path) + "/"]) == 2
+
+
+def test_text_lines_keep_a_space_before_a_long_key_value():
+    """A key as wide as the column, or wider, is still followed by a space."""
+    from workbench.cli import _line, _metric_lines
+
+    assert _line("k" * 28, "1", 28) == "  " + "k" * 28 + " 1"
+    assert _line("k" * 40, "1", 20) == "  " + "k" * 40 + " 1"
+    assert _line("short", "1", 28) == "  short" + " " * 23 + "1"  # the old alignment
+    (line,) = _metric_lines({"max_abs_error_theta2_after_2s_rad": 0.5}, wb.INPUT_NAMES)
+    assert line.split() == ["max_abs_error_theta2_after_2s_rad", "0.5"]
+
+
+def test_metric_lines_name_the_plant_inputs_with_units():
+    """Spool commands are named u1, u2 (no Q1 alias); torques keep Q1, Q2 in N m."""
+    from workbench.cli import _metric_lines
+
+    spool = {"peak_abs_u1": 0.9, "peak_abs_u2": 0.5, "peak_abs_Q1": 0.9, "peak_abs_Q2": 0.5}
+    text = "\n".join(_metric_lines(spool, ("u1", "u2")))
+    assert "Q1" not in text and "Q2" not in text
+    assert "peak_abs_u1" in text and "peak_abs_u2" in text
+    forces = {"peak_abs_F1": 3e5, "peak_abs_Q1": 3e5}
+    assert _metric_lines(forces, ("F1", "F2"))[0].split() == ["peak_abs_F1", "300000", "N"]
+    torques = {"peak_abs_Q1": 1e5, "peak_abs_Q2": 2e4}
+    lines = _metric_lines(torques, wb.INPUT_NAMES)
+    assert [x.split() for x in lines] == [
+        ["peak_abs_Q1", "100000", "N", "m"],
+        ["peak_abs_Q2", "20000", "N", "m"],
+    ]
+
+
+def test_simulate_text_of_a_hydraulic_run_says_spool_commands(capsys):
+    args = ["simulate", "--scenario", "hydraulic-point-to-point", "--controller", "fuzzy-pid"]
+    main([*args, "--t-final", "0.5"])
+    out = capsys.readouterr().out
+    assert "peak_abs_u1" in out and "peak_abs_u2" in out
+    assert "Q1" not in out and "Q2" not in out

@@ -28,6 +28,31 @@ def _print_json(obj) -> None:
     print(json.dumps(to_jsonable(obj), indent=2, allow_nan=False))
 
 
+def _line(key: str, value: str, width: int) -> str:
+    """One ``key value`` line of a text table: the key padded to ``width`` columns and
+    at least one space before the value, however long the key."""
+    return f"  {key:<{width - 1}} {value}"
+
+
+def _metric_lines(metrics, input_names, width: int = 28) -> list[str]:
+    """Text lines of a run's metrics: the input peaks named by the plant's inputs, with
+    their units (the ``peak_abs_Q1`` aliases of other plants left out)."""
+    from .metrics import input_peak_keys, is_alias
+    from .model.units import quantity
+
+    peaks = input_peak_keys(input_names)
+    lines = []
+    for k, v in metrics.items():
+        if is_alias(k, input_names):
+            continue
+        text = f"{v:.6g}"
+        if k in peaks:
+            units = quantity(k.removeprefix("peak_abs_"))[0]
+            text += "" if units == "1" else f" {units}"
+        lines.append(_line(k, text, width))
+    return lines
+
+
 def _cmd_modal(args) -> int:
     from . import FlexibleBoom, OperatingPoint, PlatformParams, modal_analysis
 
@@ -190,11 +215,11 @@ def _cmd_simulate(args) -> int:
                 f"{out['success_threshold_platform_error_m']:g} m"
             )
         print(f"  build {out['build_time_s']:.3f} s, integration {out['wall_time_s']:.3f} s")
-        for k, v in out["metrics"].items():
-            print(f"  {k:<28}{v:.6g}")
+        for line in _metric_lines(out["metrics"], res.input_names):
+            print(line)
         for k in ("solve_time_median_s", "solve_time_max_s", "failed_solves"):
             if k in out:
-                print(f"  {k:<28}{out[k]:.6g}")
+                print(_line(k, f"{out[k]:.6g}", 28))
     # the exit code tells whether the run finished; "success" (JSON) also judges the error
     return 0 if out["status"] == "ok" else 1
 
@@ -400,7 +425,7 @@ def _cmd_tune(args) -> int:
             f"  constraints {'met' if ev.feasible else 'violated'}"
         )
     for k, v in res.best_gains.items():
-        print(f"  {k:<20}{v:.6g}")
+        print(_line(k, f"{v:.6g}", 20))
     print(f"gains: {res.out}/best_gains.json")
     return 0
 
