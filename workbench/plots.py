@@ -9,9 +9,11 @@ import matplotlib
 matplotlib.use("Agg", force=False)
 import matplotlib.pyplot as plt  # noqa: E402
 
+from .model.boom import INPUT_NAMES  # noqa: E402
+from .model.units import quantity  # noqa: E402
 from .result import SimResult  # noqa: E402
 
-__all__ = ["paired_figure", "signal_getters", "save"]
+__all__ = ["paired_figure", "signal_getters", "input_label", "draws_reference", "save"]
 
 STYLE = {
     "reference": dict(color="k", lw=1.0, ls=":"),
@@ -19,8 +21,33 @@ STYLE = {
 }
 
 
-def signal_getters() -> dict[str, tuple[str, Callable]]:
-    """Named signals of a closed-loop result: label and ``f(result) -> (t, y)``."""
+def input_label(name: str) -> str:
+    """Axis label of a plant input, by its name and units (``"Q2 (N m)"``, ``"F1 (N)"``;
+    a dimensionless spool command by what it is, ``"u1, spool command of valve 1 ..."``).
+    """
+    units, long_name = quantity(name)
+    return f"{name}, {long_name}" if units == "1" else f"{name} ({units})"
+
+
+def draws_reference(result: SimResult) -> bool:
+    """Whether a figure may draw ``result``'s reference: only if its controller tracked
+    it (no open-loop run, nor a controller that ignores the reference)."""
+    return result.reference is not None and result.reference_tracked
+
+
+def signal_getters(input_names=INPUT_NAMES) -> dict[str, tuple[str, Callable]]:
+    """Named signals of a closed-loop result: label and ``f(result) -> (t, y)``.
+
+    Parameters
+    ----------
+    input_names : sequence of str
+        The plant's inputs (``SimResult.input_names``); the first two are signals named
+        and labelled by them (default the paper's ``Q1``, ``Q2``; ``u1``, ``u2``, the
+        spool commands, on the valve-driven boom).
+    """
+
+    def inp(i):
+        return lambda r: (r.t, r.u[:, i])
 
     def err(i):
         return lambda r: (r.t, r.x[:, i] - r.reference[:, i])
@@ -42,8 +69,9 @@ def signal_getters() -> dict[str, tuple[str, Callable]]:
             lambda r: (r.t, r.platform[:, 1] - r.reference_platform[:, 1]),
         ),
         "delta21": ("delta21 (m)", lambda r: (r.t, r.x[:, 4])),
-        "Q2": ("Q2 (N m)", lambda r: (r.t, r.u[:, 1])),
     }
+    for i, name in enumerate(tuple(input_names)[:2]):
+        getters[name] = (input_label(name), inp(i))
     return getters
 
 
@@ -68,7 +96,8 @@ def paired_figure(
         ``signal(result) -> (t, y)``.
     ylabel : str
     reference : callable, optional
-        ``reference(result) -> (t, y)`` drawn dotted in every panel.
+        ``reference(result) -> (t, y)`` drawn dotted in every panel whose result tracked
+        its reference (:func:`draws_reference`: not in an open-loop panel).
     ideal : SimResult, optional
         Drawn dashed in every panel.
     extra : mapping of label to callable, optional
@@ -78,7 +107,7 @@ def paired_figure(
         1, len(panels), figsize=(5.2 * len(panels), 3.4), sharey=True, squeeze=False
     )
     for k, (ax, (label, res)) in enumerate(zip(axes[0], panels, strict=True)):
-        if reference is not None:
+        if reference is not None and draws_reference(res):
             ax.plot(*reference(res), label="reference", **STYLE["reference"])
         if ideal is not None:
             ax.plot(*signal(ideal), label=ideal_label, **STYLE["ideal"])

@@ -54,6 +54,10 @@ class SimResult:
         Platform position ``[x_p, y_p]`` in m.
     reference : ndarray (n, 6) or None
         Reference ``x_d`` at the output times (closed loop).
+    reference_tracked : bool
+        Whether the controller tracked ``reference`` (False for open loop and for a
+        controller that ignores its reference, whose ``reference`` is only the default
+        the loop was handed); figures draw the reference only if True.
     signals : mapping of str to ndarray
         Extra recorded signals (for example ``ghat``, the NN output).
     status : Status
@@ -89,8 +93,12 @@ class SimResult:
     controller: str = "open-loop"
     integrator: str = "cvodes"
     params: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    reference_tracked: bool | None = None
 
     def __post_init__(self) -> None:
+        if self.reference_tracked is None:  # by default: a reference was recorded
+            object.__setattr__(self, "reference_tracked", self.reference is not None)
+        object.__setattr__(self, "reference_tracked", bool(self.reference_tracked))
         for name in ("t", "x", "u", "z", "platform"):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
         for name in ("reference", "reference_platform"):
@@ -163,18 +171,27 @@ class SimResult:
         """An ``xarray.Dataset`` (dimensions t, state, input, ...), e.g. for NetCDF."""
         return result_to_xarray(self)
 
-    def plot(self, signals=("theta2", "delta21", "Q2"), axes=None):
+    def plot(self, signals=None, axes=None):
         """Plot named states or inputs against time (one panel each); returns the axes.
+
+        The reference is drawn only if the controller tracked it (``reference_tracked``).
+        Panels are labelled with the signals' units.
 
         Parameters
         ----------
-        signals : sequence of str
-            State names (``theta2``, ``ddelta21``, ...) or input names (``Q2``), or
-            ``"platform_error"`` (needs a reference).
+        signals : sequence of str, optional
+            State names (``theta2``, ``ddelta21``, ...) or input names (``Q2``, ``u2``),
+            or ``"platform_error"`` (needs a reference). Default ``theta2``, ``delta21``
+            and the plant's second input (``Q2``; ``u2``, a spool command, on the
+            valve-driven boom).
         axes : sequence of matplotlib axes, optional
         """
         import matplotlib.pyplot as plt
 
+        from .model.units import quantity
+
+        if signals is None:
+            signals = ("theta2", "delta21", self.input_names[1])
         if axes is None:
             _, axes = plt.subplots(
                 len(signals), 1, figsize=(7, 2.2 * len(signals)), sharex=True, squeeze=False
@@ -183,7 +200,11 @@ class SimResult:
         for ax, name in zip(axes, signals, strict=True):
             if name in self.state_names:
                 y = self.state(name)
-                if self.reference is not None and name in REFERENCE_NAMES:
+                if (
+                    self.reference_tracked
+                    and self.reference is not None
+                    and name in REFERENCE_NAMES
+                ):
                     i = REFERENCE_NAMES.index(name)
                     ax.plot(self.t, self.reference[:, i], "k:", lw=1, label="reference")
             elif name in self.input_names:
@@ -193,7 +214,8 @@ class SimResult:
             else:
                 raise KeyError(f"unknown signal {name!r}")
             ax.plot(self.t, y, lw=1.2, label=self.controller)
-            ax.set_ylabel(name)
+            units = "m" if name == "platform_error" else quantity(name)[0]
+            ax.set_ylabel(name if units == "1" else f"{name} ({units})")
             ax.grid(alpha=0.3)
         axes[-1].set_xlabel("t (s)")
         axes[0].legend(fontsize=8)

@@ -650,6 +650,9 @@ def _make_result(
         controller_state_names=controller.state_names if controller is not None else (),
         reference=ref,
         reference_platform=ref_platform,
+        reference_tracked=ref is not None
+        and controller is not None
+        and controller.tracks_reference,
         signals=signals,
         status=status,
         message=message,

@@ -174,6 +174,11 @@ class StateSpaceController(Controller):
         return tuple(f"{self.name}_z{i}" for i in range(self.A.shape[0]))
 
     @property
+    def tracks_reference(self) -> bool:
+        """False if the tracking error never enters (``B`` and ``D`` zero: ``u = u0``)."""
+        return bool(np.any(self.B) or np.any(self.D))
+
+    @property
     def is_continuous(self) -> bool:
         return not self.discrete
 

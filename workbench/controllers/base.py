@@ -439,6 +439,9 @@ class Controller:
     #: None: the controller reads the plant state; a SensorSet: the simulator reads these
     #: sensors and passes a Measurement to discrete_step instead (module docstring)
     sensors = None
+    #: whether the law tracks the reference it is handed (False: it ignores it, and a
+    #: result's figures draw no reference line)
+    tracks_reference: bool = True
 
     @property
     def reads_sensors(self) -> bool:
