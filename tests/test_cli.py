@@ -249,3 +249,30 @@ def test_simulate_text_of_a_hydraulic_run_says_spool_commands(capsys):
     out = capsys.readouterr().out
     assert "peak_abs_u1" in out and "peak_abs_u2" in out
     assert "Q1" not in out and "Q2" not in out
+
+
+def test_tune_text_keeps_a_space_after_a_long_gain_name(tmp_path, monkeypatch, capsys):
+    """The tuned gains' lines: a name wider than the column still gets its space."""
+    from types import SimpleNamespace
+
+    import workbench.tuning
+
+    ev = SimpleNamespace(
+        objective=1.0, tracking=0.01, success_rate=1.0, disk_margin=0.3, feasible=True
+    )
+    name = "a_gain_with_a_very_long_name"
+    fake = SimpleNamespace(
+        controller="backstepping",
+        scenario="paper",
+        trials_completed=1,
+        storage="memory",
+        default=ev,
+        best=ev,
+        best_gains={name: 2.5},
+        out=str(tmp_path),
+    )
+    monkeypatch.setattr(workbench.tuning, "tune", lambda *a, **k: fake)
+    argv = ["tune", "--controller", "backstepping", "--out", str(tmp_path / "t")]
+    assert main(argv) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert f"  {name} 2.5" in lines
