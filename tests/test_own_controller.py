@@ -155,3 +155,17 @@ def test_an_edited_user_controller_changes_the_case_key(tmp_path, monkeypatch):
     mod.write_text("import workbench as wb\n\ndef make():\n    return 1\n")
     cases._KEYS.clear()
     assert wb.Case("paper", "userctl_key:make").key() != k1
+
+
+def test_wrapping_controllers_pass_on_whether_they_track_the_reference():
+    """Output feedback and the hydraulic inner loop answer for the law they wrap."""
+    hold = control.ss([], [], [], np.zeros((6, 12)))
+    assert wb.controller_from_statespace(hold).tracks_reference is False
+
+    class Holding(wb.Backstepping):
+        tracks_reference = False
+
+    nominal = wb.get_scenario("paper").nominal
+    assert wb.output_feedback(Holding(nominal), "encoders").tracks_reference is False
+    assert wb.output_feedback(wb.Backstepping(nominal), "encoders").tracks_reference is True
+    assert wb.compose("hydraulic-point-to-point", "fuzzy-pid").controller.tracks_reference

@@ -133,6 +133,12 @@ class HydraulicInnerLoop(Controller):
         return self.inner.is_continuous
 
     @property
+    def tracks_reference(self) -> bool:
+        """The wrapped controller's (the inner force loop tracks its forces, not the
+        reference)."""
+        return self.inner.tracks_reference
+
+    @property
     def state_names(self) -> tuple[str, ...]:
         extra = () if self.inner.is_continuous else ("F_hold1", "F_hold2")
         return tuple(self.inner.state_names) + extra

@@ -148,6 +148,11 @@ class OutputFeedback(Controller):
         return self.inner.nominal
 
     @property
+    def tracks_reference(self) -> bool:
+        """The inner controller's (the estimator does not use the reference)."""
+        return self.inner.tracks_reference
+
+    @property
     def variant(self):
         return self.inner.variant
 

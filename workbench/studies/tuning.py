@@ -240,7 +240,7 @@ def run(
         "theta2 = -1, 0, 1 rad).",
         "",
         "| controller | gains | adopted | success rate | p90 platform error (m) | "
-        "finished | median peak Q2 (N m) | disk margin | min over grid |",
+        "finished | median peak Q2 (N m; the paper's plant) | disk margin | min over grid |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for _, r in table.iterrows():
