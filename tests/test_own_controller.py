@@ -169,3 +169,29 @@ def test_wrapping_controllers_pass_on_whether_they_track_the_reference():
     assert wb.output_feedback(Holding(nominal), "encoders").tracks_reference is False
     assert wb.output_feedback(wb.Backstepping(nominal), "encoders").tracks_reference is True
     assert wb.compose("hydraulic-point-to-point", "fuzzy-pid").controller.tracks_reference
+
+
+def test_a_users_tunable_controller_is_tuned(tmp_path, capsys):
+    """``pd_boom:PD`` declares TUNABLES: ``workbench tune`` searches them (3 trials), and a
+    controller without any is refused with a clear error."""
+    argv = ["tune", "--controller", "pd_boom:PD", "--scenario", "paper-exact", "--samples",
+            "1", "--trials", "3", "--t-final", "0.5", "--workers", "1", "--json"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "t")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["trials_completed"] == 3 and set(out["best_gains"]) == {"kp", "kd"}
+    assert 1e5 <= out["best_gains"]["kp"] <= 1e7
+    argv[2] = "lqr_boom:lqr"
+    assert main([*argv, "--out", str(tmp_path / "u")]) == 2
+    assert "declares no TUNABLES" in capsys.readouterr().err
+
+
+def test_a_users_controller_exports_to_c_and_replays(tmp_path, capsys):
+    out = tmp_path / "c"
+    argv = ["export", "controller", "--controller", "lqr_boom:lqr", "--scenario",
+            "paper-exact", "--period", "0.001", "--out", str(out), "--build", "--json"]  # fmt: skip
+    assert main(argv) == 0
+    json.loads(capsys.readouterr().out)
+    from workbench.export.controller import build
+
+    log = build(out, target="test")  # the C replays the Python controller's trajectory
+    assert "wb_lqr: 100 steps replayed" in log and log.rstrip().endswith("ok")

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .analysis import margin_batch
-from .controllers.registry import CONTROLLERS, controller_class
+from .controllers.registry import CONTROLLERS, controller_class, is_controller
 from .controllers.tunable import GainError, Tunable, gain_options, tunables
 from .design import compose, controller_config
 from .io import FileFormatError, atomic_write_text, dumps_json, loads_json
@@ -585,9 +585,17 @@ def tune(
     """
     import optuna
 
-    if controller not in CONTROLLERS:
+    if not is_controller(controller):
         raise ConfigurationError(
-            f"unknown controller {controller!r}; choose from {sorted(CONTROLLERS)}",
+            f"unknown controller {controller!r}; choose from {sorted(CONTROLLERS)} or "
+            "'module:attribute'",
+            "controller",
+            controller,
+        )
+    if not tunables(controller):
+        raise ConfigurationError(
+            f"controller {controller!r} declares no TUNABLES (workbench.controllers.tunable)"
+            ": nothing to tune",
             "controller",
             controller,
         )

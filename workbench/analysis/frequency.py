@@ -319,7 +319,8 @@ def _crossings(batch: LoopBatch, omega: np.ndarray, Sd: np.ndarray):
         S = batch.diag(gg, ww, ii)
         real = np.abs(S.imag) <= 1e-9 * np.maximum(np.abs(S), 1.0)
         outside = (S.real > 1.0) | (S.real < 0.0)
-        with np.errstate(divide="ignore"):
+        # S = 1 (L = 0, a channel without feedback): inf or nan, never kept below
+        with np.errstate(divide="ignore", invalid="ignore"):
             gmc = np.abs(S / (1.0 - S))  # 1 / |L|
         # |L| below 1e-9 or above 1e9 (|GM| above 180 dB): a zero or pole of L there (pure
         # rate feedback, a double integrator at omega = 0), not a crossover

@@ -46,6 +46,7 @@ from ..controllers.base import (
     same_period,
 )
 from ..io import atomic_write_text, dumps_json, loads_json
+from ..model.boom import FlexibleBoom
 from ..model.operating_point import PAPER_JOINTS
 from .csource import fill, generate, template
 from .errors import configuration_error
@@ -247,7 +248,8 @@ def export_controller(
     generate([*named.values(), init], folder, f"{name}_casadi")
     law = fns.step
 
-    nominal_plant = controller.nominal_boom
+    # a user's controller has no nominal model: the names are the given plant's
+    nominal_plant = controller.nominal_boom or plant or FlexibleBoom()
     n_m = law.size1_in(0)
     n_r = law.size1_in(1)
     n_z = law.size1_in(2)
