@@ -41,5 +41,8 @@ def test_report_pages_failures_and_code_pages(tmp_path, capfd):
     # a line per notebook started and finished, with its time, on stderr
     assert "report: [1/3] a_ok.ipynb: running" in err
     assert "report: [1/3] a_ok.ipynb: ok in " in err
-    assert "report: [2/3] b_raise.ipynb: FAILED (ValueError" in err
+    line = next(
+        x for x in err.splitlines() if x.startswith("report: [2/3] b_raise.ipynb: FAILED (")
+    )
+    assert "ValueError: planted failure" in line
     assert "report: [3/3] c_broken.ipynb: FAILED (unreadable notebook" in err
