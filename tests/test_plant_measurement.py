@@ -131,3 +131,25 @@ def test_output_feedback_needs_a_measurement():
     assert isinstance(m, Measurement) and m.k == 0 and m.input_limits is None
     u, zn, info = c.discrete_step(0.0, m, z, sc.reference, PERIOD)
     assert info.success and u.shape == (6,) and zn.shape == z.shape
+
+
+def test_a_diverging_estimate_is_the_runs_status_not_numpy_warnings():
+    """Backstepping on 'sensor-noise' with the standard sensors, Monte Carlo sample 0 of
+    seed 0 (softer beams than the model): the EKF's covariance overflows within 0.2 s.
+    The run stops there and says so once; no RuntimeWarning."""
+    import warnings
+
+    study = wb.Study(
+        scenarios=("sensor-noise",),
+        controllers=("backstepping",),
+        samples=1,
+        controller_options={"backstepping": {"sensors": "standard"}},
+    )
+    d = study.cases()[0].design()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = d.run(t_final=1.0)
+    assert res.status.value == "diverged"
+    assert "controller output not finite" in res.message and "estimator failed" in res.message
+    assert res.t_reached < 0.5
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)]

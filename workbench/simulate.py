@@ -947,6 +947,11 @@ def _python_loop(setup: _SampledSetup, controller, spec: _RunSpec, z, p_true) ->
             x_meas = obs
         uk, zn, info = controller.discrete_step(tk, x_meas, z, reference, period)
         uk = np.asarray(uk, dtype=float).ravel()
+        if not np.all(np.isfinite(uk)):
+            # a controller that cannot go on (a diverged estimate): stop and say why
+            status = Status.DIVERGED
+            message = f"controller output not finite at t = {tk:g} s ({info.status})"
+            break
         if limits is not None:
             uk = saturate(uk, limits)
         infos.append(info)

@@ -222,7 +222,12 @@ class OutputFeedback(Controller):
         k = int(round(float(k)))
         idx = y.available
         try:
-            xa, P = self.bound.update(xa, P, y.y[idx], idx, y.u)
+            # a diverging covariance overflows: said once, as the run's status, not as a
+            # NumPy warning per sample
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                xa, P = self.bound.update(xa, P, y.y[idx], idx, y.u)
+            if not (np.all(np.isfinite(xa)) and np.all(np.isfinite(P))):
+                raise ValueError("the estimate or its covariance is no longer finite")
         except (ValueError, np.linalg.LinAlgError) as err:
             # a diverged estimate: a non-finite input makes the simulation stop and say so
             nan = np.full(self._nu, np.nan)
@@ -237,7 +242,8 @@ class OutputFeedback(Controller):
             u = y.u
         # predict with the input the plant receives
         u = saturate(u, y.input_limits)
-        xa_n, P_n = self.bound.predict(xa, P, u)
+        with np.errstate(over="ignore", invalid="ignore"):
+            xa_n, P_n = self.bound.predict(xa, P, u)  # non-finite: refused at the next update
         zn = np.concatenate([np.asarray(z_in, float).ravel(), xa_n, P_n.ravel(), u, [k + 1.0]])
         return u, zn, info
 
