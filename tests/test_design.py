@@ -1,6 +1,7 @@
 """The one recipe of a design (workbench.compose, workbench.Design)."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -121,3 +122,15 @@ def test_hydraulic_spool_limits_are_not_force_limits():
     assert "input_limits" not in d.options
     assert d.simulate_options()["input_limits"] == (1.0, 1.0)  # the plant saturates
     assert wb.Case("hydraulic-payload-change", "fuzzy-pid").design() == d
+
+
+def test_describe_is_json_ready():
+    d = wb.compose("paper", "backstepping", sensors="encoders", gains={"c1": 12.0})
+    assert d.describe() == {
+        "scenario": "paper",
+        "controller": "backstepping",
+        "sensors": "encoders",
+        "estimator": "ekf",
+        "gains": {"c1": 12.0},
+    }
+    json.dumps(d.describe())

@@ -155,7 +155,7 @@ class Design:
             "scenario": self.scenario.name,
             "controller": self.controller_name,
             "sensors": self.sensors,
-            "estimator": self.estimator,
+            "estimator": getattr(self.estimator, "name", self.estimator),
             "gains": dict(self.gains),
         }
 
