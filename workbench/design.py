@@ -64,7 +64,7 @@ def controller_config(scenario: Scenario, name: str, sensors: str = "full-state"
     cls = controller_class(name)
     opts: dict = {"nominal": scenario.nominal, **scenario.controller_options()}
     fields = {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
-    # the limits are the plant's inputs'; with hydraulic actuation those are the spool
+    # the limits bound the plant's inputs; with hydraulic actuation those are the spool
     # commands of the inner force loop, not the forces the law computes
     hydraulic = scenario.controller_variant.actuation == "hydraulic"
     if scenario.input_limits is not None and "input_limits" in fields and not hydraulic:
