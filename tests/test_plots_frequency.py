@@ -107,3 +107,15 @@ def test_a_bad_plot_folder_is_exit_2_naming_the_flag(tmp_path, capsys, bad):
     assert code == 2
     assert err.startswith("workbench: error: --plot") and str(tmp_path / bad) in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_the_bode_phase_axis_shows_minus_180_degrees():
+    """The phase margin is measured from -180 deg: that line stays on the axis."""
+    d = wb.compose("paper", "fuzzy-pid")
+    at = wb.OperatingPoint.paper(d.params)
+    rep = wb.margin_report(d.controller, d.plant, at)
+    loop = plots_frequency.margin_loop(d.controller, d.plant, at)
+    fig = plots_frequency.plot_loop_bode(loop, 0, rep)
+    lo, hi = fig.axes[1].get_ylim()
+    assert lo <= -180.0 and hi >= 180.0
+    plt.close(fig)

@@ -164,9 +164,6 @@ def plot_loop_bode(loop: LoopModel, i: int, report: MarginReport | None = None):
     ph_ax.set_yticks([-180, -90, 0, 90, 180])
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    lo, hi = ax.get_ylim()
-    if lo < -120:
-        ax.set_ylim(-120, hi)  # the notches of S's zeros go off the axis
     if loop.dt is not None:
         title += f"; sampled, T = {loop.dt:g} s"
     fig.suptitle(title, fontsize=10)
