@@ -4,7 +4,8 @@
 Usage::
 
     python3 tasks.py main      # modal table and the paper reproduction study (out/)
-    python3 tasks.py test      # run the whole test suite (with the docstring examples)
+    python3 tasks.py test      # run the whole test suite (with the docstring examples),
+                               # one pytest-xdist worker per core (WORKBENCH_TEST_WORKERS)
     python3 tasks.py docs      # build the documentation (Sphinx, warnings are errors) -> out/docs
     python3 tasks.py mutate [module ...]   # mutation testing (tools/mutate.py --list)
 
@@ -29,6 +30,26 @@ ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 MARKER = VENV / ".workbench-installed"
 EXTRAS = "test,notebooks,docs"
+
+
+def _parallel(rest: list[str]) -> list[str]:
+    """pytest-xdist options for the test run: one worker per core (at most 4), whole files.
+
+    ``WORKBENCH_TEST_WORKERS=N`` sets the count (``0`` or ``1`` runs in one process, as
+    does an ``-n``/``-p no:xdist`` of the caller's own). Files stay whole on one worker
+    (``--dist loadfile``) so a module's fixtures are built once; the compile cache is
+    shared between the workers, which its build locks and atomic renames allow.
+    """
+    if any(a == "-n" or a.startswith(("-n", "--numprocesses")) or a == "no:xdist" for a in rest):
+        return []
+    raw = os.environ.get("WORKBENCH_TEST_WORKERS", "")
+    try:
+        n = int(raw) if raw else min(os.cpu_count() or 1, 4)
+    except ValueError:
+        sys.exit(f"tasks.py: WORKBENCH_TEST_WORKERS must be a whole number, not {raw!r}")
+    if n <= 1:
+        return []
+    return ["-n", str(n), "--dist", "loadfile"]
 
 
 def _venv_python() -> Path:
@@ -128,7 +149,7 @@ def main(argv: list[str]) -> int:
         out = rest or ["--out", "out/paper_reproduction"]
         return subprocess.call([str(py), "-m", "workbench", "study", "paper", *out], cwd=ROOT)
     # pytest's exit code 5 ("no tests ran") is a failure here too.
-    rc = subprocess.call([str(py), "-m", "pytest", *rest], cwd=ROOT)
+    rc = subprocess.call([str(py), "-m", "pytest", *_parallel(rest), *rest], cwd=ROOT)
     return 1 if rc == 5 else rc
 
 

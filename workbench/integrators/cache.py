@@ -266,7 +266,7 @@ def compile_library(
     The library is ``<cache>/<name>_<hash>.so`` with the hash over the source, the CasADi
     version, the compiler and the flags, so an unchanged source is compiled once and then
     taken from the cache after :func:`verify_library` accepts it (a rejected file is
-    compiled again, with one warning naming it). The library and then its record appear
+    compiled again, with one warning naming it). The record and then its library appear
     atomically, and the build is reproducible, so parallel workers never see a partial
     or mismatched pair. ``folder`` defaults to :func:`cache_dir`. Returns None, with one
     warning, when no compiler is found, compilation fails, or ``WORKBENCH_COMPILE=0``.
@@ -440,8 +440,11 @@ def _build(src: str, so: Path, key: str, cc: str, flags) -> Path | None:
         }
         record["checksum"] = _record_checksum(record)
         (work / "record.json").write_text(json.dumps(record, indent=1, sort_keys=True))
-        os.replace(built, so)  # atomic: parallel workers never see a partial file
-        os.replace(work / "record.json", _record_path(so))  # the record last
+        # the record first, then the library, each atomically: a library in the cache
+        # always has its record, so a parallel worker never sees one without the other
+        # (the same source builds the same bytes, so two builders write the same pair)
+        os.replace(work / "record.json", _record_path(so))
+        os.replace(built, so)
     except (OSError, subprocess.CalledProcessError) as err:
         detail = getattr(err, "stderr", None) or str(err)
         _warn(
