@@ -219,7 +219,8 @@ def make_controller(name: str, nominal: PlatformParams | None = None, **options)
     if nominal is not None:
         options["nominal"] = nominal
     variant = options.get("variant")
-    if getattr(variant, "actuation", None) == "hydraulic":  # the force law + inner loop
+    hydraulic = getattr(variant, "actuation", None) == "hydraulic"
+    if hydraulic and options.get("prediction") != "hydraulic":  # the force law + inner loop
         from .hydraulic_inner import HydraulicInnerLoop
 
         inner = cls(**{**options, "variant": variant.force_variant})

@@ -708,8 +708,9 @@ def validate_options(ctrl, plant) -> None:
 
 
 def has_constraints(ctrl) -> bool:
-    """Whether an NMPC has input, rate or angle limits."""
-    return any(v is not None for v in (ctrl.input_limits, ctrl.rate_limits, ctrl.angle_limits))
+    """Whether an NMPC has input, rate, angle or other soft state limits."""
+    limits = (ctrl.input_limits, ctrl.rate_limits, ctrl.angle_limits)
+    return any(v is not None for v in limits) or bool(getattr(ctrl, "soft_state_bounds", ()))
 
 
 def bounds_of(ctrl) -> Bounds:
@@ -725,6 +726,11 @@ def bounds_of(ctrl) -> Bounds:
         idx = tuple(range(nj))
         lbx = tuple(a for a, _ in ctrl.angle_limits)
         ubx = tuple(b for _, b in ctrl.angle_limits)
+    # general soft state bounds of the prediction model (the hydraulic one's pressures)
+    for i, lo, hi in getattr(ctrl, "soft_state_bounds", ()):
+        idx += (int(i),)
+        lbx += (float(lo),)
+        ubx += (float(hi),)
     return Bounds(
         lbu=tuple(float(v) for v in ctrl._lbu),
         ubu=tuple(float(v) for v in ctrl._ubu),
@@ -758,8 +764,8 @@ def require_kernel(ctrl) -> None:
         "available here (it needs compile=True, kernel=True, the exponential scheme, a C "
         "compiler and the DAQP sources: python -m workbench.controllers.nmpc.qp)"
     )
-    for name in ("rate_limits", "angle_limits"):
-        value = getattr(ctrl, name)
+    for name in ("rate_limits", "angle_limits", "pressure_limits"):
+        value = getattr(ctrl, name, None)
         if value is not None:
             raise ConfigurationError(f"{own}.{name}: {why}", name, value)
     if ctrl.qp_solver == "kernel":

@@ -53,6 +53,7 @@ from ..base import (
 from ..tunable import Tunable
 from . import build
 from . import constraints as c_constraints
+from . import hydraulic as c_hydraulic
 from . import kernel as c_kernel
 
 __all__ = [
@@ -60,6 +61,7 @@ __all__ = [
     "NMPCSolver",
     "MODES",
     "QP_SOLVERS",
+    "PREDICTIONS",
     "DEFAULT_INPUT_SCALES",
     "default_state_scales",
     "default_input_scales",
@@ -73,6 +75,10 @@ QP_SOLVERS = ("auto", "riccati", "daqp", "qpoases", "osqp", "qrqp", "proxqp", "k
 dense QP solver of ``casadi.conic``, or ``"kernel"``: the constrained C kernel
 (:mod:`.constraints`, DAQP built from its sources). ``"auto"`` picks Riccati without
 limits, the constrained kernel with them (the CasADi DAQP path if it cannot be built)."""
+
+PREDICTIONS = c_hydraulic.PREDICTIONS
+"""Prediction models (``NMPC.prediction``): ``"mechanical"`` (the variant's mechanical
+model) or ``"hydraulic"`` (the valve-driven boom, :mod:`.hydraulic`)."""
 
 ANGLE_SCALE = 1e-3
 """Default angle error scale (rad): the cost of 1 mrad equals that of one input scale."""
@@ -297,7 +303,20 @@ class NMPC(Controller):
         Soft bounds on the predicted joint angles (rad), with the exact penalty
         ``soft_weight``; constrained kernel only.
     soft_weight : float
-        Exact (L1) penalty per rad of an angle bound's violation (default 1e7).
+        Exact (L1) penalty per unit of a soft bound's violation (rad of an angle bound,
+        MPa of a pressure bound; default 1e7).
+    prediction : {"mechanical", "hydraulic"}
+        The prediction model (:data:`PREDICTIONS`). ``"mechanical"`` (default): the
+        variant's mechanical model (under hydraulic actuation
+        :func:`~workbench.controllers.make_controller` puts the force-driven NMPC under
+        the inner force loop). ``"hydraulic"``: a hydraulic ``variant``'s valve-driven
+        boom itself (:mod:`.hydraulic`): pressures and spools are states, the spool
+        commands the inputs with ``|u| <= 1`` as hard bounds, ``pressure_limits`` soft
+        bounds; the nominal NMPC only, in the constrained kernel.
+    pressure_limits : (float, float) or None
+        ``prediction="hydraulic"``: soft bounds ``(lower, upper)`` on the four chamber
+        pressures in Pa (default :func:`.hydraulic.default_pressure_limits`: the tank
+        pressure, 1 MPa under the reliefs' cracking pressure).
     variant : PlantVariant
         The nominal plant variant, which is also the prediction model (default the
         paper's plant, :mod:`workbench.controllers.base`). With cylinders the
@@ -349,6 +368,8 @@ class NMPC(Controller):
     rate_limits: float | tuple | None = None
     angle_limits: tuple | None = None
     soft_weight: float = 1e7
+    prediction: str = "mechanical"
+    pressure_limits: tuple | None = None
     name = "nmpc"
     #: tunable parameters (:mod:`.tunable`): the horizon and the weights
     TUNABLES = (
@@ -382,14 +403,22 @@ class NMPC(Controller):
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(f"{own}.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         plant = build_nominal_boom(own, self.nominal, self.variant)
+        hydraulic = c_hydraulic.check_prediction(self, plant)
+        if hydraulic:
+            plant = c_hydraulic.HydraulicPrediction(plant)
         nx, nu = plant.n_states, plant.n_inputs
         if self.input_limits is None and plant.input_limits is not None:
             set_(self, "input_limits", tuple(plant.input_limits))
         if self.input_limits is not None:
             set_(self, "input_limits", _vector(own, "input_limits", self.input_limits, nu))
         if self.state_scales is None:
-            set_(self, "state_scales", default_state_scales(self.nominal, plant_modes(plant)))
+            scales = default_state_scales(self.nominal, plant_modes(plant))
+            if hydraulic:
+                scales += c_hydraulic.default_hydraulic_state_scales()
+            set_(self, "state_scales", scales)
         set_(self, "state_scales", _vector(own, "state_scales", self.state_scales, nx))
+        if self.input_scales is None and hydraulic:
+            set_(self, "input_scales", (c_hydraulic.SPOOL_INPUT_SCALE,) * nu)
         if self.input_scales is None:
             set_(self, "input_scales", default_input_scales(nu, plant.actuation, plant.n_joints))
         set_(self, "input_scales", _vector(own, "input_scales", self.input_scales, nu))
@@ -481,7 +510,8 @@ class NMPC(Controller):
             if ckernel is None:
                 c_constraints.require_kernel(self)  # raises for what only the kernel imposes
                 solver = "daqp"
-        if solver != "kernel" and (self.rate_limits is not None or self.angle_limits is not None):
+        only_kernel = (self.rate_limits, self.angle_limits, self.pressure_limits)
+        if solver != "kernel" and any(v is not None for v in only_kernel):
             c_constraints.require_kernel(self)
 
         # balancing and number of squarings of the exponential scheme, from the Jacobian
@@ -579,19 +609,30 @@ class NMPC(Controller):
 
         The first :meth:`discrete_step` iterates from it to convergence.
         """
-        x0 = project_state(np.asarray(x0, dtype=float).ravel(), plant_modes(self._plant))
+        x0 = self._measured(x0)
         nc = self._plant.n_coordinates
-        rest = x0.copy()
-        rest[nc:] = 0.0
-        ddq = ca.DM.zeros(nc)
-        u_hold = np.asarray(self._inverse_dynamics(ca.DM(rest), ddq, ca.DM(self._p)))
-        u_hold = u_hold.ravel()
+        if self.prediction == "hydraulic":  # the spools' positions hold the boom
+            u_hold = x0[list(self._plant.spool_index)].copy()
+        else:
+            rest = x0.copy()
+            rest[nc:] = 0.0
+            ddq = ca.DM.zeros(nc)
+            u_hold = np.asarray(self._inverse_dynamics(ca.DM(rest), ddq, ca.DM(self._p)))
+            u_hold = u_hold.ravel()
         X = np.tile(x0[:, None], (1, self.horizon + 1))
         U = np.tile(u_hold[:, None], (1, self.horizon))
         z = self._pack(X, U, initialized=False)
         if self.rate_limits is not None:
             z = np.concatenate([z, np.clip(u_hold, self._lbu, self._ubu)])
         return z
+
+    def _measured(self, x) -> np.ndarray:
+        """A measured plant state in the prediction model's coordinates
+        (:func:`.base.project_state`; the first states of a hydraulic boom)."""
+        x = np.asarray(x, dtype=float).ravel()
+        if self.prediction == "hydraulic":
+            return self._plant.measured(x)
+        return project_state(x, plant_modes(self._plant))
 
     @staticmethod
     def _pack(X, U, initialized: bool) -> np.ndarray:
@@ -634,12 +675,20 @@ class NMPC(Controller):
                 r = coordinate_reference(ReferenceSignals(*reference.signals(tk)), modes)
                 return r.xd, r.dxd, r.ddxd
 
+            hydraulic = self.prediction == "hydraulic"
             for k in range(N + 1):
-                xd, dxd, _ = signals(t + k * h)
+                xd, dxd, ddxd = signals(t + k * h)
+                if hydraulic:  # the quasi-steady valve states along the reference
+                    xh, _ = self._plant.reference_columns(xd, dxd, ddxd, p)
+                    cols_x.append(ca.vertcat(xd, dxd, xh))
+                    continue
                 cols_x.append(ca.vertcat(xd, dxd))
             for k in range(N):
                 # feedforward of the held input: inverse dynamics at mid-sample
                 xd, dxd, ddxd = signals(t + (k + 0.5) * h)
+                if hydraulic:
+                    cols_u.append(self._plant.reference_columns(xd, dxd, ddxd, p)[1])
+                    continue
                 cols_u.append(self._inverse_dynamics(ca.vertcat(xd, dxd), ddxd, p))
             fn = ca.Function("nmpc_reference", [t], [ca.horzcat(*cols_x), ca.horzcat(*cols_u)])
             cache[reference] = fn
@@ -740,7 +789,12 @@ class NMPC(Controller):
         self.build()
         if type(self).discrete_step is not NMPC.discrete_step or not self._kernel_usable():
             return None
-        if int(n_x) != self._plant.n_states:
+        # the kernel reads the first n_states entries of x: a hydraulic boom's state
+        # (its quadratures last) as it is
+        sizes = (self._plant.n_states, getattr(self._plant, "n_full_states", -1))
+        if int(n_x) not in sizes[: 2 if self.prediction == "hydraulic" else 1]:
+            return None
+        if self._emergency_stop() is not None:  # the valve drivers' stop: in Python
             return None
         lib = self._reference_library(reference)
         if lib is None:
@@ -891,16 +945,28 @@ class NMPC(Controller):
         """
         self._check_period(period)
         self.build()  # on the first sample: not part of its solve time
+        stop = self._emergency_stop()
+        if stop is not None and float(t) >= stop:
+            # the valve drivers have lost power: the spools are commanded to centre and
+            # nothing is solved (the plan is kept, shifted)
+            start = time.perf_counter()
+            initialized, X, U = self._unpack(z)
+            z_next = np.zeros(NMPC.n_states.fget(self))  # u_prev (rate limits): zero
+            plan = self._pack(*self._shift(X, U), initialized)
+            z_next[: plan.size] = plan
+            elapsed = time.perf_counter() - start
+            info = StepInfo(success=True, solve_time_s=elapsed, status="emergency stop")
+            return np.zeros(self._plant.n_inputs), z_next, info
         if self._kernel_usable():
             run = self._kernel_run(reference)
             if run is not None:
-                return run(t, x, z)
+                return self._stopped(t, *run(t, x, z))
         ref_fn = self._reference_fn(reference)
         if self.mode == "ipopt" and "_ipopt" not in self.__dict__:
             self.__dict__["_ipopt"] = self._build_ipopt()
         start = time.perf_counter()
         t = float(t)
-        x0 = project_state(np.asarray(x, dtype=float).ravel(), plant_modes(self._plant))
+        x0 = self._measured(x)
         initialized, X, U = self._unpack(z)
         Xr, Ur = ref_fn(t)
         Xref, Uref = np.asarray(Xr), np.asarray(Ur)
@@ -919,7 +985,33 @@ class NMPC(Controller):
             z_next = self._pack(*self._shift(X, U), initialized=initialized)
             status = f"fallback to the shifted previous plan: {status}"
         elapsed = time.perf_counter() - start
-        return u, z_next, StepInfo(success=ok, solve_time_s=elapsed, status=status)
+        return self._stopped(
+            t, u, z_next, StepInfo(success=ok, solve_time_s=elapsed, status=status)
+        )
+
+    @property
+    def soft_state_bounds(self) -> tuple:
+        """Soft bounds on predicted states other than the joint angles, ``(index, lower,
+        upper)`` in the prediction state's units: the chamber pressures (MPa) with
+        ``prediction="hydraulic"``; empty otherwise (:func:`.constraints.bounds_of`)."""
+        if self.prediction != "hydraulic":
+            return ()
+        lo, hi = (v / c_hydraulic.PRESSURE_SCALE for v in self.pressure_limits)
+        return tuple((i, lo, hi) for i in self._plant.pressure_index)
+
+    def _emergency_stop(self):
+        """The time of the valve drivers' emergency stop (hydraulic prediction), or None."""
+        if self.prediction != "hydraulic":
+            return None
+        return self._plant.hydraulics.emergency_stop
+
+    def _stopped(self, t, u, z_next, info):
+        """``(u, z_next, info)`` with the spool commands zero from an emergency stop on
+        (the valve drivers lose power, as under the inner loop)."""
+        stop = self._emergency_stop()
+        if stop is not None and float(t) >= stop:
+            u = np.zeros_like(u)
+        return u, z_next, info
 
     # ------------------------------------------------------------------ IPOPT mode
     def _solve_ipopt(self, x0, X, U, Xref, Uref, psi):
@@ -1018,7 +1110,7 @@ class _KernelRun:
         self.nmpc = nmpc
         self.ref_lib = ref_lib
         self.ctx = nmpc._kernel_context(ref_lib)
-        self.modes = plant_modes(plant)
+        self.measured = nmpc._measured
         self.nz = NMPC.n_states.fget(nmpc)
         self.x = np.zeros(plant.n_states)
         self.z = np.zeros(self.nz)
@@ -1032,7 +1124,7 @@ class _KernelRun:
 
     def __call__(self, t, x, z):
         start = time.perf_counter()
-        x0 = project_state(np.asarray(x, dtype=float).ravel(), self.modes)
+        x0 = self.measured(x)
         z = np.asarray(z, dtype=float).ravel()
         if z.shape != (self.nz,):
             raise ValueError(f"NMPC state must have {self.nz} entries, got {z.shape}")
