@@ -135,7 +135,24 @@ def _design(args, gains=None):
         else None,
         gains=gains,
         boom=boom,
+        **_nmpc_options(args),
     )
+
+
+NMPC_PREDICTIONS = ("mechanical", "hydraulic")
+"""The NMPC's prediction models of ``--nmpc-prediction`` (``NMPC.prediction``)."""
+
+
+def _nmpc_options(args) -> dict:
+    """``--nmpc-prediction`` as the NMPC's ``prediction`` option (none if not given);
+    refused for a controller that is not ``nmpc``."""
+    pred = getattr(args, "nmpc_prediction", None)
+    if pred is None:
+        return {}
+    if args.controller != "nmpc":
+        _flag_error("--nmpc-prediction", pred, "given with --controller nmpc only (not "
+                    f"{args.controller!r})")  # fmt: skip
+    return {"prediction": pred}
 
 
 def _estimator_arg(args):
@@ -672,6 +689,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--boom", type=boom_file, default=None, metavar="FILE", help=BOOM_HELP)
     p.add_argument("--t-final", type=float, default=None, help="s (default: the scenario's)")
     p.add_argument("--gains", default=None, help=GAINS_HELP)
+    p.add_argument(
+        "--nmpc-prediction",
+        default=None,
+        choices=NMPC_PREDICTIONS,
+        help="the NMPC's prediction model (default mechanical; hydraulic: the valve-driven "
+        "boom, on the hydraulic-* scenarios)",
+    )
     _add_sensors_flag(p)
     _add_estimator_flag(p)
     p.add_argument(
