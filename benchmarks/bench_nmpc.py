@@ -53,6 +53,8 @@ Usage::
                                     [--multistage-t-final 1] [--replay-repeats 3]
                                     [--no-replay] [--json]
     python benchmarks/bench_nmpc.py --constrained [--constrained-t-final 10] [--json]
+    python benchmarks/bench_nmpc.py --hydraulic [--scenarios hydraulic-point-to-point,...]
+                                    [--json]
 
 **Constrained** (``--constrained``): the NMPC with the scenario's input limits on
 ``saturation``, ``saturation@0.8`` (its limits times 0.8, so that they are reached) and
@@ -61,6 +63,15 @@ same process: the constrained C kernel, the same condensed QP from Python throug
 ``casadi.conic`` (DAQP, the baseline of the ratios; qpOASES), and ``nlpsol`` (IPOPT, 1 s);
 per run the median, p99 and max step, the largest input-bound violation (relative), the
 saturated fraction of samples, and the goals of :data:`GOALS` met or missed with the reason.
+
+**Hydraulic** (``--hydraulic``): ``nmpc`` on the hydraulic scenarios (``hydraulic-*``)
+with the hydraulic prediction model (``prediction="hydraulic"``: pressures and spools as
+states, spool commands as inputs; :mod:`workbench.controllers.nmpc.hydraulic`) beside the
+force-model NMPC under the inner force loop (the default), in the same process: the
+fraction of samples with a spool command saturated, the largest pressure and whether a
+port relief opened, the platform error, the per-step median / p99 / max (the force
+model's at its 100 Hz samples), and the goals of :data:`HYDRAULIC_GOALS` met or missed
+with the reason.
 
 do-mpc's multi-stage problem (three collocated 12-state branches) takes a few hundred ms
 per step, so the multi-stage formulations run for ``--multistage-t-final`` (default 1 s).
@@ -700,6 +711,200 @@ def constrained(scenarios, t_final: float, nlpsol_t_final: float, multistage_t_f
     }
 
 
+# ---------------------------------------------------------------------- hydraulic
+HYDRAULIC_SCENARIOS = ("hydraulic-point-to-point", "hydraulic-payload-change",
+                       "hydraulic-emergency-stop")  # fmt: skip
+"""The hydraulic duty cycles of ``--hydraulic``."""
+
+HYDRAULIC_PREDICTIONS = ("hydraulic", "mechanical")
+"""The NMPC's prediction models side by side: the valve-driven boom, and the force-driven
+boom under the inner force loop (the default, the baseline)."""
+
+HYDRAULIC_GOALS = {
+    "spool_saturated_fraction": 0.20,
+    "relief_opened": False,
+    "max_platform_error_m": 0.22,
+}
+"""``nmpc`` on ``hydraulic-point-to-point`` with the hydraulic prediction model: spools
+saturated under 20 % of the time, no relief valve opening, platform error below the
+force-model NMPC's 0.22 m (and below the force model's in the same process)."""
+
+
+RELIEF_OPEN_FLOW = 0.01 / 6e4
+"""Relief (or check-valve) flow that counts as an opening: 0.01 L/min. The model's valves
+open smoothly (``softplus`` over 0.05 MPa), so a flow, not a pressure, says whether one
+opened; at the cracking pressure the flow is ``G w ln 2`` = 2.1 L/min."""
+
+
+def _valve_flows(hp, pressures_mpa):
+    """The port reliefs' flow ``G w softplus((p - p_r)/w)`` and the anti-cavitation check
+    valves' ``G w softplus((p_c - p)/w)`` (m^3/s) of the model, per sample and chamber."""
+    w = hp.valve_smoothing
+    p = np.asarray(pressures_mpa) * 1e6
+    g = hp.valve_conductance * w
+    return (
+        g * np.logaddexp(0.0, (p - hp.relief_pressure) / w),
+        g * np.logaddexp(0.0, (hp.check_pressure - p) / w),
+    )
+
+
+def hydraulic_run(prediction: str, scenario_name: str, t_final: float | None = None) -> dict:
+    """One closed loop of ``nmpc`` on a hydraulic scenario with one prediction model."""
+    from workbench.studies.hydraulic import case_metrics
+
+    sc = get_scenario(scenario_name)
+    opts = {"prediction": "hydraulic"} if prediction == "hydraulic" else {}
+    ctrl = wb.scenario_controller(sc, "nmpc", **opts)
+    nmpc = ctrl if prediction == "hydraulic" else ctrl.inner
+    t0 = time.perf_counter()
+    nmpc.build()
+    setup = time.perf_counter() - t0
+    rec = Recorder(ctrl)
+    t0 = time.perf_counter()
+    res = run_scenario(sc, rec, **({} if t_final is None else {"t_final": t_final}))
+    wall = time.perf_counter() - t0
+    infos = rec.infos
+    stop = sc.variant.hydraulics.emergency_stop
+    ts = np.array([t for t, _, _ in rec.inputs])
+    # the NMPC's samples: every sample of the hydraulic one, every inner_steps-th of the
+    # inner loop's (the others only compute the spool command from the held force plan)
+    solves = np.ones(len(infos), dtype=bool)
+    if prediction != "hydraulic":
+        solves = np.arange(len(infos)) % ctrl.inner_steps == 0
+    if stop is not None:
+        solves &= ts < stop  # after an emergency stop nothing is solved
+    times = np.array([i.solve_time_s for i in infos])[solves]
+    rest = times[1:] if times.size > 1 else times
+    row = case_metrics(sc, res)
+    hp = sc.variant.hydraulics
+    p = np.column_stack([res.state(n) for n in ("pA1", "pB1", "pA2", "pB2")])
+    q, qc = _valve_flows(hp, p)
+    moving = res.t < (stop if stop is not None else np.inf)
+    u = np.asarray(res.u)
+    return {
+        "prediction": prediction,
+        "scenario": scenario_name,
+        "status": res.status.value,
+        "qp_solver": nmpc.solver.qp_solver,
+        "setup_s": setup,
+        "wall_s": wall,
+        "solves": int(times.size),
+        "first_step_s": float(times[0]) if times.size else math.nan,
+        "median_s": float(np.median(rest)) if rest.size else math.nan,
+        "p99_s": float(np.percentile(rest, 99)) if rest.size else math.nan,
+        "max_s": float(np.max(rest)) if rest.size else math.nan,
+        "failed_steps": int(sum(not i.success for i, s in zip(infos, solves, strict=True) if s)),
+        "spool_saturated_fraction": row.get("spool_saturated_fraction", math.nan),
+        "spool_saturated_fraction_before_stop": float(
+            np.mean(np.max(np.abs(u[moving[: len(u)]]), axis=1) >= 0.999)
+        ),
+        "max_abs_spool": row.get("max_abs_spool", math.nan),
+        "max_spool_bound_violation": float(max(0.0, np.max(np.abs(u)) - 1.0)),
+        "max_pressure_MPa": row.get("max_pressure_MPa", math.nan),
+        "min_pressure_MPa": row.get("min_pressure_MPa", math.nan),
+        "relief_pressure_MPa": hp.relief_pressure / 1e6,
+        "relief_opened": bool(np.max(q) >= RELIEF_OPEN_FLOW),
+        "peak_relief_flow_L_min": float(np.max(q) * 6e4),
+        "check_valve_opened": bool(np.max(qc) >= RELIEF_OPEN_FLOW),
+        "peak_check_valve_flow_L_min": float(np.max(qc) * 6e4),
+        "relief_and_check_valve_loss_J": row.get("relief_loss_J", math.nan),
+        "max_platform_error_m": row.get("max_platform_error_m", math.nan),
+        "max_error_after_event_m": row.get("max_error_after_event_m", math.nan),
+        "rms_platform_error_m": row.get("rms_platform_error_m", math.nan),
+        "vibration_m": row.get("vibration_m", math.nan),
+        "stop_distance_m": row.get("stop_distance_m"),
+        "energy_supply_J": row.get("energy_supply_J", math.nan),
+        "energy_balance_residual": row.get("energy_balance_residual", math.nan),
+    }
+
+
+def hydraulic(scenarios, t_final: float | None = None) -> dict:
+    """``nmpc`` with both prediction models on the hydraulic scenarios; the goals."""
+    rows = []
+    for scn in scenarios:
+        for pred in HYDRAULIC_PREDICTIONS:
+            rows.append(hydraulic_run(pred, scn, t_final))
+            print(f"  done: nmpc ({pred} prediction) on {scn}", file=sys.stderr, flush=True)
+    ratios = {}
+    for scn in scenarios:
+        hyd = next(r for r in rows if r["scenario"] == scn and r["prediction"] == "hydraulic")
+        mech = next(r for r in rows if r["scenario"] == scn and r["prediction"] == "mechanical")
+        ratios[f"hydraulic/mechanical {scn}"] = {
+            k: hyd[k] / mech[k] if mech[k] else math.nan
+            for k in ("median_s", "p99_s", "max_platform_error_m")
+        }
+    goals = []
+    scn = "hydraulic-point-to-point"
+    if scn in scenarios:
+        g = HYDRAULIC_GOALS
+        hyd = next(r for r in rows if r["scenario"] == scn and r["prediction"] == "hydraulic")
+        mech = next(r for r in rows if r["scenario"] == scn and r["prediction"] == "mechanical")
+        bound = min(g["max_platform_error_m"], mech["max_platform_error_m"])
+        checks = {
+            "spool_saturated_fraction": hyd["spool_saturated_fraction"]
+            < g["spool_saturated_fraction"],
+            "relief_opened": not hyd["relief_opened"],
+            "max_platform_error_m": hyd["max_platform_error_m"] < bound,
+            "no_failed_steps": hyd["failed_steps"] == 0 and hyd["status"] == "ok",
+        }
+        missed = [k for k, ok in checks.items() if not ok]
+        reasons = {
+            "spool_saturated_fraction": f"spools saturated {hyd['spool_saturated_fraction']:.1%}"
+            " of the samples",
+            "relief_opened": f"a port relief opened (peak flow {hyd['peak_relief_flow_L_min']:.3g} "
+            f"L/min at {hyd['max_pressure_MPa']:.2f} MPa; cracking {hyd['relief_pressure_MPa']:.1f}"
+            " MPa)",
+            "max_platform_error_m": f"platform error {hyd['max_platform_error_m']:.3f} m, not "
+            f"below {bound:.3f} m",
+            "no_failed_steps": f"{hyd['failed_steps']} failed steps ({hyd['status']})",
+        }
+        goals.append(
+            {
+                "goal": f"nmpc with the hydraulic prediction model on {scn}",
+                "met": not missed,
+                "missed": missed,
+                "measured": {
+                    k: hyd[k]
+                    for k in (
+                        "spool_saturated_fraction",
+                        "relief_opened",
+                        "peak_relief_flow_L_min",
+                        "max_pressure_MPa",
+                        "max_platform_error_m",
+                        "failed_steps",
+                    )
+                },
+                "baseline_force_model": {
+                    k: mech[k]
+                    for k in (
+                        "spool_saturated_fraction",
+                        "relief_opened",
+                        "peak_relief_flow_L_min",
+                        "check_valve_opened",
+                        "max_pressure_MPa",
+                        "min_pressure_MPa",
+                        "max_platform_error_m",
+                    )
+                },
+                "target": {**g, "max_platform_error_m": bound},
+                "reason": "; ".join(reasons[k] for k in missed),
+            }
+        )
+    return {
+        "problem": {
+            "horizon": 20,
+            "sample_period_s": 0.01,
+            "prediction_states": "12 mechanical, 4 pressures (MPa), 2 spools, 2 spool rates",
+            "inputs": "2 spool commands, |u| <= 1 (hard)",
+            "soft_bounds": "pressures within (tank, relief - 1 MPa), exact L1 penalty",
+            "load": "200 kg, unknown to the controller (nominal 0 kg)",
+        },
+        "results": rows,
+        "ratios": ratios,
+        "goals": goals,
+    }
+
+
 def _stats(times) -> dict:
     rest = np.asarray(times[1:])
     return {
@@ -887,7 +1092,32 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--constrained-t-final", type=float, default=10.0, help="s per constrained run (10)"
     )
+    ap.add_argument(
+        "--hydraulic",
+        action="store_true",
+        help="only nmpc on the hydraulic scenarios, hydraulic and force prediction models",
+    )
     args = ap.parse_args(argv)
+    if args.hydraulic:
+        scns = [s for s in args.scenarios.split(",") if s]
+        if scns == ["paper-exact", "paper"]:
+            scns = list(HYDRAULIC_SCENARIOS)
+        out = hydraulic(scns)
+        if args.json:
+            print(json.dumps({"hydraulic": out}, indent=2, default=float))
+        else:
+            for r in out["results"]:
+                print(
+                    f"{r['scenario']:<25} {r['prediction']:<10} median {_fmt_ms(r['median_s'])} "
+                    f"p99 {_fmt_ms(r['p99_s'])} saturated {r['spool_saturated_fraction']:.1%} "
+                    f"p {r['min_pressure_MPa']:.2f}..{r['max_pressure_MPa']:.2f} MPa relief "
+                    f"{r['peak_relief_flow_L_min']:.2g} L/min "
+                    f"platform {r['max_platform_error_m']:.4f} m failed {r['failed_steps']}"
+                )
+            for gl in out["goals"]:
+                state = "met" if gl["met"] else f"MISSED ({gl['reason']})"
+                print(f"goal {gl['goal']}: {state}; measured {gl['measured']}")
+        return 0
     if args.constrained:
         scns = [s for s in args.scenarios.split(",") if s]
         if scns == ["paper-exact", "paper"]:

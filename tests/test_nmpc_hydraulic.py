@@ -180,7 +180,7 @@ def test_refused_on_plants_without_valves():
         NMPC(wb.PlatformParams(), prediction="hydraulic")
     assert err.value.field == "prediction" and err.value.value == "hydraulic"
     with pytest.raises(ConfigurationError) as err:
-        wb.compose("realistic", "nmpc", prediction="hydraulic").controller
+        _ = wb.compose("realistic", "nmpc", prediction="hydraulic").controller
     assert err.value.field == "prediction"
     with pytest.raises(ConfigurationError, match="prediction must be one of") as err:
         NMPC(wb.PlatformParams(), prediction="valves")
