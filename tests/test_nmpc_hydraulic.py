@@ -94,6 +94,37 @@ def test_equilibrium_is_the_plants_and_the_reference_holds_it(boom):
     assert np.all(np.abs(np.asarray(ca.evalf(u)).ravel()) < 1e-9)
 
 
+def test_converged_plan_is_the_plants_trajectory_under_its_inputs():
+    # SQP to convergence from the start state with the reference mid-move (a plan that
+    # moves): the plant (CVODES, all 27 states, the controller's parameters) under the
+    # plan's inputs passes through the plan's nodes up to the exponential scheme's error
+    _kernel_or_skip()
+    d = wb.compose(MOVE, "nmpc", prediction="hydraulic", mode="sqp")
+    c, sc, boom = d.controller, d.scenario, d.plant
+    x0 = np.array(sc.x0)
+    u0, zn, info = c.discrete_step(2.0, x0, c.initial_state(x0), sc.reference, 0.01)
+    assert info.success and "converged" in info.status
+    _, X, U = c._unpack(zn)  # shifted: X[:, k] is the node at (k + 1) Ts
+    xs, us = ca.SX.sym("x", boom.n_states), ca.SX.sym("u", 2)
+    ode = boom.dynamics(xs, us, boom.param_vector(sc.nominal))
+    step = ca.integrator(
+        "step",
+        "cvodes",
+        {"x": xs, "p": us, "ode": ode},
+        0,
+        0.01,
+        {"abstol": 1e-12, "reltol": 1e-10},
+    )
+    inputs = np.column_stack([u0, U[:, :-1]])
+    scales = np.asarray(c.state_scales)
+    x, worst = x0, 0.0
+    for k in range(c.horizon):
+        x = np.asarray(step(x0=x, p=inputs[:, k])["xf"]).ravel()
+        worst = max(worst, np.max(np.abs(x[: X.shape[0]] - X[:, k]) / scales))
+    assert np.max(np.abs(inputs)) > 0.05  # the plan moves the spools
+    assert worst <= 0.1  # measured 0.028 of the state scales over the 0.2 s horizon
+
+
 @pytest.fixture(scope="module")
 def limited():
     """20 s would be long; 1 s covers the start, where the unknown load's sag asks for
