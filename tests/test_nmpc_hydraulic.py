@@ -204,6 +204,14 @@ def test_default_pressure_bound_is_below_the_reliefs():
     idx = tuple(i for i, _, _ in c.soft_state_bounds)
     assert [c.nominal_boom.state_names[i] for i in idx] == ["pA1", "pB1", "pA2", "pB2"]
     assert c.state_scales[12:16] == (10.0,) * 4  # pressures scaled by 1e7 Pa
+    free = NMPC(
+        wb.PlatformParams(),
+        variant=HYDRAULIC,
+        prediction="hydraulic",
+        pressure_limits=(-np.inf, np.inf),
+        compile=False,
+    )
+    assert free.soft_state_bounds == () and cons.bounds_of(free).state_index == ()
 
 
 def test_refused_on_plants_without_valves():

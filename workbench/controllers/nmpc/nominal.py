@@ -316,7 +316,7 @@ class NMPC(Controller):
     pressure_limits : (float, float) or None
         ``prediction="hydraulic"``: soft bounds ``(lower, upper)`` on the four chamber
         pressures in Pa (default :func:`.hydraulic.default_pressure_limits`: the tank
-        pressure, 1 MPa under the reliefs' cracking pressure).
+        pressure, 1 MPa under the reliefs' cracking pressure); ``(-inf, inf)``: none.
     variant : PlantVariant
         The nominal plant variant, which is also the prediction model (default the
         paper's plant, :mod:`workbench.controllers.base`). With cylinders the
@@ -994,8 +994,8 @@ class NMPC(Controller):
         """Soft bounds on predicted states other than the joint angles, ``(index, lower,
         upper)`` in the prediction state's units: the chamber pressures (MPa) with
         ``prediction="hydraulic"``; empty otherwise (:func:`.constraints.bounds_of`)."""
-        if self.prediction != "hydraulic":
-            return ()
+        if self.prediction != "hydraulic" or not np.any(np.isfinite(self.pressure_limits)):
+            return ()  # (-inf, inf): no rows
         lo, hi = (v / c_hydraulic.PRESSURE_SCALE for v in self.pressure_limits)
         return tuple((i, lo, hi) for i in self._plant.pressure_index)
 
