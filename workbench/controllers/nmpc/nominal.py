@@ -960,7 +960,7 @@ class NMPC(Controller):
         if self._kernel_usable():
             run = self._kernel_run(reference)
             if run is not None:
-                return self._stopped(t, *run(t, x, z))
+                return run(t, x, z)
         ref_fn = self._reference_fn(reference)
         if self.mode == "ipopt" and "_ipopt" not in self.__dict__:
             self.__dict__["_ipopt"] = self._build_ipopt()
@@ -985,9 +985,7 @@ class NMPC(Controller):
             z_next = self._pack(*self._shift(X, U), initialized=initialized)
             status = f"fallback to the shifted previous plan: {status}"
         elapsed = time.perf_counter() - start
-        return self._stopped(
-            t, u, z_next, StepInfo(success=ok, solve_time_s=elapsed, status=status)
-        )
+        return u, z_next, StepInfo(success=ok, solve_time_s=elapsed, status=status)
 
     @property
     def soft_state_bounds(self) -> tuple:
@@ -1004,14 +1002,6 @@ class NMPC(Controller):
         if self.prediction != "hydraulic":
             return None
         return self._plant.hydraulics.emergency_stop
-
-    def _stopped(self, t, u, z_next, info):
-        """``(u, z_next, info)`` with the spool commands zero from an emergency stop on
-        (the valve drivers lose power, as under the inner loop)."""
-        stop = self._emergency_stop()
-        if stop is not None and float(t) >= stop:
-            u = np.zeros_like(u)
-        return u, z_next, info
 
     # ------------------------------------------------------------------ IPOPT mode
     def _solve_ipopt(self, x0, X, U, Xref, Uref, psi):
