@@ -6,6 +6,8 @@ pressure bounds must be held by the kernel's QP as a hard QP solver holds them, 
 option must be refused where the plant has no valves.
 """
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -220,6 +222,11 @@ def test_refused_on_plants_without_valves():
     assert err.value.field == "prediction" and err.value.value == "hydraulic"
     with pytest.raises(ConfigurationError) as err:
         _ = wb.compose("realistic", "nmpc", prediction="hydraulic").controller
+    assert err.value.field == "prediction"
+    # a boom of sections has no valve model (its variant cannot be hydraulic)
+    spec = wb.BoomSpec.from_toml(Path(__file__).resolve().parents[1] / "booms/three-section.toml")
+    with pytest.raises(ConfigurationError, match="needs a hydraulic plant") as err:
+        NMPC(spec.params, variant=spec.variant(), prediction="hydraulic")
     assert err.value.field == "prediction"
     with pytest.raises(ConfigurationError, match="prediction must be one of") as err:
         NMPC(wb.PlatformParams(), prediction="valves")
