@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from ...model.boom import Equilibrium, FlexibleBoom
-from ...model.hydraulics import HYDRAULIC_STATE_NAMES, PRESSURE_SCALE, smooth_orifice
+from ...model.hydraulics import PRESSURE_SCALE, smooth_orifice
 from ...params import ConfigurationError
 from ..base import CollocatedModel
 
@@ -304,6 +304,4 @@ class HydraulicPrediction:
             xv = aa * v / (kv * smooth_orifice(drop, hp.pressure_smoothing))
             pressures += [pa / PRESSURE_SCALE, pb / PRESSURE_SCALE]
             spools.append(xv)
-        xh = ca.vertcat(*pressures, *spools, 0, 0)
-        assert xh.numel() == len(HYDRAULIC_STATE_NAMES)
-        return xh, ca.vertcat(*spools)
+        return ca.vertcat(*pressures, *spools, 0, 0), ca.vertcat(*spools)
