@@ -18,8 +18,13 @@ def _cmd_controller(args) -> int:
     options = {}
     if args.controller == "nmpc":
         options["sample_period"] = args.period
+    sensors = _sensors_args(args)
+    if sensors is not None:
+        options.update(sensors=sensors, estimator=args.estimator)
     design = compose(args.scenario, args.controller, boom=args.boom, **options)
     sc = design.scenario
+    if sensors is not None:
+        return _cmd_output_feedback(args, design)
     try:
         manifest = export_controller(
             design.controller,
@@ -50,6 +55,112 @@ def _cmd_controller(args) -> int:
         checked = "passed" if manifest.get("replay_checked") else "not run (no make or C compiler)"
         print(f"  replay test at export: {checked}")
         print(f"  build and check: make -C {args.out} test")
+    return 0
+
+
+def _sensors_args(args):
+    """``--sensors`` (None: the full state) and ``--estimator``, checked (one line each)."""
+    from ..estimators import ESTIMATORS
+    from ..params import ConfigurationError
+    from ..sensors import SENSOR_SETS
+    from .estimator import EXPORTED_ESTIMATORS
+
+    sensors, est = args.sensors, args.estimator
+    if sensors is not None and sensors not in SENSOR_SETS:
+        raise ConfigurationError(
+            f"--sensors must be one of {', '.join(SENSOR_SETS)}, got {sensors!r}",
+            "--sensors",
+            sensors,
+        )
+    if sensors == "full-state":
+        sensors = None
+    if est is not None and sensors is None:
+        raise ConfigurationError(
+            f"--estimator {est} needs --sensors other than full-state (the export of the "
+            "full state has no estimator)",
+            "--estimator",
+            est,
+        )
+    if est is not None and est not in ESTIMATORS:
+        raise ConfigurationError(
+            f"--estimator must be one of {', '.join(EXPORTED_ESTIMATORS)}, got {est!r}",
+            "--estimator",
+            est,
+        )
+    if est is not None and est not in (*EXPORTED_ESTIMATORS, "kalman"):
+        raise ConfigurationError(
+            f"--estimator {est} is not exported: the export with --sensors covers "
+            f"{', '.join(EXPORTED_ESTIMATORS)} (the unscented filter's step, sigma points "
+            "from a Cholesky factor per sample, is not generated as C)",
+            "--estimator",
+            est,
+        )
+    return sensors
+
+
+def _cmd_output_feedback(args, design) -> int:
+    """``export controller --sensors``: the estimator and the law in one C step."""
+    import sys
+
+    import numpy as np
+
+    from ..controllers.base import same_period
+    from ..params import ConfigurationError
+    from .controller import ExportReplayError, build
+    from .estimator import export_output_feedback
+
+    ctrl, sc = design.controller, design.scenario
+    if not ctrl.inner.is_continuous:
+        raise ConfigurationError(
+            f"--controller {args.controller} with --sensors is not exported: the export "
+            "covers the continuous laws (backstepping, nn-backstepping, fuzzy-pid) on "
+            "estimates; the NMPC's C driver is not combined with the estimator's step",
+            "--controller",
+            args.controller,
+        )
+    if not same_period(args.period, ctrl.sample_period):
+        raise ConfigurationError(
+            f"--period must be the sensors' sample period {ctrl.sample_period:g} s with "
+            f"--sensors {design.sensors} (the estimator runs at their rate), got "
+            f"{args.period!r}",
+            "--period",
+            args.period,
+        )
+    try:
+        manifest = export_output_feedback(
+            ctrl,
+            args.out,
+            period=args.period,
+            reference=sc.reference,
+            x0=np.array(sc.x0),
+            params=sc.params,
+            plant=design.plant,
+            input_limits=design.input_limits,
+            replay_steps=args.replay_steps,
+            scenario=sc.name,
+        )
+    except ExportReplayError as err:
+        print(f"workbench export: error: {err}", file=sys.stderr)
+        return 1
+    log = build(args.out) if args.build else ""
+    if args.json:
+        print(json.dumps({**manifest, "build_log": log}, indent=2))
+        return 0
+    p = manifest["prefix"]
+    est = manifest["estimator"]["name"]
+    print(
+        f"{args.controller} on {est} estimates from the {design.sensors} sensors at "
+        f"{args.period:g} s -> {args.out}/{p}.h, {p}.c, {p}_casadi.c"
+    )
+    names = ", ".join(manifest["measurement_names"])
+    print(
+        f"  measurement {manifest['n_measurement']} ({names}), estimate "
+        f"{manifest['n_estimate']}, state {manifest['n_state']}, output "
+        f"{manifest['n_output']}; replay {manifest['replay_steps']} steps ({p}_replay.csv)"
+    )
+    checked = "passed" if manifest.get("replay_checked") else "not run (no make or C compiler)"
+    print(f"  replay test at export: {checked}")
+    print(f"  build and check: make -C {args.out} test")
     return 0
 
 
@@ -91,6 +202,20 @@ def add_parser(sub) -> None:
     c.add_argument("--period", type=float, required=True, help="sample period in s")
     c.add_argument("--out", required=True, help="output directory")
     c.add_argument("--replay-steps", type=int, default=100, help="samples in the replay CSV")
+    c.add_argument(
+        "--sensors",
+        default=None,
+        metavar="SET",
+        help="export the controller on estimates: the estimator's step with the law "
+        "(measurements in, inputs out); standard, encoders or cylinder",
+    )
+    c.add_argument(
+        "--estimator",
+        default=None,
+        metavar="NAME",
+        help="the estimator under --sensors: ekf, ekf-load or kf (default: ekf-load where "
+        "the scenario's load is unknown to the controller, else ekf)",
+    )
     c.add_argument("--build", action="store_true", help="run make in the output directory")
     c.add_argument("--json", action="store_true", help="print the manifest as JSON")
     c.set_defaults(func=_cmd_controller)

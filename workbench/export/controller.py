@@ -276,6 +276,13 @@ def export_controller(
     """
     if not isinstance(controller, Controller):
         raise TypeError(f"controller must be a Controller, got {type(controller).__name__}")
+    if controller.reads_sensors:  # its step takes readings: workbench.export.estimator
+        raise configuration_error(
+            f"controller {controller!r} reads sensors: export it with "
+            "workbench.export.estimator.export_output_feedback (measurements in)",
+            "controller",
+            controller.name,
+        )
     replay_steps = int(replay_steps)
     if replay_steps < 1:
         raise configuration_error(
@@ -910,9 +917,20 @@ class ExportedController(Controller):
     instant (and, for the NMPC, over its horizon) into the library's reference vector.
     """
 
+    _reads_measurements = False  # ExportedOutputFeedback: an export with sensors
+
     def __init__(self, folder) -> None:
         self.folder = Path(folder)
-        _, m = _verified_manifest(self.folder)
+        path, m = _verified_manifest(self.folder)
+        if m.get("output_feedback", False) is not self._reads_measurements:
+            raise _folder_error(
+                path,
+                "the manifest is of an export with sensors (measurements in): load it with "
+                "workbench.export.estimator.ExportedOutputFeedback"
+                if m.get("output_feedback")
+                else "the manifest is of an export without sensors: load it with "
+                "ExportedController",
+            )
         self.manifest = m
         self.prefix = m["prefix"]
         self.name = f"{m['controller']} (C)"
