@@ -96,9 +96,8 @@ _CHANNEL_UNITS = {
 
 def _imu_channel(c: str) -> tuple[str, str]:
     if c == "gyro_z":
-        return "rad/s", "platform rate of turn (gyro, bias included)"
-    axis = c[-1]
-    return "m/s^2", f"platform specific force along its {axis} axis (gravity included)"
+        return "rad/s", "the platform's rate of turn (gyro)"
+    return "m/s^2", f"specific force along the platform's {c[-1]} axis (gravity in)"
 
 
 def measurement_layout(sensors: SensorSet) -> list[dict]:
@@ -124,7 +123,7 @@ def measurement_layout(sensors: SensorSet) -> list[dict]:
             {
                 "name": f"mask_{e['name']}",
                 "unit": "1",
-                "what": f"1 if {e['name']} reported at this sample, else 0",
+                "what": f"1 if {e['name']} reported (every {e['every']} samples), else 0",
                 "rate_hz": e["rate_hz"],
                 "every": e["every"],
             }
@@ -138,8 +137,9 @@ def _multi_rate(sensors: SensorSet) -> bool:
 
 
 def _layout_text(layout) -> str:
-    return "; ".join(
-        f"[{i}] {e['name']} ({e['unit']}): {e['what']}, {e['rate_hz']:g} Hz"
+    """The measurement layout as comment lines of the header, one per entry."""
+    return "\n".join(
+        f" *   [{i}] {e['name']}: {e['unit']} at {e['rate_hz']:g} Hz, {e['what']}"
         for i, e in enumerate(layout)
     )
 
