@@ -334,8 +334,9 @@ class ExportReplayError(RuntimeError):
     """An export whose C does not replay the Python controller's recorded run."""
 
 
-def _replay_check(stage: Path, name: str, written) -> bool:
-    """Build a copy of the staged export and run its replay test (``make test``).
+def _replay_check(stage: Path, name: str, written, cflags: str = "-std=c99 -O2") -> bool:
+    """Build a copy of the staged export with ``cflags`` and run its replay test
+    (``make test``).
 
     Returns False (nothing checked) without ``make`` or a C compiler; raises
     :class:`ExportReplayError` with the test program's last lines if the replay fails.
@@ -350,7 +351,7 @@ def _replay_check(stage: Path, name: str, written) -> bool:
         env = dict(os.environ)
         env.setdefault("CC", cc)
         proc = subprocess.run(
-            [make, "-s", "-C", tmp, "test", "CFLAGS=-std=c99 -O2"],
+            [make, "-s", "-C", tmp, "test", f"CFLAGS={cflags}"],
             capture_output=True,
             text=True,
             env=env,

@@ -87,6 +87,11 @@ __all__ = [
 EXPORTED_ESTIMATORS = ("ekf", "ekf-load", "kf")
 """The estimators an output-feedback export covers (``"kalman"``: ``"kf"``)."""
 
+REPLAY_CFLAGS = "-std=c99 -O1"
+"""Compiler flags of the replay check at export: -O1, as the workbench compiles its own C
+(the filter's step is 650 kB of C on 'paper' with the standard sensors: 6.4 s of compiler
+time at -O1, 14.9 s at -O2; without fast-math both give the same numbers)."""
+
 _CHANNEL_UNITS = {
     JointEncoders: lambda c: ("rad", f"joint angle {c[5:]} (absolute encoder)"),
     StrainGauges: lambda c: ("m/m", f"bending strain near the root of section {c[6:]}"),
@@ -186,12 +191,11 @@ def _estimator_graph(controller: OutputFeedback, y, mask, xa, P, u_prev):
     p = ca.DM(model.p)
     n_y = controller.sensors.n_outputs
     if isinstance(bound.config, SteadyStateKalman):
-        _, rk4, meas = model.raw_functions
-        yh, _ = meas(xa, u_prev, p)
-        xu = xa + ca.mtimes(ca.DM(bound.K), y - yh)
+        _, rk4, meas = (_value_only(f) for f in model.raw_functions)
+        xu = xa + ca.mtimes(ca.DM(bound.K), y - meas(xa, u_prev, p))
 
         def predict(x, Pk, u):
-            return rk4(x, u, p)[0], Pk
+            return rk4(x, u, p), Pk
 
         return xu, P, predict
     upd, pred = step_functions(bound, tuple(range(n_y)))
@@ -204,6 +208,16 @@ def _estimator_graph(controller: OutputFeedback, y, mask, xa, P, u_prev):
         return pred(x, Pk, u, p, ca.DM(bound.Q))
 
     return xu, Pu, predict
+
+
+def _value_only(f: ca.Function) -> ca.Function:
+    """``f``'s first output alone (the steady-state filter uses no Jacobian): for an SX
+    function the same expression graph without the Jacobian's nodes (the same operations
+    for the value, a fraction of the C)."""
+    if not f.is_a("SXFunction"):
+        return ca.Function(f"{f.name()}_value", f.mx_in(), [f.call(f.mx_in())[0]])
+    args = f.sx_in()
+    return ca.Function(f"{f.name()}_value", args, [f.call(args)[0]])
 
 
 def _masked_update(bound, x, P, y, mask, u, p):
@@ -614,7 +628,10 @@ def export_output_feedback(
             "input_limits": None if input_limits is None else [float(v) for v in input_limits],
             "scenario": scenario,
         }
-        manifest["replay_checked"] = bool(check) and _replay_check(stage, name, written)
+        manifest["replay_checked"] = bool(check) and _replay_check(
+            stage, name, written, REPLAY_CFLAGS
+        )
+        manifest["replay_cflags"] = REPLAY_CFLAGS
         manifest["files"] = sorted(written)
         manifest["sha256"] = {f: file_sha256(stage / f) for f in written}
         _write_manifest(stage / f"{name}.json", manifest)
