@@ -58,10 +58,12 @@ def _export(design, folder, steps=20, **kw):
 @pytest.fixture(scope="module")
 def standard(tmp_path_factory):
     """Backstepping on the load-augmented EKF's estimates from the standard sensors on
-    'paper', exported (replay-checked at export) and built."""
+    'paper', exported and built (its replay test is run on the built program below; the
+    export-time check is that of the other tests, which saves a compilation of its
+    650 kB of C)."""
     design = wb.compose("paper", "backstepping", sensors="standard", estimator="ekf-load")
     folder = tmp_path_factory.mktemp("of") / "bs"
-    manifest = _export(design, folder)
+    manifest = _export(design, folder, check=False)
     log = build(folder, cflags=CFLAGS)
     return design, folder, manifest, log
 
@@ -85,7 +87,7 @@ def _uncompiled(monkeypatch):
 def test_export_replays_the_in_process_run_and_documents_the_measurement(standard):
     design, folder, manifest, log = standard
     assert "warning" not in log.lower()
-    assert manifest["replay_checked"] is True
+    assert manifest["replay_checked"] is False  # run below, on the built test program
     assert manifest["sensors"]["name"] == "standard"
     assert manifest["estimator"]["name"] == "ekf-load"
     channels = list(design.controller.sensors.channels)
@@ -102,6 +104,7 @@ def test_export_replays_the_in_process_run_and_documents_the_measurement(standar
         assert token in header
     run = subprocess.run(["make", "-s", "-C", str(folder), "test"], capture_output=True, text=True)
     assert run.returncode == 0 and "20 steps replayed" in run.stdout, run.stdout + run.stderr
+    assert run.stdout.strip().endswith("ok")
 
 
 def test_the_replay_test_fails_on_a_small_change_of_an_estimate(standard, copy):
@@ -158,14 +161,22 @@ def test_closed_loop_estimates_of_the_c_step_are_the_in_process_estimators(stand
     assert abs(xa_c[-1, 12] - 200.0) < abs(xa_c[0, 12] - 200.0)
 
 
-def test_encoders_with_the_plain_ekf_export_replay_and_a_failing_replay_writes_nothing(
-    tmp_path, monkeypatch
-):
+def test_encoders_with_the_plain_ekf_export_and_replay(tmp_path, monkeypatch):
     _uncompiled(monkeypatch)
     design = wb.compose("paper", "backstepping", sensors="encoders", estimator="ekf")
-    # a recorded output off by 1e-6: the export's own replay test fails, nothing is written
+    m = _export(design, tmp_path / "enc", steps=10)
+    assert m["replay_checked"] is True and m["measurement_names"] == ["theta1", "theta2"]
+    assert m["n_estimate"] == 12 and m["estimator"]["name"] == "ekf"
+    assert m["measurement_layout"][0]["unit"] == "rad"
+
+
+def test_a_failing_replay_writes_nothing(tmp_path, monkeypatch):
+    """A recorded output off by 1 ppm: the export's own replay test of the C fails and
+    nothing is written (the steady-state Kalman filter on the encoders)."""
     import workbench.export.estimator as est
 
+    _uncompiled(monkeypatch)
+    design = wb.compose("paper", "backstepping", sensors="encoders", estimator="kf")
     real = est._replay_rows
 
     def off(*args):
@@ -177,10 +188,6 @@ def test_encoders_with_the_plain_ekf_export_replay_and_a_failing_replay_writes_n
     with pytest.raises(ExportReplayError, match="fails its own replay test"):
         _export(design, tmp_path / "bad", steps=10)
     assert list(tmp_path.iterdir()) == []
-    monkeypatch.setattr(est, "_replay_rows", real)
-    m = _export(design, tmp_path / "enc", steps=10)
-    assert m["replay_checked"] is True and m["measurement_names"] == ["theta1", "theta2"]
-    assert m["n_estimate"] == 12 and m["estimator"]["name"] == "ekf"
 
 
 def test_the_masked_update_is_the_update_with_the_reporting_channels(monkeypatch):
@@ -315,13 +322,17 @@ def test_cli_bad_input_is_one_line_and_exit_2(extra, needles, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-def test_cli_export_with_sensors(standard, tmp_path, capsys):
+def test_cli_export_with_sensors(tmp_path, capsys, monkeypatch):
     """The command line's export is the Python one (the same manifest and C sources)."""
-    _, folder, manifest, _ = standard
-    out = tmp_path / "cli"
-    argv = ["export", "controller", "--controller", "backstepping", "--sensors", "standard"]
-    argv += ["--period", "0.001", "--replay-steps", "20", "--out", str(out), "--json"]
-    assert main(argv) == 0
+    _uncompiled(monkeypatch)
+    argv = ["export", "controller", "--controller", "backstepping", "--sensors", "encoders"]
+    argv += ["--estimator", "kf", "--period", "0.001", "--replay-steps", "10", "--json"]
+    assert main([*argv, "--out", str(tmp_path / "cli")]) == 0
     m = json.loads(capsys.readouterr().out)
-    assert m["estimator"]["name"] == "ekf-load"  # the default where the load is unknown
-    assert m["sha256"] == manifest["sha256"]
+    assert m["estimator"]["name"] == "kalman" and m["replay_checked"] is True
+    design = wb.compose("paper", "backstepping", sensors="encoders", estimator="kf")
+    assert _export(design, tmp_path / "py", steps=10, check=False)["sha256"] == m["sha256"]
+    # the text output says what was exported
+    assert main([*argv[:-1], "--out", str(tmp_path / "cli")]) == 0
+    out = capsys.readouterr().out
+    assert "kalman estimates from the encoders sensors" in out and "passed" in out
