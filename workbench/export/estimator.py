@@ -2,35 +2,28 @@
 
 :func:`export_output_feedback` writes, for an
 :class:`~workbench.controllers.output_feedback.OutputFeedback` controller (a continuous
-law on the estimates of an EKF, the load-augmented EKF or the steady-state Kalman
+law on the estimates of the EKF, the load-augmented EKF or the steady-state Kalman
 filter), a library whose step takes the sensors' readings and the reference and returns
-the inputs: the estimator's measurement update, the law on the estimate, the inputs
-clipped to the input limits, the estimator's prediction over the next period. It is the
-CasADi-generated C of the very functions the in-process filter compiles
+the inputs: the estimator's update, the law on the estimate, the inputs clipped to the
+input limits, the estimator's prediction over the next period. It is the CasADi-generated
+C of the functions the in-process filter compiles
 (:func:`workbench.estimators.ekf.step_functions`), with the nominal parameters, the noise
 model and the period compiled in, and no allocation in the step. The header documents
-the measurement vector (channel names and units, from the sensor set); the library also
-returns the estimate and its covariance (``wb_<name>_estimate``, ``wb_<name>_covariance``)
-for logging. The export is replay-checked as the nominal export is: the readings of an
-in-process output-feedback run drive the C step in its test program, which checks every
-input, state and estimate against the Python controller (relative tolerance 1e-9); a
-failing replay raises :class:`~workbench.export.controller.ExportReplayError` and writes
-nothing. :class:`ExportedOutputFeedback` loads the built library as a controller with
-sensors, so :func:`workbench.simulate` runs it in the loop.
+the measurement vector (channel names and units); ``wb_<name>_estimate`` and
+``wb_<name>_covariance`` return the estimate for logging. The export is replay-checked:
+the readings of an in-process output-feedback run drive the C step in its test program,
+which checks every input, state and estimate against the Python controller; a failing
+replay raises :class:`~workbench.export.controller.ExportReplayError` and writes nothing.
+:class:`ExportedOutputFeedback` loads the built library as a controller with sensors.
 
 >>> import workbench as wb                                          # doctest: +SKIP
 >>> from workbench.export.estimator import export_output_feedback
 >>> d = wb.compose("paper", "backstepping", sensors="standard")     # doctest: +SKIP
 >>> export_output_feedback(d.controller, "out/of", period=0.001)     # doctest: +SKIP
 
-With sensors of several rates the measurement vector carries an availability mask after
-the readings (1: the channel reported at this sample; its reading is ignored otherwise),
-and the update uses the reporting channels only (the other channels' rows of the
-measurement Jacobian and innovation set to zero, which gives the gain and covariance of
-the update with those channels alone). The unscented filter is not exported (its
-sigma-point step, a Cholesky factor per sample, is not generated as C), nor an NMPC on
-estimates (its C driver is not combined with the estimator's step): both are refused by
-name. docs/design/output_feedback.md describes the layout and the measured numbers.
+Sensors of several rates add an availability mask to the measurement vector. The
+unscented filter and an NMPC on estimates are refused by name. The layout, the checks and
+the measured numbers: docs/design/output_feedback.md (section "Export").
 """
 
 from __future__ import annotations
