@@ -38,22 +38,18 @@ def _compiled_steps(bound, idx: tuple):
     key = (id(model._fns), idx, bound.config.update_iterations)
     if key in _STEPS:
         return _STEPS[key]
-    update, predict = step_functions(bound, idx)
-    fns = compiled_functions([update, predict], "ekf_steps", announce="the EKF's steps")
+    fns = compiled_functions(step_functions(bound, idx), "ekf_steps", announce="the EKF's steps")
     if len(_STEPS) > 64:
         _STEPS.clear()
     _STEPS[key] = fns
     return fns
 
 
-def step_functions(bound, idx: tuple):
-    """``(update, predict)`` of ``bound`` as CasADi functions (uncompiled): what
-    :func:`_compiled_steps` compiles, and the exported C step generates
-    (:mod:`workbench.export.estimator`).
-
-    ``ekf_update(xa, P, y, u, p, R) -> (xa+, P+)`` with the readings ``y`` of the
-    channels ``idx``; ``ekf_predict(xa, P, u, p, Q) -> (xa+, P+)``.
-    """
+def step_functions(bound, idx: tuple) -> list:
+    """``[update, predict]`` of ``bound`` as uncompiled CasADi functions (what
+    :func:`_compiled_steps` compiles; :mod:`.cstep` generates C of them):
+    ``ekf_update(xa, P, y, u_prev, p, R) -> (xa+, P+)`` with the readings ``y`` of the
+    channels ``idx`` and their ``R``, ``ekf_predict(xa, P, u, p, Q) -> (xa+, P+)``."""
     model = bound.model
     cont, rk4, meas = model.raw_functions
     n, nu, n_p, m = model.n, model.plant.n_inputs, model.plant.n_params, len(idx)
@@ -78,7 +74,7 @@ def step_functions(bound, idx: tuple):
     xn, F = rk4(x, u, p)
     Pp = ca.mtimes([F, P, F.T]) + Q
     predict = ca.Function("ekf_predict", [x, P, u, p, Q], [xn, 0.5 * (Pp + Pp.T)])
-    return update, predict
+    return [update, predict]
 
 
 class _BoundEKF(BoundEstimator):
