@@ -336,3 +336,19 @@ def test_cli_export_with_sensors(tmp_path, capsys, monkeypatch):
     assert main([*argv[:-1], "--out", str(tmp_path / "cli")]) == 0
     out = capsys.readouterr().out
     assert "kalman estimates from the encoders sensors" in out and "passed" in out
+
+
+def test_cli_export_with_sensors_on_a_three_section_boom(tmp_path, capsys, monkeypatch):
+    """Nothing assumes two joints: an encoder per joint, the estimate of the boom file's
+    nominal state, the replay passing."""
+    _uncompiled(monkeypatch)
+    argv = ["export", "controller", "--boom", "booms/three-section.toml", "--controller"]
+    argv += ["backstepping", "--sensors", "encoders", "--estimator", "ekf", "--period"]
+    argv += ["0.001", "--replay-steps", "5", "--json", "--out", str(tmp_path / "b3")]
+    assert main(argv) == 0
+    m = json.loads(capsys.readouterr().out)
+    spec = wb.BoomSpec.from_toml("booms/three-section.toml")
+    n_x = wb.FlexibleBoom.from_spec(spec).n_states
+    assert m["measurement_names"] == ["theta1", "theta2", "theta3"]
+    assert m["n_estimate"] == m["n_x0"] == n_x and m["n_output"] == 9
+    assert m["replay_checked"] is True
