@@ -190,6 +190,21 @@ def test_a_failing_replay_writes_nothing(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_the_input_limits_are_compiled_in(tmp_path, monkeypatch):
+    """On 'saturation' the modal forces run into their 5 kN limits: the C step clips its
+    outputs as the simulator does (the replay passes with the limits reached)."""
+    _uncompiled(monkeypatch)
+    design = wb.compose("saturation", "backstepping", sensors="encoders", estimator="kf")
+    m = _export(design, tmp_path / "sat", steps=30)
+    assert m["replay_checked"] is True and m["input_limits"] == list(design.input_limits)
+    rows = np.loadtxt(tmp_path / "sat" / f"{PREFIX}_replay.csv", delimiter=",", skiprows=1)
+    n_z = design.controller.n_states
+    u = rows[:, -n_z - 6 : -n_z]
+    lim = np.asarray(design.input_limits)
+    assert np.all(np.abs(u) <= lim) and np.any(np.abs(u) == lim)
+    assert "5000.0" in (tmp_path / "sat" / f"{PREFIX}.h").read_text()
+
+
 def test_the_masked_update_is_the_update_with_the_reporting_channels(monkeypatch):
     """For sensors of several rates the exported update takes a mask: it equals the
     in-process update with the channels that reported (readings of the others unused)."""
