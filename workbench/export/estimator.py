@@ -95,7 +95,7 @@ _CHANNEL_UNITS = {
 def _imu_channel(c: str) -> tuple[str, str]:
     if c == "gyro_z":
         return "rad/s", "the platform's rate of turn (gyro)"
-    return "m/s^2", f"specific force along the platform's {c[-1]} axis (gravity in)"
+    return "m/s^2", f"specific force incl. gravity, platform {c[-1]} axis"
 
 
 def measurement_layout(sensors: SensorSet) -> list[dict]:
