@@ -326,6 +326,7 @@ def _one_line_error(code, err, *needles):
         (["--sensors", "standard", "--estimator", "pf"], ("--estimator", "'pf'")),
         (["--sensors", "cylinder"], ("sensors 'cylinder'", "paper")),
         (["--sensors", "standard", "--period", "0.002"], ("--period", "0.002")),
+        (["--sensors", "encoders", "--controller", "nmpc"], ("--controller nmpc", "NMPC")),
     ],
 )
 def test_cli_bad_input_is_one_line_and_exit_2(extra, needles, tmp_path, capsys):

@@ -20,6 +20,10 @@ def _cmd_controller(args) -> int:
         options["sample_period"] = args.period
     sensors = _sensors_args(args)
     if sensors is not None:
+        from ..controllers.registry import controller_class
+
+        if getattr(controller_class(args.controller), "sample_period", None) is not None:
+            raise _sampled_refused(args.controller)  # before anything is built
         options.update(sensors=sensors, estimator=args.estimator)
     design = compose(args.scenario, args.controller, boom=args.boom, **options)
     sc = design.scenario
@@ -98,6 +102,19 @@ def _sensors_args(args):
     return sensors
 
 
+def _sampled_refused(name: str):
+    """The error of a sampled controller (the NMPC family) under ``--sensors``."""
+    from ..params import ConfigurationError
+
+    return ConfigurationError(
+        f"--controller {name} with --sensors is not exported: the export covers the "
+        "continuous laws (backstepping, nn-backstepping, fuzzy-pid) on estimates; a sampled "
+        "controller's C driver (the NMPC's) is not combined with the estimator's step",
+        "--controller",
+        name,
+    )
+
+
 def _cmd_output_feedback(args, design) -> int:
     """``export controller --sensors``: the estimator and the law in one C step."""
     import sys
@@ -111,13 +128,7 @@ def _cmd_output_feedback(args, design) -> int:
 
     ctrl, sc = design.controller, design.scenario
     if not ctrl.inner.is_continuous:
-        raise ConfigurationError(
-            f"--controller {args.controller} with --sensors is not exported: the export "
-            "covers the continuous laws (backstepping, nn-backstepping, fuzzy-pid) on "
-            "estimates; the NMPC's C driver is not combined with the estimator's step",
-            "--controller",
-            args.controller,
-        )
+        raise _sampled_refused(args.controller)
     if not same_period(args.period, ctrl.sample_period):
         raise ConfigurationError(
             f"--period must be the sensors' sample period {ctrl.sample_period:g} s with "
