@@ -161,13 +161,24 @@ def test_closed_loop_estimates_of_the_c_step_are_the_in_process_estimators(stand
     assert abs(xa_c[-1, 12] - 200.0) < abs(xa_c[0, 12] - 200.0)
 
 
-def test_encoders_with_the_plain_ekf_export_and_replay(tmp_path, monkeypatch):
+def test_the_nmpc_on_kalman_estimates_export_and_replay(tmp_path, monkeypatch):
+    """A sampled inner controller: the NMPC's own C driver (its library beside the step)
+    every 10 samples on the estimate, its output held in between; replayed at export."""
     _uncompiled(monkeypatch)
-    design = wb.compose("paper", "backstepping", sensors="encoders", estimator="ekf")
-    m = _export(design, tmp_path / "enc", steps=10)
+    design = wb.compose("paper", "nmpc", sensors="encoders", estimator="kf")
+    assert design.controller.hold == 10
+    m = _export(design, tmp_path / "nmpc", steps=25)
     assert m["replay_checked"] is True and m["measurement_names"] == ["theta1", "theta2"]
-    assert m["n_estimate"] == 12 and m["estimator"]["name"] == "ekf"
-    assert m["measurement_layout"][0]["unit"] == "rad"
+    assert m["n_estimate"] == 12 and m["estimator"]["name"] == "kalman"
+    assert "wb_nmpc_mpc.c" in m["sha256"] and "wb_nmpc_mpc_casadi.c" in m["sha256"]
+    assert len(m["reference_offsets"]) == 2 * design.controller.inner.horizon + 1
+    rows = np.loadtxt(tmp_path / "nmpc" / "wb_nmpc_replay.csv", delimiter=",", skiprows=1)
+    n_z = design.controller.n_states
+    u = rows[:, -n_z - 6 : -n_z]
+    assert np.all(u[1:10] == u[0]) and np.any(u[10] != u[9])  # held, then a new sample
+    header = (tmp_path / "nmpc" / "wb_nmpc.h").read_text()
+    assert '#include "wb_nmpc_mpc.h"' in header
+    assert "every 10 samples" in " ".join(header.replace(" * ", " ").split())
 
 
 def test_a_failing_replay_writes_nothing(tmp_path, monkeypatch):
@@ -326,7 +337,10 @@ def _one_line_error(code, err, *needles):
         (["--sensors", "standard", "--estimator", "pf"], ("--estimator", "'pf'")),
         (["--sensors", "cylinder"], ("sensors 'cylinder'", "paper")),
         (["--sensors", "standard", "--period", "0.002"], ("--period", "0.002")),
-        (["--sensors", "encoders", "--controller", "nmpc"], ("--controller nmpc", "NMPC")),
+        (
+            ["--sensors", "encoders", "--estimator", "kf", "--controller", "nmpc-offset-free"],
+            ("controller 'nmpc-offset-free'", "not exported"),
+        ),
     ],
 )
 def test_cli_bad_input_is_one_line_and_exit_2(extra, needles, tmp_path, capsys):

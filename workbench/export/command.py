@@ -16,14 +16,10 @@ def _cmd_controller(args) -> int:
     from .controller import ExportReplayError, build, export_controller
 
     options = {}
-    if args.controller == "nmpc":
-        options["sample_period"] = args.period
     sensors = _sensors_args(args)
+    if args.controller == "nmpc" and sensors is None:  # on estimates: its own 10 ms
+        options["sample_period"] = args.period
     if sensors is not None:
-        from ..controllers.registry import controller_class
-
-        if getattr(controller_class(args.controller), "sample_period", None) is not None:
-            raise _sampled_refused(args.controller)  # before anything is built
         options.update(sensors=sensors, estimator=args.estimator)
     design = compose(args.scenario, args.controller, boom=args.boom, **options)
     sc = design.scenario
@@ -102,19 +98,6 @@ def _sensors_args(args):
     return sensors
 
 
-def _sampled_refused(name: str):
-    """The error of a sampled controller (the NMPC family) under ``--sensors``."""
-    from ..params import ConfigurationError
-
-    return ConfigurationError(
-        f"--controller {name} with --sensors is not exported: the export covers the "
-        "continuous laws (backstepping, nn-backstepping, fuzzy-pid) on estimates; a sampled "
-        "controller's C driver (the NMPC's) is not combined with the estimator's step",
-        "--controller",
-        name,
-    )
-
-
 def _cmd_output_feedback(args, design) -> int:
     """``export controller --sensors``: the estimator and the law in one C step."""
     import sys
@@ -127,8 +110,6 @@ def _cmd_output_feedback(args, design) -> int:
     from .estimator import export_output_feedback
 
     ctrl, sc = design.controller, design.scenario
-    if not ctrl.inner.is_continuous:
-        raise _sampled_refused(args.controller)
     if not same_period(args.period, ctrl.sample_period):
         raise ConfigurationError(
             f"--period must be the sensors' sample period {ctrl.sample_period:g} s with "
@@ -218,7 +199,8 @@ def add_parser(sub) -> None:
         default=None,
         metavar="SET",
         help="export the controller on estimates: the estimator's step with the law "
-        "(measurements in, inputs out); standard, encoders or cylinder",
+        "(measurements in, inputs out) at the sensors' period; standard, encoders or "
+        "cylinder (the NMPC keeps its own sample period, a multiple of theirs)",
     )
     c.add_argument(
         "--estimator",

@@ -166,11 +166,9 @@ def _refuse(controller: OutputFeedback) -> None:
             est.discretization,
         )
     inner = controller.inner
-    if not inner.is_continuous:
+    if not inner.is_continuous and controller.hold < 1:
         raise configuration_error(
-            f"controller {inner.name!r}: the export with sensors covers the continuous laws "
-            "(backstepping, nn-backstepping, fuzzy-pid); a sampled controller's own C "
-            "driver (the NMPC's) is not combined with the estimator's step",
+            f"controller {inner.name!r}: its sample period must be a multiple of the sensors'",
             "controller",
             inner.name,
         )
@@ -242,10 +240,15 @@ def _masked_update(bound, x, P, y, mask, u, p):
 
 
 def output_feedback_functions(controller: OutputFeedback, period: float, input_limits=None):
-    """``(law, initial, info)``: the exported step and initial state as CasADi functions.
+    """``(functions, initial, info)``: the exported step and initial state as CasADi
+    functions.
 
-    ``law(measurement, reference, state) -> (output, next_state)`` is one step of
-    :meth:`OutputFeedback.discrete_step`; ``initial(x0, u0) -> state`` is
+    For a continuous law, ``functions["law"](measurement, reference, state) -> (output,
+    next_state)`` is one step of :meth:`OutputFeedback.discrete_step`; for a sampled inner
+    controller (the NMPC) ``functions["update"](measurement, state) -> (xa, P)`` and
+    ``functions["predict"](xa, P, u) -> (xa, P)`` are the estimator's halves around the
+    inner controller's C driver (``info["inner_functions"]``, every ``info["hold"]``
+    samples). ``initial(x0, u0) -> state`` is
     :meth:`OutputFeedback.initial_state` for the initial estimate ``x0`` (nominal
     coordinates) and the input ``u0`` before the start. ``info`` holds the sizes, names
     and text of the header.
@@ -275,7 +278,13 @@ def output_feedback_functions(controller: OutputFeedback, period: float, input_l
     n_y = sensors.n_outputs
     masked = _multi_rate(sensors)
     n_m = 2 * n_y if masked else n_y
-    law_fns = _continuous_step(inner, period, nx)
+    sampled = not inner.is_continuous
+    if sampled:  # the NMPC's own sample, stepped every `hold` samples by its C driver
+        from .controller import step_functions as controller_step_functions
+
+        law_fns = controller_step_functions(inner, inner.sample_period)
+    else:
+        law_fns = _continuous_step(inner, period, nx)
     inner_step = law_fns.step
     n_r = inner_step.size1_in(1)
     n_z = n_in + n + n * n + nu + 1
@@ -290,23 +299,34 @@ def output_feedback_functions(controller: OutputFeedback, period: float, input_l
     k = z[n_z - 1]
     y = m[0:n_y]
     xu, Pu, predict = _estimator_graph(controller, y, m[n_y:n_m] if masked else None, xa, P, u_prev)
-    u, z_in_next = inner_step(xu[0:nx], r, z_in)
-    u = saturate(u, input_limits)
-    xn, Pn = predict(xu, Pu, u)
-    zn = ca.vertcat(z_in_next, xn, ca.vec(Pn.T), u, k + 1)
-    law = ca.Function("law", [m, r, z], [u, zn], ["measurement", "reference", "state"],
-                      ["output", "next_state"])  # fmt: skip
+    if sampled:
+        # the C driver calls the inner step between the update and the prediction
+        fns = {"update": ca.Function("update", [m, z], [xu, ca.vec(Pu.T)], ["measurement",
+               "state"], ["xa", "P"])}  # fmt: skip
+        xs, Ps, us = ca.MX.sym("xa", n), ca.MX.sym("P", n * n), ca.MX.sym("u", nu)
+        xn, Pn = predict(xs, ca.reshape(Ps, n, n).T, us)
+        fns["predict"] = ca.Function(
+            "predict", [xs, Ps, us], [xn, ca.vec(Pn.T)], ["xa", "P", "u"], ["xa_next", "P_next"]
+        )
+    else:
+        u, z_in_next = inner_step(xu[0:nx], r, z_in)
+        u = saturate(u, input_limits)
+        xn, Pn = predict(xu, Pu, u)
+        zn = ca.vertcat(z_in_next, xn, ca.vec(Pn.T), u, k + 1)
+        fns = {"law": ca.Function("law", [m, r, z], [u, zn], ["measurement", "reference",
+               "state"], ["output", "next_state"])}  # fmt: skip
 
     # the initial state: OutputFeedback.initial_state without its projection (x0 is in
     # the nominal coordinates) and with the input before the start given
     xa0, P0 = bound.initial(np.zeros(nx))
-    z_in0 = np.asarray(inner.initial_state(np.zeros(nx)), dtype=float).ravel()
     x0 = ca.MX.sym("x0", nx)
     u0 = ca.MX.sym("u0", nu)
+    if sampled:  # the NMPC's initial plan from x0 (NMPC.initial_state)
+        z_in0 = law_fns.initial(x0)
+    else:
+        z_in0 = ca.DM(np.asarray(inner.initial_state(np.zeros(nx)), dtype=float).ravel())
     off = ca.DM(controller.initial_offset)
-    state0 = ca.vertcat(
-        ca.DM(z_in0), x0 + off, ca.DM(xa0[nx:]), ca.DM(np.asarray(P0).ravel()), u0, 0.0
-    )
+    state0 = ca.vertcat(z_in0, x0 + off, ca.DM(xa0[nx:]), ca.DM(np.asarray(P0).ravel()), u0, 0.0)
     initial = ca.Function("initial", [x0, u0], [state0], ["x0", "u0"], ["state"])
     layout = measurement_layout(sensors)
     est = controller.estimator
@@ -329,7 +349,12 @@ def output_feedback_functions(controller: OutputFeedback, period: float, input_l
         "n_x0": nx,
         "layout": layout,
         "reference_layout": law_fns.reference_layout,
-        "kind": law_fns.kind,
+        "kind": (
+            f"every {controller.hold} samples ({inner.sample_period!r} s), its output held "
+            f"in between: {law_fns.kind}"
+            if sampled
+            else law_fns.kind
+        ),
         "update": update,
         "predict": (
             f"RK4, {est.substeps} substeps"
@@ -339,8 +364,12 @@ def output_feedback_functions(controller: OutputFeedback, period: float, input_l
         "state_names": list(names),
         "x0_names": list(nb.state_names),
         "period": period,
+        "sampled": sampled,
+        "hold": int(controller.hold),
+        "inner_functions": law_fns if sampled else None,
+        "reference_offsets": tuple(law_fns.reference_offsets),
     }
-    return law, initial, info
+    return fns, initial, info
 
 
 def _replay_rows(controller, period, reference, x0, params, plant, steps, ref_fn, limits):
@@ -475,7 +504,7 @@ def export_output_feedback(
         )
     if not str(out).strip():
         raise configuration_error(f"out must name a folder, got {str(out)!r}", "out", out)
-    law, initial, info = output_feedback_functions(controller, period, input_limits)
+    fns, initial, info = output_feedback_functions(controller, period, input_limits)
     check_memory(
         "replay_steps", replay_steps, (replay_steps + 1.0) * 64 * (3 * info["n_state"]), "a replay"
     )
@@ -492,6 +521,9 @@ def export_output_feedback(
         f"{name}_replay.csv",
         f"{name}_init.csv",
     ]
+    inner_name = f"{name}_mpc"
+    if info["sampled"]:  # the inner controller's own library sources, beside the step
+        written += [f"{inner_name}{s}" for s in (".h", ".c", "_casadi.c", "_casadi.h")]
     _check_one_export(folder, name)
     _check_overwrite(folder, name, [*written, f"{name}.json"])
     nb = controller.nominal_boom
@@ -500,16 +532,18 @@ def export_output_feedback(
         x0 = np.zeros(plant.n_states)
         x0[0], x0[plant.n_coordinates + 1] = PAPER_JOINTS[0], 1.0
     reference = reference or PaperReference()
-    ref_fn = reference_vector(reference)
+    ref_fn = reference_vector(reference, info["reference_offsets"])
     rows, init_row = _replay_rows(
         controller, info["period"], reference, x0, params, plant, replay_steps, ref_fn,
         input_limits,
     )  # fmt: skip
     stage, lock = _stage(folder)
     try:
-        law_c = _renamed(law, f"{name}_law")
+        named = [_renamed(f, f"{name}_{k}") for k, f in fns.items()]
         init_c = _renamed(initial, f"{name}_initial")
-        generate([law_c, init_c], stage, f"{name}_casadi")
+        generate([*named, init_c], stage, f"{name}_casadi")
+        if info["sampled"]:
+            _write_inner(controller, stage, inner_name, info, reference, x0, params, plant)
         one = lambda k: max(1, int(k))  # noqa: E731
         nominal = controller.nominal
         variant = {k: getattr(nb, k) for k in ("model", "modes", "actuation", "damping_ratio")}
@@ -544,20 +578,26 @@ def export_output_feedback(
             N_OUTPUT=info["n_output"],
             N_ESTIMATE=info["n_estimate"],
             N_X0=info["n_x0"],
-            SZ_ARG=one(law_c.sz_arg()),
-            SZ_RES=one(law_c.sz_res()),
-            SZ_IW=one(law_c.sz_iw()),
-            SZ_W=one(law_c.sz_w()),
+            SZ_ARG=one(max(f.sz_arg() for f in named)),
+            SZ_RES=one(max(f.sz_res() for f in named)),
+            SZ_IW=one(max(f.sz_iw() for f in named)),
+            SZ_W=one(max(f.sz_w() for f in named)),
             SZ_ARG_INIT=one(init_c.sz_arg()),
             SZ_RES_INIT=one(init_c.sz_res()),
             SZ_IW_INIT=one(init_c.sz_iw()),
             SZ_W_INIT=one(init_c.sz_w()),
+            **_sampled_values(info, inner_name, input_limits),
+        )
+        source, makefile = (
+            ("output_feedback_sampled.c.in", "output_feedback_sampled.mk.in")
+            if info["sampled"]
+            else ("output_feedback.c.in", "Makefile.in")
         )
         files = {
             f"{name}.h": _wrap_comments(fill(template("output_feedback.h.in"), values)),
-            f"{name}.c": fill(template("output_feedback.c.in"), values),
+            f"{name}.c": fill(template(source), values),
             f"test_{name}.c": fill(template("test_output_feedback.c.in"), values),
-            "Makefile": fill(template("Makefile.in"), values),
+            "Makefile": fill(template(makefile), values),
         }
         for fname, text in files.items():
             atomic_write_text(stage / fname, text)
@@ -595,7 +635,7 @@ def export_output_feedback(
             "n_reference": info["n_reference"],
             "n_state": info["n_state"],
             "n_output": info["n_output"],
-            "reference_offsets": [0.0],
+            "reference_offsets": [float(o) for o in info["reference_offsets"]],
             "measurement_names": [e["name"] for e in layout],
             "output_names": list(nb.input_names),
             "state_names": info["state_names"],
@@ -634,6 +674,46 @@ def export_output_feedback(
         os.close(lock)
         shutil.rmtree(stage, ignore_errors=True)
     return manifest
+
+
+def _sampled_values(info, inner_name: str, input_limits) -> dict:
+    """The template values of a sampled inner controller (empty ones for a law)."""
+    if not info["sampled"]:
+        return dict(EXTRA_INCLUDE="", EXTRA_WORK="")
+    n_in = max(1, info["n_inner"])
+    n = info["n_estimate"]
+    lim = "" if input_limits is None else ", ".join(map(_fmt, input_limits))
+    return dict(
+        INNER=inner_name,
+        INNER_UPPER=inner_name.upper(),
+        HOLD=info["hold"],
+        HAS_LIMITS=int(input_limits is not None),
+        LIMITS_ARRAY=lim or "0.0",
+        EXTRA_INCLUDE=f'\n#include "{inner_name}.h"\n',
+        EXTRA_WORK=(
+            f"  {inner_name}_work inner;\n  double xa[{n}];\n  double P[{n * n}];\n"
+            f"  double inner_state[{n_in}];\n"
+        ),
+    )
+
+
+def _write_inner(controller, stage: Path, inner_name: str, info, reference, x0, params, plant):
+    """The inner controller's library sources (``<inner_name>.h``, ``.c``, ``_casadi.c``,
+    ``_casadi.h``), written as its own export writes them (one recorded step)."""
+    import tempfile
+
+    from ..controllers.base import plant_modes, project_state
+    from .controller import _write_export
+
+    inner = controller.inner
+    x0n = project_state(np.asarray(x0, dtype=float), plant_modes(controller.nominal_boom))
+    with tempfile.TemporaryDirectory(prefix="wb_inner_", dir=stage) as tmp:
+        _write_export(
+            inner, Path(tmp), info["inner_functions"], inner_name, inner.sample_period,
+            reference, x0n, params, controller.nominal_boom, 1,
+        )  # fmt: skip
+        for suffix in (".h", ".c", "_casadi.c", "_casadi.h"):
+            shutil.copy2(Path(tmp) / f"{inner_name}{suffix}", stage / f"{inner_name}{suffix}")
 
 
 def layout_problem(m: dict) -> str | None:
