@@ -10,7 +10,8 @@ timed on the same recorded readings in the same process: the in-process
 from Python), one call per sample. Reported: median, p99 and worst step in microseconds
 (after the first), the first step apart, and the ratio of the medians.
 
-    python benchmarks/bench_export_output_feedback.py [--steps 1000] [--repeats 5] [--json]
+    python benchmarks/bench_export_output_feedback.py [--steps 1000] [--repeats 5]
+        [--configs nmpc/standard/ekf-load,...] [--json]
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ int main(int argc, char **argv) {
       clock_gettime(CLOCK_MONOTONIC, &a);
       int rc = @P@_step_work(&work, m, r, state, u);
       clock_gettime(CLOCK_MONOTONIC, &b);
-      if (rc != 0) return 1;
+      if (rc != 0 && rc != 1) return 1;
       double us = (b.tv_sec - a.tv_sec) * 1e6 + (b.tv_nsec - a.tv_nsec) * 1e-3;
       if (k == 0) { if (us > first) first = us; }
       else times[nt++] = us;
@@ -97,6 +98,7 @@ CONFIGS = (
     ("backstepping", "encoders", "ekf"),
     ("backstepping", "encoders", "kf"),
     ("nn-backstepping", "standard", "ekf-load"),
+    ("nmpc", "standard", "ekf-load"),
 )
 """(controller, sensors, estimator) on 'paper'."""
 
@@ -106,8 +108,9 @@ def _python_steps(design, folder: Path, prefix: str, repeats: int) -> np.ndarray
     (the replay CSV's measurements, the state carried by the Python controller)."""
     ctrl = design.controller
     n_y = ctrl.sensors.n_outputs
+    n_r = json.loads((folder / f"{prefix}.json").read_text())["n_reference"]
     rows = np.loadtxt(folder / f"{prefix}_replay.csv", delimiter=",", skiprows=1, ndmin=2)
-    z0 = rows[0, 1 + n_y + 18 : 1 + n_y + 18 + ctrl.n_states]
+    z0 = rows[0, 1 + n_y + n_r : 1 + n_y + n_r + ctrl.n_states]
     ref = design.reference
     period = ctrl.sample_period
     times = []
@@ -179,9 +182,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1000, help="recorded samples at 1 kHz")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument(
+        "--configs",
+        default=None,
+        help="controller/sensors/estimator triples, comma-separated (default: all of CONFIGS)",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    rows = run(steps=args.steps, repeats=args.repeats)
+    configs = CONFIGS
+    if args.configs:
+        configs = tuple(tuple(c.split("/")) for c in args.configs.split(","))
+    rows = run(configs, steps=args.steps, repeats=args.repeats)
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0

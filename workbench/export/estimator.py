@@ -1,8 +1,8 @@
 """Output feedback as a C99 library: the estimator and the controller in one exported step.
 
 :func:`export_output_feedback` writes, for an
-:class:`~workbench.controllers.output_feedback.OutputFeedback` controller (a continuous
-law on the estimates of the EKF, the load-augmented EKF or the steady-state Kalman
+:class:`~workbench.controllers.output_feedback.OutputFeedback` controller (a law or the
+NMPC on the estimates of the EKF, the load-augmented EKF or the steady-state Kalman
 filter), a library whose step takes the sensors' readings and the reference and returns
 the inputs: the estimator's update, the law on the estimate, the inputs clipped to the
 input limits, the estimator's prediction over the next period. It is the CasADi-generated
@@ -21,9 +21,10 @@ replay raises :class:`~workbench.export.controller.ExportReplayError` and writes
 >>> d = wb.compose("paper", "backstepping", sensors="standard")     # doctest: +SKIP
 >>> export_output_feedback(d.controller, "out/of", period=0.001)     # doctest: +SKIP
 
-Sensors of several rates add an availability mask to the measurement vector. The
-unscented filter and an NMPC on estimates are refused by name. The layout, the checks and
-the measured numbers: docs/design/output_feedback.md (section "Export").
+Sensors of several rates add an availability mask to the measurement vector. The NMPC
+on estimates runs its own exported C step every ``hold``-th sample between the
+estimator's update and prediction; the unscented filter is refused by name. The layout,
+the checks and the numbers: docs/design/output_feedback.md (section "Export").
 """
 
 from __future__ import annotations
@@ -458,8 +459,11 @@ def export_output_feedback(
     Parameters
     ----------
     controller : OutputFeedback
-        A continuous law on the estimates of an EKF, the load-augmented EKF or the
-        steady-state Kalman filter (``wb.compose(..., sensors=..., estimator=...)``).
+        A continuous law or the nominal NMPC on the estimates of an EKF, the
+        load-augmented EKF or the steady-state Kalman filter
+        (``wb.compose(..., sensors=..., estimator=...)``); the NMPC's own export
+        (:func:`~workbench.export.controller.step_functions`) decides what of it is
+        covered.
     out : str or Path
         Folder to write.
     period : float
