@@ -112,8 +112,16 @@ def measurement_layout(sensors: SensorSet) -> list[dict]:
         for c in s.channels:
             if isinstance(s, PlatformIMU):
                 unit, what = _imu_channel(c)
-            else:
+            elif type(s) in _CHANNEL_UNITS:
                 unit, what = _CHANNEL_UNITS[type(s)](c)
+            else:
+                raise configuration_error(
+                    f"sensor {type(s).__name__} (channel {c!r}) has no documented unit: the "
+                    "export's measurement layout covers encoders, strain gauges, the "
+                    "platform IMU and cylinder transducers",
+                    "sensors",
+                    sensors.name,
+                )
             out.append({"name": c, "unit": unit, "what": what, "rate_hz": float(s.rate_hz)})
     for entry, every in zip(out, sensors.dividers(), strict=True):
         entry["every"] = int(every)
@@ -165,13 +173,6 @@ def _refuse(controller: OutputFeedback) -> None:
             "matrix exponential per sample); use 'rk4'",
             "discretization",
             est.discretization,
-        )
-    inner = controller.inner
-    if not inner.is_continuous and controller.hold < 1:
-        raise configuration_error(
-            f"controller {inner.name!r}: its sample period must be a multiple of the sensors'",
-            "controller",
-            inner.name,
         )
 
 
