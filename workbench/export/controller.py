@@ -36,6 +36,7 @@ import subprocess
 import tempfile
 import textwrap
 import time
+import weakref
 from pathlib import Path
 
 import casadi as ca
@@ -144,7 +145,7 @@ def step_functions(controller: Controller, period: float) -> StepFunctions:
         return _continuous_step(controller, float(period), controller.n_plant_states)
     from .nmpc import nmpc_step  # the NMPC's own builder
 
-    return nmpc_step(controller, float(period))
+    return nmpc_step(controller, float(period))  # the kernels' samples: .nmpc_kernel
 
 
 def reference_vector(reference, offsets=(0.0,)) -> ca.Function:
@@ -302,6 +303,7 @@ def export_controller(
         f"{name}_casadi.c",
         f"{name}_casadi.h",
         f"{name}_replay.csv",
+        *fns.files,  # the constrained NMPC's DAQP sources and licence
     ]
     _check_one_export(folder, name)
     _check_overwrite(folder, name, [*written, f"{name}.json"])  # before any work
@@ -310,6 +312,7 @@ def export_controller(
         manifest = _write_export(
             controller, stage, fns, name, period, reference, x0, params, plant, replay_steps
         )
+        manifest.update(fns.manifest)
         manifest["scenario"] = scenario
         manifest["replay_checked"] = bool(check) and _replay_check(stage, name, written)
         manifest["files"] = sorted(written)
@@ -406,14 +409,25 @@ def _write_export(controller, folder, fns, name, period, reference, x0, params, 
         SZ_IW_INIT=one(init.sz_iw()),
         SZ_W_INIT=one(init.sz_w()),
         EXTRA_WORK="".join(f"  double {k}[{one(v)}];\n" for k, v in fns.extra_work.items()),
-        **fns.substitutions,
+        ALLOCATION=(
+            " * No dynamic allocation and no global mutable state: every call works on the\n"
+            " * caller's buffers. wb_..._step() keeps its work buffer on the stack\n"
+            f" * ({upper}_WORK_BYTES bytes); wb_..._step_work() takes a caller-owned\n"
+            f" * {name}_work instead (e.g. a static one on a small-stack target);\n"
+            " * wb_..._work_free() does nothing.\n"
+        ),
+        EXTRA_DEFS="",
+        EXTRA_OBJS="",
+        EXTRA_RULES="",
     )
+    values.update(fns.substitutions)  # the NMPC kernels' own (allocation, DAQP's objects)
     files = {
         f"{name}.h": _wrap_comments(fill(template("controller.h.in"), values)),
         f"{name}.c": fill(template(fns.source), values),
         f"test_{name}.c": fill(template("test_controller.c.in"), values),
         "Makefile": fill(template("Makefile.in"), values),
     }
+    files.update(fns.files)
     for fname, text in files.items():
         atomic_write_text(folder / fname, text)
 
@@ -951,6 +965,10 @@ class ExportedController(Controller):
         self._work = ctypes.create_string_buffer(n_work)
         work_init = self._symbol("work_init", None, [ctypes.c_void_p])
         work_init(ctypes.cast(self._work, ctypes.c_void_p))
+        work_free = getattr(lib, f"{self.prefix}_work_free", None)  # older exports: none
+        if work_free is not None:  # the constrained NMPC's DAQP workspace (set up above)
+            work_free.restype, work_free.argtypes = None, [ctypes.c_void_p]
+            weakref.finalize(self, work_free, ctypes.addressof(self._work))
         self._ref_fns: dict = {}
 
     def _symbol(self, suffix: str, restype, argtypes):

@@ -1,7 +1,8 @@
 """The NMPC's sample as exported C: reference, Psi_k, Gauss-Newton by Riccati.
 
 :func:`nmpc_step` builds the CasADi functions of one sample of
-:class:`~workbench.controllers.nmpc.NMPC` (its Riccati path, without input limits) with
+:class:`~workbench.controllers.nmpc.NMPC` (its Riccati path, without limits; with limits
+and for the robust variants it hands over to :mod:`.nmpc_kernel`) with
 the controller's weights, nominal parameters and period compiled in; the C driver
 (``templates/nmpc.c.in``) runs them as :meth:`NMPC.discrete_step` does: the reference and
 feedforward over the horizon, one ``Psi_k`` per stage (memoized in the work buffer by its
@@ -50,11 +51,16 @@ def _squarings_and_balance(ctrl):
 def nmpc_step(ctrl, period: float) -> StepFunctions:
     """The CasADi functions and C driver settings of the NMPC's sample at ``period``.
 
+    With input, rate or angle limits, and for the offset-free and multi-stage NMPC, the
+    sample is the compiled kernel's (:func:`.nmpc_kernel.kernel_step`); without limits
+    the CasADi functions below.
+
     Raises
     ------
     ValueError
         If ``period`` is not the NMPC's ``sample_period``, or the configuration is one
-        the export does not cover: input limits (the DAQP path) or ``mode="ipopt"``.
+        the export does not cover: ``mode="ipopt"``, a subclass with its own step, or
+        (:func:`.nmpc_kernel.kernel_step`) a sample that does not run in the kernel.
     """
     if not same_period(period, ctrl.sample_period):
         raise configuration_error(
@@ -63,31 +69,20 @@ def nmpc_step(ctrl, period: float) -> StepFunctions:
             "period",
             period,
         )
-    if type(ctrl).discrete_step is not NMPC.discrete_step:
-        raise configuration_error(
-            f"controller {ctrl.name!r}: the export covers the nominal NMPC's sample (its "
-            "plan and Riccati step); this controller's own state (an observer, a scenario "
-            "tree) is not exported",
-            "controller",
-            ctrl.name,
-        )
-    if ctrl.rate_limits is not None or ctrl.angle_limits is not None:
-        raise configuration_error(
-            "NMPC.rate_limits / angle_limits: the export covers the Riccati path (no "
-            "limits); the constrained kernel (DAQP) is not exported",
-            "rate_limits" if ctrl.rate_limits is not None else "angle_limits",
-            ctrl.rate_limits if ctrl.rate_limits is not None else ctrl.angle_limits,
-        )
     if ctrl.mode == "ipopt":
         raise configuration_error(
             "NMPC.mode 'ipopt' cannot be exported (IPOPT allocates); use 'rti'", "mode", ctrl.mode
         )
-    if ctrl.input_limits is not None:
+    from .nmpc_kernel import kernel_step, uses_kernel_export
+
+    if uses_kernel_export(ctrl):  # limits, offset-free, multi-stage: the compiled kernels
+        return kernel_step(ctrl, period)
+    if type(ctrl).discrete_step is not NMPC.discrete_step:
         raise configuration_error(
-            "NMPC.input_limits: the export covers the Riccati path (no input limits); the "
-            "box-constrained QP (DAQP) is not exported",
-            "input_limits",
-            ctrl.input_limits,
+            f"controller {ctrl.name!r}: the export covers the NMPC, NMPCOffsetFree and "
+            "NMPCMultistage samples; this controller's own step is not exported",
+            "controller",
+            ctrl.name,
         )
     plant = ctrl.nominal_boom
     N, h = ctrl.horizon, ctrl.sample_period

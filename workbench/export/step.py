@@ -35,6 +35,11 @@ class StepFunctions:
         The functions to generate, as ``wb_<name>_<key>``.
     substitutions : dict
         Extra ``@KEY@`` values of the templates.
+    files : dict
+        Extra files of the export (name -> text), written beside the sources and recorded
+        in the manifest (the constrained NMPC's DAQP sources).
+    manifest : dict
+        Extra entries of the manifest.
     """
 
     step: ca.Function
@@ -46,3 +51,5 @@ class StepFunctions:
     source: str = "controller.c.in"
     functions: dict = field(default_factory=dict)
     substitutions: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)
+    manifest: dict = field(default_factory=dict)
