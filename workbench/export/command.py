@@ -16,7 +16,7 @@ def _cmd_controller(args) -> int:
     from .controller import ExportReplayError, build, export_controller
 
     options = {}
-    if args.controller == "nmpc":
+    if args.controller in ("nmpc", "nmpc-offset-free", "nmpc-multistage"):
         options["sample_period"] = args.period
     design = compose(args.scenario, args.controller, boom=args.boom, **options)
     sc = design.scenario

@@ -185,8 +185,14 @@ def _replay(controller, period, reference, x0, params, plant, n_steps, ref_fn):
     """Rows ``t, x, r, z, u, z_next`` of a sampled-data run of the Python controller."""
     from ..simulate import simulate
 
+    from ..controllers.nmpc import NMPC
+
+    # the NMPC's C contexts keep a Psi_k memo and a QP working set beyond its state: the
+    # simulation and the recorded steps each start from fresh ones, as the export does
+    fresh = controller.reset if isinstance(controller, NMPC) else (lambda: None)
     t_final = n_steps * period
     t = np.linspace(0.0, t_final, n_steps + 1)
+    fresh()
     res = simulate(
         plant,
         controller,
@@ -199,6 +205,7 @@ def _replay(controller, period, reference, x0, params, plant, n_steps, ref_fn):
     X = np.asarray(res.x)
     Z = np.asarray(res.z).reshape(len(X), -1) if controller.n_states else None
     rows = []
+    fresh()
     z = np.asarray(controller.initial_state(X[0]), dtype=float).ravel()
     for k in range(len(X) - 1):
         tk = float(t[k])
@@ -417,6 +424,8 @@ def _write_export(controller, folder, fns, name, period, reference, x0, params, 
             " * wb_..._work_free() does nothing.\n"
         ),
         EXTRA_DEFS="",
+        REPLAY_RESYNC=0,
+        REPLAY_NOTE="the state it carries is compared with the recorded one every row",
         EXTRA_OBJS="",
         EXTRA_RULES="",
     )

@@ -455,6 +455,13 @@ def kernel_step(ctrl, period: float) -> StepFunctions:
             EXTRA_DEFS=f"DAQP_OBJS = {daqp_objs}\n" if bounded else "",
             EXTRA_RULES=rules,
             BOUNDED=1 if bounded else 0,
+            REPLAY_RESYNC=1,
+            REPLAY_NOTE=(
+                "every row the step starts from the recorded state (the work buffer, its "
+                "Psi_k memo and DAQP's working set, carried on): the RTI plan carried "
+                "through 100 samples amplifies a last-bit difference of the feedforward "
+                "beyond the tolerance, docs/design/nmpc_constraints.md"
+            ),
         ),
         files=files,
         manifest=manifest,
