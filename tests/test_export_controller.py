@@ -138,11 +138,15 @@ def test_wrong_period_is_refused(exported):
         c.discrete_step(0.0, np.array(sc.x0), np.zeros(c.n_states), wb.PaperReference(), 0.002)
 
 
-def test_nmpc_export_covers_the_riccati_path_only(tmp_path):
+def test_nmpc_export_refuses_what_it_does_not_cover(tmp_path):
     sc = wb.get_scenario("paper")
-    with pytest.raises(ValueError, match="input_limits"):
+    # input limits export through the constrained kernel (tests/test_export_nmpc_limits.py),
+    # except on the CasADi path that a named qp_solver selects
+    with pytest.raises(ValueError, match="qp_solver"):
         export_controller(
-            wb.scenario_controller(sc, "nmpc", input_limits=8e4), tmp_path, period=0.01
+            wb.scenario_controller(sc, "nmpc", input_limits=8e4, qp_solver="daqp"),
+            tmp_path,
+            period=0.01,
         )
     with pytest.raises(ValueError, match="sample_period"):
         export_controller(wb.scenario_controller(sc, "nmpc"), tmp_path, period=0.005)

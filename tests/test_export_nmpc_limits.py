@@ -1,8 +1,9 @@
 """Exports of the NMPC's compiled kernels (workbench/export/nmpc_kernel.py): the NMPC with
-the cylinder force limits of ``realistic``, the offset-free and the multi-stage NMPC export with DAQP's sources, pass
-their replay at export time, and the exported C gives the in-process controller's inputs on
-closed loops where the limits are active; a bound dropped from the exported QP fails the
-replay; the step allocates nothing (DAQP's workspace is set up in work_init)."""
+the cylinder force limits of ``realistic``, the offset-free and the multi-stage NMPC export
+(with DAQP's sources), pass their replay at export time, and the exported C gives the
+in-process controller's inputs on closed loops where the limits are active; a bound
+dropped from the exported QP fails the replay; the step allocates nothing (DAQP's
+workspace is set up in work_init)."""
 
 import dataclasses
 import hashlib
@@ -15,8 +16,11 @@ import pytest
 
 import workbench as wb
 from workbench.controllers.nmpc import qp as daqp
-from workbench.export import ExportedController, ExportReplayError, build, export_controller
-from workbench.export import nmpc_kernel
+from workbench.export import (
+    ExportedController,
+    build,
+    export_controller,
+)
 from workbench.params import ConfigurationError
 
 pytestmark = pytest.mark.skipif(

@@ -1,6 +1,6 @@
 """Exports check their own replay (workbench/export/controller.py): an export whose C does
-not replay the Python controller writes nothing and fails; the NMPC variants whose state
-the export does not cover are refused by name."""
+not replay the Python controller writes nothing and fails; an NMPC variant whose sample
+does not run in its compiled kernel is refused by name."""
 
 import shutil
 
@@ -38,12 +38,22 @@ def test_export_whose_replay_fails_writes_nothing(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["nmpc-offset-free", "nmpc-multistage"])
-def test_cli_refuses_the_variants_it_cannot_export(tmp_path, capsys, name):
+def test_cli_refuses_a_variant_off_its_kernel(tmp_path, capsys, monkeypatch, name):
+    """The variants export through their kernels (tests/test_export_nmpc_limits.py); one
+    whose sample would run in Python (no compiled kernel) is refused by name, exit 2."""
+    from workbench import design as design_module
+
+    real = design_module.compose
+
+    def python_path(*args, **kwargs):
+        return real(*args, kernel=False, **kwargs)
+
+    monkeypatch.setattr(design_module, "compose", python_path)
     out = tmp_path / name
     code = main(
         ["export", "controller", "--controller", name, "--period", "0.01", "--out", str(out)]
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert len(err) == 1 and "controller" in err[0] and name in err[0]
+    assert len(err) == 1 and "kernel" in err[0] and name in err[0]
     assert not out.exists() or not any(out.iterdir())

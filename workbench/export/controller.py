@@ -183,9 +183,8 @@ def _fmt(v: float) -> str:
 
 def _replay(controller, period, reference, x0, params, plant, n_steps, ref_fn):
     """Rows ``t, x, r, z, u, z_next`` of a sampled-data run of the Python controller."""
-    from ..simulate import simulate
-
     from ..controllers.nmpc import NMPC
+    from ..simulate import simulate
 
     # the NMPC's C contexts keep a Psi_k memo and a QP working set beyond its state: the
     # simulation and the recorded steps each start from fresh ones, as the export does
@@ -425,6 +424,8 @@ def _write_export(controller, folder, fns, name, period, reference, x0, params, 
         ),
         EXTRA_DEFS="",
         REPLAY_RESYNC=0,
+        REPLAY_SCALE=0,
+        REPLAY_SCALE_NOTE="",
         REPLAY_NOTE="the state it carries is compared with the recorded one every row",
         EXTRA_OBJS="",
         EXTRA_RULES="",

@@ -123,9 +123,7 @@ def _variant(ctrl):
             False,
         )
     if ctrl.scheme != "exponential":
-        _refuse(
-            ctrl, "the compiled kernels use the exponential scheme", "scheme", ctrl.scheme
-        )
+        _refuse(ctrl, "the compiled kernels use the exponential scheme", "scheme", ctrl.scheme)
     ctrl.build()
     if isinstance(ctrl, NMPCMultistage):
         bounded = not ctrl.solver.schur and ctrl.qp_solver == "auto"
@@ -394,7 +392,7 @@ def kernel_step(ctrl, period: float) -> StepFunctions:
         "kernel": step_fn.split(" ")[0],
         "allocation": (
             "DAQP's workspace is allocated once by the work buffer's set-up "
-            f"(wb_..._work_init, setup_daqp) and freed by wb_..._work_free; no allocation "
+            "(wb_..._work_init, setup_daqp) and freed by wb_..._work_free; no allocation "
             "per step"
             if bounded
             else "none"
@@ -456,11 +454,14 @@ def kernel_step(ctrl, period: float) -> StepFunctions:
             EXTRA_RULES=rules,
             BOUNDED=1 if bounded else 0,
             REPLAY_RESYNC=1,
+            REPLAY_SCALE=1,
+            REPLAY_SCALE_NOTE=", the largest |python| of its column",
             REPLAY_NOTE=(
                 "every row the step starts from the recorded state (the work buffer, its "
-                "Psi_k memo and DAQP's working set, carried on): the RTI plan carried "
-                "through 100 samples amplifies a last-bit difference of the feedforward "
-                "beyond the tolerance, docs/design/nmpc_constraints.md"
+                "Psi_k memo and DAQP's working set, carried on), and a value is compared "
+                "relative to the magnitude of its quantity over the run: the in-process "
+                "feedforward differs from the preview's in the last bits, which the QP "
+                "amplifies on entries near zero (docs/design/nmpc_constraints.md)"
             ),
         ),
         files=files,
