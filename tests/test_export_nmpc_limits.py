@@ -29,7 +29,7 @@ pytestmark = pytest.mark.skipif(
 )
 
 STEPS = 25
-HORIZON = 8  # short horizons keep the compiles small; the code path is the same
+HORIZON = 6  # short horizons keep the compiles small; the code path is the same
 
 
 def _design(scenario, name, factor=1.0, **kw):
@@ -90,25 +90,6 @@ def test_limited_nmpc_exports_with_daqp_sources_and_replays(saturated):
             assert m["sha256"][f] == hashlib.sha256(data).hexdigest()
     assert {"api.c", "daqp.c", "types.h", "daqp_LICENSE"} <= set(qp["files"])
     assert "MIT License" in (folder / "daqp_LICENSE").read_text()
-
-
-def test_dropped_bound_fails_the_replay(saturated, tmp_path):
-    """The exported QP with its input bounds widened tenfold no longer replays."""
-    folder, _, ctrl, m = saturated
-    work = tmp_path / "dropped"
-    shutil.copytree(folder, work)
-    src = work / f"{m['prefix']}.c"
-    text = src.read_text()
-    for name in ("wb_lbu", "wb_ubu"):
-        head = f"static const double {name}[WB_NS][2] = {{{{"
-        i = text.index(head) + len(head)
-        j = text.index("}}", i)
-        values = [10 * float(v) for v in text[i:j].split(",")]
-        text = text[:i] + ", ".join(map(repr, values)) + text[j:]
-    src.write_text(text)
-    make = subprocess.run(["make", "-s", "-C", str(work), "test"], capture_output=True, text=True)
-    assert make.returncode != 0
-    assert "FAIL" in make.stdout and "output[" in make.stderr
 
 
 _HARNESS = r"""
@@ -192,15 +173,38 @@ def test_built_library_closed_loop_and_no_allocation_per_step(saturated, tmp_pat
     assert counts["step"] == -3  # wb_nmpc_step would set DAQP up per call: refused
 
 
+def test_dropped_bound_fails_the_replay(saturated, tmp_path):
+    """The exported QP with its input bounds widened tenfold no longer replays (the built
+    folder copied: only the controller's C is compiled again)."""
+    folder, _, ctrl, m = saturated
+    if not (folder / f"lib{m['prefix']}.so").exists():
+        build(folder)
+    work = tmp_path / "dropped"
+    shutil.copytree(folder, work)
+    src = work / f"{m['prefix']}.c"
+    text = src.read_text()
+    for name in ("wb_lbu", "wb_ubu"):
+        head = f"static const double {name}[WB_NS][2] = {{{{"
+        i = text.index(head) + len(head)
+        j = text.index("}}", i)
+        values = [10 * float(v) for v in text[i:j].split(",")]
+        text = text[:i] + ", ".join(map(repr, values)) + text[j:]
+    src.write_text(text)
+    make = subprocess.run(["make", "-s", "-C", str(work), "test"], capture_output=True, text=True)
+    assert make.returncode != 0
+    assert "FAIL" in make.stdout and "output[" in make.stderr
+
+
 @pytest.mark.parametrize(
     "scenario, name, kernel",
     [("paper", "nmpc-offset-free", "nmpco_step"), ("realistic", "nmpc-multistage", "nmpctq_step")],
 )
 def test_variants_export_and_replay(tmp_path, scenario, name, kernel):
-    """The offset-free NMPC on paper; the tree with the (scaled) cylinder force limits on
-    realistic, reached in the run: each replays at export."""
+    """The offset-free NMPC on paper; the tree (two branches) with the scaled cylinder force
+    limits on realistic, reached in the run: each replays at export."""
     factor = FACTOR if scenario == "realistic" else 1.0
-    d, ctrl = _design(scenario, name, factor=factor)
+    kw = {"branch_loads": (0.0, 300.0)} if "multistage" in name else {}  # two branches
+    d, ctrl = _design(scenario, name, factor=factor, **kw)
     m = _export(tmp_path / name, d, ctrl, steps=12)
     assert m["replay_checked"] is True and m["kernel"] == kernel
     assert ("embedded_qp" in m) == (scenario == "realistic")

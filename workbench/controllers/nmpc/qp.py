@@ -1,6 +1,6 @@
 """The embedded QP solver of the constrained NMPC kernel: DAQP, built from its published sources.
 
-DAQP (a dual active-set solver for the dense QPs of linear MPC, BSD licence) is not part
+DAQP (a dual active-set solver for the dense QPs of linear MPC, MIT licence) is not part
 of this repository. :func:`sources` takes the C sources from DAQP's source distribution on
 PyPI, the version pinned by :data:`DAQP_VERSION` and checked against :data:`DAQP_SHA256`
 (the pin is recorded in ``pyproject.toml`` under ``[tool.workbench.embedded-qp]``):
