@@ -423,10 +423,8 @@ def _write_export(controller, folder, fns, name, period, reference, x0, params, 
             " * wb_..._work_free() does nothing.\n"
         ),
         EXTRA_DEFS="",
-        REPLAY_RESYNC=0,
         REPLAY_SCALE=0,
         REPLAY_SCALE_NOTE="",
-        REPLAY_NOTE="the state it carries is compared with the recorded one every row",
         EXTRA_OBJS="",
         EXTRA_RULES="",
     )

@@ -230,6 +230,10 @@ def kernel_step(ctrl, period: float) -> StepFunctions:
     src, lib = _sources(ctrl, kind, bounded)
     if lib is None:
         _refuse(ctrl, "its kernel library cannot be built here (no compiler?)", "kernel", True)
+    # several CasADi files in one translation unit: each names its own prefix
+    src = src.replace(
+        "#define CASADI_PREFIX(ID)", "#undef CASADI_PREFIX\n  #define CASADI_PREFIX(ID)"
+    )
     plant = ctrl._plant
     N, h = ctrl.horizon, ctrl.sample_period
     nx, nu = plant.n_states, plant.n_inputs
@@ -453,16 +457,8 @@ def kernel_step(ctrl, period: float) -> StepFunctions:
             EXTRA_DEFS=f"DAQP_OBJS = {daqp_objs}\n" if bounded else "",
             EXTRA_RULES=rules,
             BOUNDED=1 if bounded else 0,
-            REPLAY_RESYNC=1,
             REPLAY_SCALE=1,
             REPLAY_SCALE_NOTE=", the largest |python| of its column",
-            REPLAY_NOTE=(
-                "every row the step starts from the recorded state (the work buffer, its "
-                "Psi_k memo and DAQP's working set, carried on), and a value is compared "
-                "relative to the magnitude of its quantity over the run: the in-process "
-                "feedforward differs from the preview's in the last bits, which the QP "
-                "amplifies on entries near zero (docs/design/nmpc_constraints.md)"
-            ),
         ),
         files=files,
         manifest=manifest,
