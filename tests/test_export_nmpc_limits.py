@@ -197,18 +197,18 @@ def test_dropped_bound_fails_the_replay(saturated, tmp_path):
 
 @pytest.mark.parametrize(
     "scenario, name, kernel",
-    [("paper", "nmpc-offset-free", "nmpco_step"), ("realistic", "nmpc-multistage", "nmpctq_step")],
+    [("paper", "nmpc-offset-free", "nmpco_step"), ("saturation", "nmpc-multistage", "nmpctq_step")],
 )
 def test_variants_export_and_replay(tmp_path, scenario, name, kernel):
-    """The offset-free NMPC on paper; the tree (two branches) with the scaled cylinder force
-    limits on realistic, reached in the run: each replays at export."""
-    factor = FACTOR if scenario == "realistic" else 1.0
+    """The offset-free NMPC on paper; the tree (two branches) with the torque limits of
+    saturation times 0.3, reached in the run: each replays at export."""
+    factor = 0.3 if scenario == "saturation" else 1.0
     kw = {"branch_loads": (0.0, 300.0)} if "multistage" in name else {}  # two branches
     d, ctrl = _design(scenario, name, factor=factor, **kw)
     m = _export(tmp_path / name, d, ctrl, steps=12)
     assert m["replay_checked"] is True and m["kernel"] == kernel
-    assert ("embedded_qp" in m) == (scenario == "realistic")
-    if scenario == "realistic":
+    assert ("embedded_qp" in m) == (scenario == "saturation")
+    if scenario == "saturation":
         head, rows = _replay(tmp_path / name, m["prefix"])
         U = rows[:, [i for i, h in enumerate(head) if h.startswith("u_")]]
         lim = np.asarray(ctrl.input_limits)

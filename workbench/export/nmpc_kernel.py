@@ -124,6 +124,15 @@ def _variant(ctrl):
         )
     if ctrl.scheme != "exponential":
         _refuse(ctrl, "the compiled kernels use the exponential scheme", "scheme", ctrl.scheme)
+    kernels = ("auto",) if isinstance(ctrl, NMPCMultistage) else ("auto", "kernel")
+    if ctrl.qp_solver not in kernels:  # before building: a named CasADi solver's path
+        _refuse(
+            ctrl,
+            f"qp_solver {ctrl.qp_solver!r} solves the QP in Python (CasADi); the export "
+            f"covers the compiled kernels (qp_solver {' or '.join(map(repr, kernels))})",
+            "qp_solver",
+            ctrl.qp_solver,
+        )
     ctrl.build()
     if isinstance(ctrl, NMPCMultistage):
         bounded = not ctrl.solver.schur and ctrl.qp_solver == "auto"
