@@ -17,7 +17,8 @@ def _cmd_controller(args) -> int:
 
     options = {}
     sensors = _sensors_args(args)
-    if args.controller == "nmpc" and sensors is None:  # on estimates: its own 10 ms
+    nmpc = args.controller in ("nmpc", "nmpc-offset-free", "nmpc-multistage")
+    if nmpc and sensors is None:  # on estimates: its own 10 ms
         options["sample_period"] = args.period
     if sensors is not None:
         options.update(sensors=sensors, estimator=args.estimator)
