@@ -179,3 +179,32 @@ def test_cache_clear_removes_only_what_the_workbench_wrote(tmp_path, monkeypatch
         assert (folder / name).read_text() == text
     assert (outside / "keep.so").read_text() == "x"
     assert folder.is_dir() and (folder / "link").is_symlink()
+
+
+# ---------------------------------------------------------------------- parallel compiles
+def test_parallel_processes_compile_one_library_once(tmp_path):
+    # three processes (test or pool workers) need the same library at once: the compiler
+    # runs once, the others wait and load its result, and no lock file is left behind
+    log = tmp_path / "cc.log"
+    cc = tmp_path / "cc.sh"
+    cc.write_text(f'#!/bin/sh\necho run >> "{log}"\nsleep 1\nexec {cache.compiler()} "$@"\n')
+    cc.chmod(0o755)
+    folder = tmp_path / "cache"
+    code = (
+        "import ctypes, sys\n"
+        "from workbench.integrators import cache\n"
+        f"so = cache.compile_library({SRC!r}, 'parallel_once')\n"
+        "assert ctypes.CDLL(str(so)).wb_fault_cache() == 7\n"
+        "print(so)\n"
+    )
+    env = {**os.environ, "CC": str(cc), "WORKBENCH_CACHE": str(folder)}
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True)
+        for _ in range(3)
+    ]
+    outs = [p.communicate(timeout=120)[0].strip() for p in procs]
+    assert [p.returncode for p in procs] == [0, 0, 0]
+    assert len(set(outs)) == 1 and Path(outs[0]).parent == folder
+    assert log.read_text().splitlines() == ["run"]  # one compile for three processes
+    assert not list(folder.glob(".*.lock"))
+    assert cache.verify_library(outs[0]) is None

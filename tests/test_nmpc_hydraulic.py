@@ -262,3 +262,14 @@ def test_cli_flag(capsys):
                  "--nmpc-prediction", "hydraulic", "--t-final", "0.01"])  # fmt: skip
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--nmpc-prediction" in err[0]
+
+
+def test_export_refuses_the_hydraulic_prediction_model(limited, tmp_path):
+    # the exported kernel's QP has no pressure rows: refused by name, nothing written
+    from workbench.export import export_controller
+
+    c, _ = limited
+    with pytest.raises(ConfigurationError, match="mechanical prediction model") as err:
+        export_controller(c, tmp_path / "c", period=c.sample_period)
+    assert err.value.field == "prediction" and err.value.value == "hydraulic"
+    assert not (tmp_path / "c").exists()

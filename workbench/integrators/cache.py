@@ -293,11 +293,18 @@ def compile_library(
             return so
         _warn(f"bad:{so}", f"compiled library {so} {why}: compiling it again.")
         _remove(so, _record_path(so))
-    if announce:
-        print(announce, file=sys.stderr, flush=True)
-    else:
-        _compile_notice(name, len(src))
-    return _build(src, so, key, cc, flags)
+    lock = _same_library_lock(so)  # a parallel compile of this library: wait for it
+    try:
+        if lock is not None and os.path.lexists(so) and verify_library(so, key) is None:
+            return so  # the other process built it while this one waited
+        if announce:
+            print(announce, file=sys.stderr, flush=True)
+        else:
+            _compile_notice(name, len(src))
+        return _build(src, so, key, cc, flags)
+    finally:
+        if lock is not None:
+            _release_same_library_lock(so, lock)
 
 
 COMPILE_NOTICE_BYTES = 1_000_000
@@ -332,6 +339,45 @@ STALE_BUILD_S = 600.0
 _BUILD_LOCK = ".lock"
 _BUILD_NAME = re.compile(re.escape(BUILD_PREFIX) + r"[A-Za-z0-9_]{8}")
 _BUILD_FILE = re.compile(r"[A-Za-z0-9_.-]+\.(c|so)|record\.json|" + re.escape(_BUILD_LOCK))
+
+
+SAME_LIBRARY_WAIT_S = 900.0
+"""Longest wait in s for another process's compile of the same library (then this one
+compiles it too: a duplicate build, never a wrong one)."""
+
+
+def _same_library_lock(so: Path):
+    """An exclusive lock on ``.<library>.lock`` beside ``so``, or None (no lock support).
+
+    Processes that need the same library (parallel test workers, pool workers) compile it
+    once: the first holds the lock while it compiles, the others wait and then load its
+    result. The lock file is removed when the compile ends; a process still waiting on
+    the removed file then finds the library and does not compile.
+    """
+    import fcntl
+
+    try:
+        fd = os.open(so.parent / f".{so.stem}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    except OSError:
+        return None
+    deadline = time.monotonic() + SAME_LIBRARY_WAIT_S
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return fd
+        except OSError:
+            if time.monotonic() > deadline:
+                os.close(fd)
+                return None
+            time.sleep(0.05)
+
+
+def _release_same_library_lock(so: Path, fd: int) -> None:
+    try:
+        os.unlink(so.parent / f".{so.stem}.lock")  # while held: no one else holds it now
+    except OSError:
+        pass
+    os.close(fd)
 
 
 def _locked_build(work: Path):
