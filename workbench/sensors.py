@@ -407,6 +407,8 @@ class CylinderTransducers:
 
 _H_CACHE: dict = {}
 _H_COMPILED: dict = {}
+_NOISE_TABLES: dict = {}  # (seed, channels, k_start, n) -> standard normals (read-only)
+_NOISE_TABLES_KEPT = 8
 
 
 @dataclass(frozen=True)
@@ -575,6 +577,27 @@ class SensorSet:
         y = y + self.bias + self.noise_std * rng.standard_normal(y.size)
         q = self.quantum
         return np.where(q > 0, np.round(y / np.where(q > 0, q, 1.0)) * q, y)
+
+    def noise_table(self, k_start: int, n: int) -> np.ndarray:
+        """The noise :meth:`measure` adds at samples ``k_start .. k_start + n - 1``,
+        one row each (``noise_std`` times the standard normals of ``default_rng([seed,
+        k])``): what the compiled sampled loop reads instead of drawing them itself.
+
+        The table of the last few ``(seed, channels, k_start, n)`` is kept (read-only):
+        drawing it costs about 15 us a sample, as much as a compiled sample's estimator
+        step, and the runs of a study share their sensors' seed."""
+        key = (int(self.seed), self.n_outputs, int(k_start), int(n))
+        normals = _NOISE_TABLES.get(key)
+        if normals is None:
+            normals = np.empty((int(n), self.n_outputs))
+            for i in range(int(n)):
+                rng = np.random.default_rng([int(self.seed), int(k_start) + i])
+                normals[i] = rng.standard_normal(self.n_outputs)
+            normals.flags.writeable = False
+            while len(_NOISE_TABLES) >= _NOISE_TABLES_KEPT:
+                _NOISE_TABLES.pop(next(iter(_NOISE_TABLES)))
+            _NOISE_TABLES[key] = normals
+        return self.noise_std * normals
 
     def to_dict(self) -> dict:
         return {

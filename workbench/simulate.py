@@ -20,6 +20,7 @@ the trajectory up to there.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from .controllers.base import CompiledStep, Controller, ReferenceSignals
+from .estimators.cstep import ESTIMATOR_FAILED, INPUT_NOT_FINITE
 from .integrators import OdeProblem, SolverOptions, make_integrator, pointwise, steps
 from .integrators.dopri import DopriIntegrator, SampledResult
 from .io import check_memory
@@ -808,6 +810,7 @@ class _SampledSetup:
     points: object = None
     measurement: object = None  # the sensors' compiled h(x, u, p), or None
     process_factor: object = None  # L of the process noise's jumps (ProcessNoise.factor)
+    measured: object = None  # the compiled measured step (_MeasuredBuild), or None
 
 
 @dataclass(frozen=True)
@@ -891,15 +894,18 @@ def _sampled_setup(plant, controller, spec: _RunSpec, compiled_loop):
                 "t",
                 tgrid[0],
             )
-    native = None
+    native = measured = None
     if compiled_loop is not False:
         why = None
         if not isinstance(integrator, DopriIntegrator):
             why = f"the integrator is {integrator.name!r}, not a compiled DOPRI5 or RODAS3"
-        elif measurement is not None:
-            why = f"{controller.name!r} reads sensors, which only the Python loop evaluates"
         elif extras.process_noise is not None:
             why = "the process noise is added by the Python loop only"
+        elif measurement is not None:
+            if noise_fn is not None:
+                why = "measurement noise on the state beside sensors is added by the Python loop"
+            elif n_samples > 0:
+                measured, why = _measured_build(plant, controller, reference, period)
         elif n_samples > 0:
             native = _native_step(controller, reference, period, nx, noise_fn)
             if native is None:
@@ -920,7 +926,7 @@ def _sampled_setup(plant, controller, spec: _RunSpec, compiled_loop):
         process_factor = extras.process_noise.factor(plant.n_coordinates, nx, period)
     setup = _SampledSetup(
         integrator, noise_fn, mon_fn, mon_names, idx_out, n_samples, native, points,
-        measurement, process_factor,
+        measurement, process_factor, measured,
     )  # fmt: skip
     if key is not None:
         if len(_SAMPLED_CACHE) >= _BUILD_CACHE_SIZE:
@@ -935,6 +941,10 @@ def _sampled_run(plant, controller, setup: _SampledSetup, spec: _RunSpec, p_true
     z = np.asarray(controller.initial_state(spec.x0), dtype=float).ravel()
     wall_start = time.perf_counter()
     native = s.native
+    if s.measured is not None:
+        run = _run_measured(setup, controller, spec, z, p_true)
+        wall = time.perf_counter() - wall_start
+        return _sampled_result(plant, controller, setup, spec, run, p_true, wall, build_time)
     if native is not None and s.n_samples > 0:
         # a fresh step (its own workspace and memo) for every run, so that runs in
         # several threads never share one; the setup's step proved that it compiles
@@ -982,8 +992,112 @@ def _native_step(controller, reference, period: float, nx: int, noise_fn=None):
     return CompiledStep(native.address, ctx.address, keepalive=(native, ctx))
 
 
-def _run_native(setup: _SampledSetup, native, controller, spec: _RunSpec, z0, p_true) -> _LoopRun:
-    """The sampled loop in C: the same arrays, statuses and messages as :func:`_python_loop`."""
+@dataclass(frozen=True)
+class _MeasuredBuild:
+    """The compiled measured step of an output-feedback controller (:mod:`.estimators.cstep`):
+    its library, the estimator's C, and how the inner controller's step is built."""
+
+    library: object
+    estimator: object
+    inner_period: float
+    nx_nominal: int
+
+
+_MEASURED_CACHE: dict = {}
+
+
+def _measured_build(plant, controller, reference, period):
+    """``(build, None)``: the sensors, the estimator and the inner controller's step as one
+    C step of the compiled loop; ``(None, why)`` where that is not possible."""
+    from .controllers.output_feedback import OutputFeedback
+    from .estimators import cstep
+    from .integrators.cache import load_library
+
+    if not isinstance(controller, OutputFeedback):
+        return None, f"{controller.name!r} reads sensors, which only the Python loop evaluates"
+    why = cstep.unsupported(controller.bound)
+    if why is not None:
+        return None, f"the estimator {controller.estimator.name!r} has no C step: {why}"
+    inner = controller.inner
+    inner_period = inner.sample_period or period
+    nxn = controller.nominal_boom.n_states
+    if plant.n_inputs != controller.nominal_boom.n_inputs:
+        return None, "the plant and the controller's model have different inputs"
+    if _native_step(inner, reference, inner_period, nxn) is None:
+        return None, f"the step of {inner.name!r} does not compile"
+    key = _build_key(plant.variant, controller, reference, float(period))
+    lib = _MEASURED_CACHE.get(key) if key is not None else None
+    pattern_of, patterns = cstep.channel_patterns(controller.sensors)
+    est = cstep.estimator_c_step(controller.bound, patterns)
+    if lib is None:
+        h = controller.sensors.measurement_function(plant)
+        src = cstep.measured_step_source(
+            est, h, pattern_of, nx=plant.n_states, nu=plant.n_inputs,
+            nz_inner=inner.n_states, nx_nominal=nxn, hold=controller.hold,
+        )  # fmt: skip
+        name = f"{inner.name.replace('-', '_')}_{controller.estimator.name.replace('-', '_')}"
+        lib = load_library(src, f"{name}_measured", cstep.MeasuredStepLibrary)
+        if lib is None:
+            return None, "the measured step does not compile (no C compiler)"
+        if key is not None:
+            if len(_MEASURED_CACHE) >= _BUILD_CACHE_SIZE:
+                _MEASURED_CACHE.pop(next(iter(_MEASURED_CACHE)))
+            _MEASURED_CACHE[key] = lib
+    return _MeasuredBuild(lib, est, inner_period, nxn), None
+
+
+def _run_measured(setup: _SampledSetup, controller, spec: _RunSpec, z0, p_true) -> _LoopRun:
+    """The output-feedback loop in C (:func:`_measured_build`): the same arrays, readings,
+    statuses and messages as :func:`_python_loop`."""
+    from .estimators import cstep
+
+    m = setup.measured
+    sensors, period, n = controller.sensors, spec.period, setup.n_samples
+    k0 = int(round(spec.tgrid[0] / period))
+    p_extra = spec.extras.param_values(p_true)
+    nt = p_true.size
+    limits = spec.limits
+    u_prev = _initial_input(controller, spec.x0, setup.integrator.problem, p_true, p_extra, limits)
+    # a fresh inner step (its own workspace) for every run, as for the full-state loop
+    inner = _native_step(controller.inner, spec.reference, m.inner_period, m.nx_nominal)
+    arrays = {
+        "p_true": p_true,
+        "p_new": p_extra[:nt] if p_extra.size else p_true,
+        "noise": sensors.noise_table(k0, n),
+        "bias": sensors.bias,
+        "quantum": sensors.quantum,
+        "M": cstep.packed_matrices(m.estimator),
+        "Q": np.asarray(m.estimator.Q).ravel(order="F"),
+        "p_nom": m.estimator.p,
+        "lim": None if limits is None else np.asarray(limits, dtype=float),
+        "u_prev": u_prev,
+        "Y": np.zeros((n, sensors.n_outputs)),
+    }
+    t_change = float(p_extra[nt]) if p_extra.size else float("inf")
+    ctx = m.library.new_context(arrays, inner, [t_change, float(p_extra.size > 0), n, k0])
+    step = CompiledStep(
+        m.library.address, ctx.address, inner.status_text, keepalive=(m.library, ctx, inner)
+    )
+    run = _run_native(setup, step, controller, spec, z0, p_true, measured=ctx)
+    Y = list(ctx.Y[: len(run.X)])
+    if len(Y) < len(run.X):  # the readings of the last state reached
+        k = len(run.X) - 1
+        tk = spec.tgrid[0] + k * period
+        u_last = run.U[-1] if len(run.U) else u_prev
+        obs = _read(sensors, setup.measurement, run.X[-1], u_last, tk, k0 + k, p_true, p_extra,
+                    limits)  # fmt: skip
+        Y.append(obs.y)
+    return dataclasses.replace(run, Y=np.array(Y).reshape(len(run.X), -1))
+
+
+def _run_native(
+    setup: _SampledSetup, native, controller, spec: _RunSpec, z0, p_true, measured=None
+) -> _LoopRun:
+    """The sampled loop in C: the same arrays, statuses and messages as :func:`_python_loop`.
+
+    ``measured``: the context of an output-feedback step (:func:`_run_measured`), whose
+    failure codes end the run as the Python loop ends it (a diverged estimate or a
+    non-finite input)."""
     integrator, solver, period = setup.integrator, spec.solver, spec.period
     t0 = spec.tgrid[0]
     p_extra = spec.extras.param_values(p_true)
@@ -997,7 +1111,24 @@ def _run_native(setup: _SampledSetup, native, controller, spec: _RunSpec, z0, p_
     )  # fmt: skip
     n_done, calls, result = r["n_done"], int(r["counts"][4]), r["result"]
     status, message = Status.OK, "integrated to the final time"
-    if result == SampledResult.CONTROLLER_ERROR:
+    n_inputs = calls
+    code = int(r["codes"][calls - 1]) if calls else 0
+    if (
+        result == SampledResult.CONTROLLER_ERROR
+        and measured is not None
+        and (code == ESTIMATOR_FAILED or code <= INPUT_NOT_FINITE)
+    ):
+        # as the Python loop: no input for this sample, the run stops and says why
+        tk = t0 + (calls - 1) * period
+        why = (
+            "estimator failed: the estimate or its covariance is no longer finite"
+            if code == ESTIMATOR_FAILED
+            else native.status(INPUT_NOT_FINITE - code)
+        )
+        status = Status.DIVERGED
+        message = f"controller output not finite at t = {tk:g} s ({why})"
+        n_inputs = calls - 1
+    elif result == SampledResult.CONTROLLER_ERROR:
         k = calls - 1
         raise RuntimeError(
             f"{controller.name}: the compiled controller step failed at t = {t0 + k * period:g}"
@@ -1030,8 +1161,8 @@ def _run_native(setup: _SampledSetup, native, controller, spec: _RunSpec, z0, p_
         "failed_steps": int(counts[3]),
     }
     return _LoopRun(
-        r["X"][:n_done], r["Z"][:n_done], r["U"][:calls], r["solve_times"][:calls], status,
-        message, stats,
+        r["X"][:n_done], r["Z"][:n_done], r["U"][:n_inputs], r["solve_times"][:n_inputs],
+        status, message, stats,
     )  # fmt: skip
 
 
@@ -1172,7 +1303,7 @@ def _sampled_result(plant, controller, setup: _SampledSetup, spec: _RunSpec, run
     Ua = np.asarray(U)[keep]
     tg = spec.tgrid[: len(keep)]
     stats = dict(run.stats)
-    stats["compiled_loop"] = int(setup.native is not None)
+    stats["compiled_loop"] = int(setup.native is not None or setup.measured is not None)
     points, mon_fn, mon_names = setup.points, setup.mon_fn, setup.mon_names
     solve_times = run.solve_times
     if points is not None and len(tg):

@@ -38,6 +38,19 @@ def _compiled_steps(bound, idx: tuple):
     key = (id(model._fns), idx, bound.config.update_iterations)
     if key in _STEPS:
         return _STEPS[key]
+    fns = compiled_functions(step_functions(bound, idx), "ekf_steps", announce="the EKF's steps")
+    if len(_STEPS) > 64:
+        _STEPS.clear()
+    _STEPS[key] = fns
+    return fns
+
+
+def step_functions(bound, idx: tuple) -> list:
+    """``[update, predict]`` of ``bound`` as uncompiled CasADi functions (what
+    :func:`_compiled_steps` compiles; :mod:`.cstep` generates C of them):
+    ``ekf_update(xa, P, y, u_prev, p, R) -> (xa+, P+)`` with the readings ``y`` of the
+    channels ``idx`` and their ``R``, ``ekf_predict(xa, P, u, p, Q) -> (xa+, P+)``."""
+    model = bound.model
     cont, rk4, meas = model.raw_functions
     n, nu, n_p, m = model.n, model.plant.n_inputs, model.plant.n_params, len(idx)
     x, P = ca.MX.sym("xa", n), ca.MX.sym("P", n, n)
@@ -61,11 +74,7 @@ def _compiled_steps(bound, idx: tuple):
     xn, F = rk4(x, u, p)
     Pp = ca.mtimes([F, P, F.T]) + Q
     predict = ca.Function("ekf_predict", [x, P, u, p, Q], [xn, 0.5 * (Pp + Pp.T)])
-    fns = compiled_functions([update, predict], "ekf_steps", announce="the EKF's steps")
-    if len(_STEPS) > 64:
-        _STEPS.clear()
-    _STEPS[key] = fns
-    return fns
+    return [update, predict]
 
 
 class _BoundEKF(BoundEstimator):
