@@ -108,12 +108,13 @@ def test_the_estimator_predicts_with_the_clipped_input():
     np.testing.assert_array_equal(u_prev[1:], res.u[:-1])
 
 
-def test_a_controller_with_sensors_runs_in_python_and_says_why_not_in_c():
+def test_a_controller_with_sensors_runs_in_c_or_says_why_not():
     sc, c = _controller("encoders")
     res = _run(sc, c, t_final=0.01)
-    assert res.stats["compiled_loop"] == 0
-    with pytest.raises(ConfigurationError, match="reads sensors"):
-        _run(sc, c, t_final=0.01, compiled_loop=True)
+    assert res.stats["compiled_loop"] == 1  # the EKF's steps are generated C
+    ukf = output_feedback(wb.scenario_controller(sc, "backstepping"), "encoders", "ukf")
+    with pytest.raises(ConfigurationError, match="'ukf' has no C step"):
+        _run(sc, ukf, t_final=0.01, compiled_loop=True)
 
 
 def test_output_feedback_needs_a_measurement():
