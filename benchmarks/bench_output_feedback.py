@@ -1,17 +1,28 @@
 """Benchmark: output-feedback runs against their full-state runs, in one process.
 
-Each row is one run of the ``paper`` scenario: the controller with the full state (its
-default loop: the continuous laws integrated with the plant, the NMPC's sampled loop in
-C) and on the estimates of the ``standard`` sensors (the Python loop: sensors, the
-estimator and the inner law once per sample at 1 kHz) with the estimator's steps as one
-compiled call each (``compiled_steps=True``, the default) and as the former NumPy/SciPy
-algebra around several calls (``False``). Medians and p90 of ``--repeat`` warm runs and
-the ratio output feedback / full state.
+Each row is one controller on the ``paper`` scenario, timed side by side:
+
+* ``full_state``: the controller with the full state, its default loop (the continuous
+  laws integrated with the plant, the NMPC's sampled loop in C);
+* ``full_state_sampled``: the same sampled at the sensors' rate in the compiled sampled
+  loop (for a continuous law: the cost of a 1 kHz loop without any estimator);
+* ``compiled_loop``: on the estimates of the ``standard`` sensors in the compiled
+  sampled loop (sensors, estimator and inner law as one C step per sample; the seeded
+  noise table drawn once per seed and run length and kept);
+* ``compiled_loop_fresh_noise``: the same with the noise table drawn afresh (its
+  ``default_rng([seed, k])`` per sample counted, as in a run with a new seed);
+* ``python_loop``: the former Python loop (``compiled_loop=False``: sensors, estimator
+  and inner law called from Python once per sample).
+
+Medians and p99 of ``--repeat`` warm runs (after a short run that builds and compiles),
+the median C step time per sample of the compiled loop, and the ratios to the full-state
+run (``ratio_to_full_state``) and to the sampled full-state run.
 
 Usage::
 
-    python benchmarks/bench_output_feedback.py [--t-final 1] [--repeat 3]
-        [--controllers backstepping,nmpc] [--estimator ekf-load] [--json]
+    python benchmarks/bench_output_feedback.py [--t-final 1] [--repeat 5]
+        [--controllers backstepping,nn-backstepping,fuzzy-pid,nmpc] [--estimator ekf-load]
+        [--python-repeat 1] [--json]
 """
 
 from __future__ import annotations
@@ -24,38 +35,70 @@ import time
 import numpy as np
 
 import workbench as wb
-from workbench.estimators import make_estimator
+import workbench.sensors as sensors_module
+
+PAPER_CONTROLLERS = ("backstepping", "nn-backstepping", "fuzzy-pid", "nmpc")
 
 
-def _time(fn, repeat: int):
+def _stats(times) -> dict:
+    t = np.asarray(times, dtype=float)
+    return {
+        "median_s": float(np.median(t)),
+        "p99_s": float(np.percentile(t, 99)),
+        "runs": int(t.size),
+    }
+
+
+def _time(fn, repeat: int, before=None):
     times, res = [], None
     for _ in range(repeat):
+        if before is not None:
+            before()
         t0 = time.perf_counter()
         res = fn()
         times.append(time.perf_counter() - t0)
-    return np.asarray(times), res
+    return times, res
 
 
-def run(controllers=("backstepping", "nmpc"), estimator="ekf-load", t_final=1.0, repeat=3):
+def run(controllers=PAPER_CONTROLLERS, estimator="ekf-load", t_final=1.0, repeat=5,
+        python_repeat=1):  # fmt: skip
     rows = []
     for name in controllers:
-        row = {"controller": name, "t_final_s": t_final, "estimator": estimator}
-        designs = {"full_state": wb.compose("paper", name)}
-        for label, compiled in (("compiled_steps", True), ("python_steps", False)):
-            est = make_estimator(estimator, compiled_steps=compiled)
-            designs[label] = wb.compose("paper", name, sensors="standard", estimator=est)
-        for label, d in designs.items():
-            d.run(t_final=min(t_final, 0.02))  # warm: build and compile
-            times, res = _time(lambda d=d: d.run(t_final=t_final), repeat)
-            row[label] = {
-                "median_s": float(np.median(times)),
-                "p90_s": float(np.percentile(times, 90)),
-                "runs": repeat,
-                "status": res.status.value,
-            }
-        full = row["full_state"]["median_s"]
-        for label in ("compiled_steps", "python_steps"):
-            row[label]["ratio_to_full_state"] = row[label]["median_s"] / full
+        full = wb.compose("paper", name)
+        of = wb.compose("paper", name, sensors="standard", estimator=estimator)
+        period = of.controller.sample_period
+        sampled = {} if full.controller.sample_period is not None else {"sample_period": period}
+        cases = {
+            "full_state": (full, {}, None),
+            "full_state_sampled": (full, sampled, None),
+            "compiled_loop": (of, {"compiled_loop": True}, None),
+            "compiled_loop_fresh_noise": (
+                of, {"compiled_loop": True}, sensors_module._NOISE_TABLES.clear
+            ),
+            "python_loop": (of, {"compiled_loop": False}, None),
+        }  # fmt: skip
+        row = {"controller": name, "t_final_s": t_final, "estimator": of.controller.estimator.name}
+        warmed = set()
+        for label, (d, kw, before) in cases.items():
+            key = (id(d), tuple(sorted(kw.items())))
+            if key not in warmed:
+                d.run(t_final=min(t_final, 0.02), **kw)  # build and compile
+                warmed.add(key)
+            n = python_repeat if label == "python_loop" else repeat
+            times, res = _time(lambda d=d, kw=kw: d.run(t_final=t_final, **kw), n, before)
+            row[label] = _stats(times)
+            row[label]["status"] = res.status.value
+            row[label]["compiled_loop"] = int(res.stats.get("compiled_loop", 0))
+            if label == "compiled_loop":
+                row[label]["step_median_us"] = 1e6 * res.stats["solve_time_median_s"]
+        base = row["full_state"]["median_s"]
+        base_sampled = row["full_state_sampled"]["median_s"]
+        for label in ("compiled_loop", "compiled_loop_fresh_noise", "python_loop"):
+            row[label]["ratio_to_full_state"] = row[label]["median_s"] / base
+            row[label]["ratio_to_full_state_sampled"] = row[label]["median_s"] / base_sampled
+        row["python_over_compiled"] = (
+            row["python_loop"]["median_s"] / row["compiled_loop"]["median_s"]
+        )
         rows.append(row)
     return {"scenario": "paper", "sensors": "standard", "rows": rows}
 
@@ -63,27 +106,37 @@ def run(controllers=("backstepping", "nmpc"), estimator="ekf-load", t_final=1.0,
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t-final", type=float, default=1.0)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--controllers", default="backstepping,nmpc")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--python-repeat", type=int, default=1)
+    ap.add_argument("--controllers", default=",".join(PAPER_CONTROLLERS))
     ap.add_argument("--estimator", default="ekf-load")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    out = run(tuple(args.controllers.split(",")), args.estimator, args.t_final, args.repeat)
+    out = run(
+        tuple(args.controllers.split(",")), args.estimator, args.t_final, args.repeat,
+        args.python_repeat,
+    )  # fmt: skip
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
     print(
-        f"paper, standard sensors, {args.estimator}, {args.t_final:g} s runs (median of warm runs)"
+        f"paper, standard sensors, {args.estimator}, {args.t_final:g} s runs (medians of "
+        f"{args.repeat} warm runs; ratios to the full-state run / to it sampled at 1 kHz)"
     )
     print(
-        f"{'controller':<16}{'full state':>12}{'OF compiled':>13}{'ratio':>8}"
-        f"{'OF python':>12}{'ratio':>8}"
+        f"{'controller':<16}{'full':>9}{'full 1kHz':>10}{'OF C':>9}{'step us':>8}"
+        f"{'ratio':>13}{'OF C+noise':>11}{'ratio':>13}{'OF Python':>10}{'ratio':>8}"
     )
     for r in out["rows"]:
-        c, p = r["compiled_steps"], r["python_steps"]
+        c, f, p = r["compiled_loop"], r["compiled_loop_fresh_noise"], r["python_loop"]
         print(
-            f"{r['controller']:<16}{r['full_state']['median_s']:>11.3f}s{c['median_s']:>12.3f}s"
-            f"{c['ratio_to_full_state']:>8.0f}{p['median_s']:>11.3f}s{p['ratio_to_full_state']:>8.0f}"
+            f"{r['controller']:<16}{r['full_state']['median_s']:>8.4f}s"
+            f"{r['full_state_sampled']['median_s']:>9.4f}s{c['median_s']:>8.4f}s"
+            f"{c['step_median_us']:>8.1f}"
+            f"{c['ratio_to_full_state']:>7.1f}/{c['ratio_to_full_state_sampled']:<5.1f}"
+            f"{f['median_s']:>10.4f}s"
+            f"{f['ratio_to_full_state']:>7.1f}/{f['ratio_to_full_state_sampled']:<5.1f}"
+            f"{p['median_s']:>9.3f}s{p['ratio_to_full_state']:>8.0f}"
         )
     return 0
 

@@ -1036,7 +1036,7 @@ def _measured_build(plant, controller, reference, period):
             nz_inner=inner.n_states, nx_nominal=nxn, hold=controller.hold,
         )  # fmt: skip
         name = f"{inner.name.replace('-', '_')}_{controller.estimator.name.replace('-', '_')}"
-        lib = load_library(src, f"{name}_measured", cstep.MeasuredStepLibrary)
+        lib = load_library(src, f"{name}_measured", cstep.MeasuredStepLibrary, flags=cstep.FLAGS)
         if lib is None:
             return None, "the measured step does not compile (no C compiler)"
         if key is not None:

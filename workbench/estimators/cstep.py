@@ -51,7 +51,14 @@ __all__ = [
     "packed_matrices",
     "ESTIMATOR_FAILED",
     "INPUT_NOT_FINITE",
+    "FLAGS",
 ]
+
+FLAGS = ("-O3", "-fno-semantic-interposition")
+"""gcc flags of the measured step's library: -O3 runs the ``ekf-load`` step on the paper's
+boom in 38 us instead of 46 us at the cache's -O1 (median per sample in the compiled loop,
+benchmarks/README.md); no flag that reassociates floating point, so the same bits as the
+Python path's -O1 functions (tests/test_output_feedback_compiled.py)."""
 
 ESTIMATOR_FAILED = -1001
 """Return code of ``wb_of_step``: the estimate or its covariance is no longer finite."""
