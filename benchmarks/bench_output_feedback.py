@@ -40,24 +40,28 @@ import workbench.sensors as sensors_module
 PAPER_CONTROLLERS = ("backstepping", "nn-backstepping", "fuzzy-pid", "nmpc")
 
 
-def _stats(times) -> dict:
-    t = np.asarray(times, dtype=float)
+def _stats(times, cpu) -> dict:
+    t, c = np.asarray(times, dtype=float), np.asarray(cpu, dtype=float)
     return {
         "median_s": float(np.median(t)),
         "p99_s": float(np.percentile(t, 99)),
+        "cpu_median_s": float(np.median(c)),
+        "cpu_p99_s": float(np.percentile(c, 99)),
         "runs": int(t.size),
     }
 
 
 def _time(fn, repeat: int, before=None):
-    times, res = [], None
+    """Wall and CPU (this process) time of ``repeat`` calls of ``fn``."""
+    times, cpu, res = [], [], None
     for _ in range(repeat):
         if before is not None:
             before()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = fn()
+        cpu.append(time.process_time() - c0)
         times.append(time.perf_counter() - t0)
-    return times, res
+    return times, cpu, res
 
 
 def run(controllers=PAPER_CONTROLLERS, estimator="ekf-load", t_final=1.0, repeat=5,
@@ -85,20 +89,22 @@ def run(controllers=PAPER_CONTROLLERS, estimator="ekf-load", t_final=1.0, repeat
                 d.run(t_final=min(t_final, 0.02), **kw)  # build and compile
                 warmed.add(key)
             n = python_repeat if label == "python_loop" else repeat
-            times, res = _time(lambda d=d, kw=kw: d.run(t_final=t_final, **kw), n, before)
-            row[label] = _stats(times)
+            times, cpu, res = _time(lambda d=d, kw=kw: d.run(t_final=t_final, **kw), n, before)
+            row[label] = _stats(times, cpu)
             row[label]["status"] = res.status.value
             row[label]["compiled_loop"] = int(res.stats.get("compiled_loop", 0))
             if label == "compiled_loop":
                 row[label]["step_median_us"] = 1e6 * res.stats["solve_time_median_s"]
-        base = row["full_state"]["median_s"]
-        base_sampled = row["full_state_sampled"]["median_s"]
-        for label in ("compiled_loop", "compiled_loop_fresh_noise", "python_loop"):
-            row[label]["ratio_to_full_state"] = row[label]["median_s"] / base
-            row[label]["ratio_to_full_state_sampled"] = row[label]["median_s"] / base_sampled
-        row["python_over_compiled"] = (
-            row["python_loop"]["median_s"] / row["compiled_loop"]["median_s"]
-        )
+        for kind in ("", "cpu_"):
+            base = row["full_state"][f"{kind}median_s"]
+            base_sampled = row["full_state_sampled"][f"{kind}median_s"]
+            for label in ("compiled_loop", "compiled_loop_fresh_noise", "python_loop"):
+                t = row[label][f"{kind}median_s"]
+                row[label][f"{kind}ratio_to_full_state"] = t / base
+                row[label][f"{kind}ratio_to_full_state_sampled"] = t / base_sampled
+            row[f"{kind}python_over_compiled"] = (
+                row["python_loop"][f"{kind}median_s"] / row["compiled_loop"][f"{kind}median_s"]
+            )
         rows.append(row)
     return {"scenario": "paper", "sensors": "standard", "rows": rows}
 
@@ -119,25 +125,27 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    print(
-        f"paper, standard sensors, {args.estimator}, {args.t_final:g} s runs (medians of "
-        f"{args.repeat} warm runs; ratios to the full-state run / to it sampled at 1 kHz)"
-    )
-    print(
-        f"{'controller':<16}{'full':>9}{'full 1kHz':>10}{'OF C':>9}{'step us':>8}"
-        f"{'ratio':>13}{'OF C+noise':>11}{'ratio':>13}{'OF Python':>10}{'ratio':>8}"
-    )
-    for r in out["rows"]:
-        c, f, p = r["compiled_loop"], r["compiled_loop_fresh_noise"], r["python_loop"]
+    for kind, what in (("", "wall"), ("cpu_", "CPU")):
         print(
-            f"{r['controller']:<16}{r['full_state']['median_s']:>8.4f}s"
-            f"{r['full_state_sampled']['median_s']:>9.4f}s{c['median_s']:>8.4f}s"
-            f"{c['step_median_us']:>8.1f}"
-            f"{c['ratio_to_full_state']:>7.1f}/{c['ratio_to_full_state_sampled']:<5.1f}"
-            f"{f['median_s']:>10.4f}s"
-            f"{f['ratio_to_full_state']:>7.1f}/{f['ratio_to_full_state_sampled']:<5.1f}"
-            f"{p['median_s']:>9.3f}s{p['ratio_to_full_state']:>8.0f}"
+            f"paper, standard sensors, {args.estimator}, {args.t_final:g} s runs ({what} time, "
+            f"medians of {args.repeat} warm runs; ratios to the full-state run / to it sampled "
+            "at 1 kHz)"
         )
+        print(
+            f"{'controller':<16}{'full':>9}{'full 1kHz':>10}{'OF C':>9}{'step us':>8}"
+            f"{'ratio':>13}{'OF C+noise':>11}{'ratio':>13}{'OF Python':>10}{'ratio':>8}"
+        )
+        for r in out["rows"]:
+            c, f, p = r["compiled_loop"], r["compiled_loop_fresh_noise"], r["python_loop"]
+            m, q = f"{kind}median_s", f"{kind}ratio_to_full_state"
+            print(
+                f"{r['controller']:<16}{r['full_state'][m]:>8.4f}s"
+                f"{r['full_state_sampled'][m]:>9.4f}s{c[m]:>8.4f}s"
+                f"{c['step_median_us']:>8.1f}"
+                f"{c[q]:>7.1f}/{c[q + '_sampled']:<5.1f}"
+                f"{f[m]:>10.4f}s{f[q]:>7.1f}/{f[q + '_sampled']:<5.1f}"
+                f"{p[m]:>9.3f}s{p[q]:>8.0f}"
+            )
     return 0
 
 

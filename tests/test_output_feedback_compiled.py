@@ -166,3 +166,18 @@ def test_estimators_without_a_c_step_keep_the_python_loop_and_say_why():
     assert "unscented" in cstep.unsupported_config(make_estimator("ukf"))
     assert cstep.unsupported_config(make_estimator("ekf", discretization="zoh")) is not None
     assert cstep.unsupported_config(make_estimator("ekf-load")) is None
+
+
+@pytest.mark.parametrize("seed", [0, 7, 2**32, 12345678901234567890, 2**100 + 3])
+def test_the_vectorized_seeding_is_numpys_seed_sequence(seed):
+    ks = np.array([0, 1, 2, 999, 2**31, 2**32 - 1])
+    expected = [np.random.SeedSequence([seed, int(k)]).generate_state(4, np.uint64) for k in ks]
+    np.testing.assert_array_equal(sensors_module._pcg64_seeds(seed, ks), np.array(expected))
+
+
+def test_the_normals_table_is_default_rng_per_sample():
+    got = sensors_module._standard_normals(3, 100, 40, 7)
+    for i in (0, 1, 17, 39):
+        np.testing.assert_array_equal(
+            got[i], np.random.default_rng([3, 100 + i]).standard_normal(7)
+        )

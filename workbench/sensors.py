@@ -405,6 +405,98 @@ class CylinderTransducers:
         return np.full(self.n_joints, float(self.resolution))
 
 
+# numpy's SeedSequence (numpy/random/bit_generator.pyx) and PCG64 seeding constants
+_MASK32 = 0xFFFFFFFF
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
+_PCG_MULT = (2549297995355413924 << 64) | 4865540595714422341
+_MASK128 = (1 << 128) - 1
+
+
+def _uint32_words(n: int) -> list[int]:
+    """numpy's ``_int_to_uint32_array``: the little-endian 32-bit words of ``n >= 0``."""
+    words = [] if n else [0]
+    while n > 0:
+        words.append(n & _MASK32)
+        n >>= 32
+    return words
+
+
+def _pcg64_seeds(seed: int, ks: np.ndarray) -> np.ndarray:
+    """``(len(ks), 4)`` uint64: ``SeedSequence([seed, k]).generate_state(4, uint64)`` for
+    every ``k`` (each below ``2**32``), vectorized over ``k`` (the same uint32 hash as
+    numpy's SeedSequence with its pool of 4 words)."""
+    n = ks.size
+    entropy = [np.full(n, w, dtype=np.uint32) for w in _uint32_words(seed)]
+    entropy.append(ks.astype(np.uint32))
+    hc = [_INIT_A]
+
+    def hashmix(v):
+        v = v ^ np.uint32(hc[0])
+        hc[0] = (hc[0] * _MULT_A) & _MASK32
+        v = v * np.uint32(hc[0])
+        return v ^ (v >> np.uint32(16))
+
+    def mix(x, y):
+        r = np.uint32(_MIX_L) * x - np.uint32(_MIX_R) * y
+        return r ^ (r >> np.uint32(16))
+
+    zero = np.zeros(n, dtype=np.uint32)
+    mixer = [hashmix(entropy[i] if i < len(entropy) else zero) for i in range(4)]
+    for src in range(4):
+        for dst in range(4):
+            if src != dst:
+                mixer[dst] = mix(mixer[dst], hashmix(mixer[src]))
+    for src in range(4, len(entropy)):
+        for dst in range(4):
+            mixer[dst] = mix(mixer[dst], hashmix(entropy[src]))
+    hb, words = _INIT_B, []
+    for i in range(8):
+        v = mixer[i % 4] ^ np.uint32(hb)
+        hb = (hb * _MULT_B) & _MASK32
+        v = v * np.uint32(hb)
+        words.append(v ^ (v >> np.uint32(16)))
+    out = np.empty((n, 4), dtype=np.uint64)
+    for j in range(4):  # little-endian pairs of words
+        out[:, j] = words[2 * j].astype(np.uint64) | (words[2 * j + 1].astype(np.uint64) << 32)
+    return out
+
+
+def _standard_normals(seed: int, k_start: int, n: int, m: int) -> np.ndarray:
+    """``(n, m)``: row ``i`` is ``default_rng([seed, k_start + i]).standard_normal(m)``.
+
+    numpy draws the normals (one PCG64 generator whose state is set per row); the
+    per-row seeding, which costs most of ``default_rng``, is :func:`_pcg64_seeds` and
+    PCG64's own set-up (``state = 0; inc = 2 initseq + 1; step; state += initstate;
+    step``). The first and last rows are checked against ``default_rng`` itself; on a
+    mismatch (another numpy) every row is drawn by ``default_rng``."""
+    out = np.empty((n, m))
+
+    def direct(i):
+        return np.random.default_rng([seed, k_start + i]).standard_normal(m)
+
+    if n == 0:
+        return out
+    ks = np.arange(k_start, k_start + n, dtype=np.int64)
+    if seed < 0 or k_start < 0 or ks[-1] >= 2**32:
+        for i in range(n):
+            out[i] = direct(i)
+        return out
+    bits = np.random.PCG64(0)
+    gen = np.random.Generator(bits)
+    st = {"bit_generator": "PCG64", "state": {}, "has_uint32": 0, "uinteger": 0}
+    for i, (s0, s1, i0, i1) in enumerate(_pcg64_seeds(seed, ks).tolist()):
+        inc = (((i0 << 64) | i1) << 1 | 1) & _MASK128
+        state = ((inc + ((s0 << 64) | s1)) * _PCG_MULT + inc) & _MASK128
+        st["state"] = {"state": state, "inc": inc}
+        bits.state = st
+        out[i] = gen.standard_normal(m)
+    if not (np.array_equal(out[0], direct(0)) and np.array_equal(out[-1], direct(n - 1))):
+        for i in range(n):
+            out[i] = direct(i)
+    return out
+
+
 _H_CACHE: dict = {}
 _H_COMPILED: dict = {}
 _NOISE_TABLES: dict = {}  # (seed, channels, k_start, n) -> standard normals (read-only)
@@ -583,16 +675,14 @@ class SensorSet:
         one row each (``noise_std`` times the standard normals of ``default_rng([seed,
         k])``): what the compiled sampled loop reads instead of drawing them itself.
 
-        The table of the last few ``(seed, channels, k_start, n)`` is kept (read-only):
-        drawing it costs about 15 us a sample, as much as a compiled sample's estimator
-        step, and the runs of a study share their sensors' seed."""
+        The normals are numpy's own (:func:`_standard_normals`: the per-sample seeding
+        vectorized, about 4 us a sample instead of ``default_rng``'s 17 us), and the table
+        of the last few ``(seed, channels, k_start, n)`` is kept (read-only): the runs of
+        a study share their sensors' seed."""
         key = (int(self.seed), self.n_outputs, int(k_start), int(n))
         normals = _NOISE_TABLES.get(key)
         if normals is None:
-            normals = np.empty((int(n), self.n_outputs))
-            for i in range(int(n)):
-                rng = np.random.default_rng([int(self.seed), int(k_start) + i])
-                normals[i] = rng.standard_normal(self.n_outputs)
+            normals = _standard_normals(int(self.seed), int(k_start), int(n), self.n_outputs)
             normals.flags.writeable = False
             while len(_NOISE_TABLES) >= _NOISE_TABLES_KEPT:
                 _NOISE_TABLES.pop(next(iter(_NOISE_TABLES)))
