@@ -1011,7 +1011,7 @@ def _measured_build(plant, controller, reference, period):
     C step of the compiled loop; ``(None, why)`` where that is not possible."""
     from .controllers.output_feedback import OutputFeedback
     from .estimators import cstep
-    from .integrators.cache import load_library
+    from .integrators.cache import compile_library, load_library
 
     if not isinstance(controller, OutputFeedback):
         return None, f"{controller.name!r} reads sensors, which only the Python loop evaluates"
@@ -1036,6 +1036,12 @@ def _measured_build(plant, controller, reference, period):
             nz_inner=inner.n_states, nx_nominal=nxn, hold=controller.hold,
         )  # fmt: skip
         name = f"{inner.name.replace('-', '_')}_{controller.estimator.name.replace('-', '_')}"
+        what = (
+            f"workbench: compiling the output-feedback step of {inner.name!r} on "
+            f"{controller.estimator.name!r} ({len(src) // 1000} kB of C, once; cached)"
+        )
+        # said on stderr only when the compiler runs (then the load below takes it cached)
+        compile_library(src, f"{name}_measured", flags=cstep.FLAGS, announce=what)
         lib = load_library(src, f"{name}_measured", cstep.MeasuredStepLibrary, flags=cstep.FLAGS)
         if lib is None:
             return None, "the measured step does not compile (no C compiler)"
