@@ -79,7 +79,9 @@ def test_the_compiled_loop_is_the_python_loop_on_paper(name):
 
 
 def test_encoders_only_with_the_plain_ekf():
-    design = wb.compose("paper", "nn-backstepping", sensors="encoders", estimator="ekf")
+    # backstepping: the measured step's library is the one tests/test_plant_measurement.py
+    # builds too (one compile in CI)
+    design = wb.compose("paper", "backstepping", sensors="encoders", estimator="ekf")
     fast, ref = _runs(design, t_final=0.3)
     assert fast.ok
     _same_run(fast, ref, design)

@@ -9,7 +9,9 @@ with sensors (``controller.sensors``, output feedback) is handed a
 :class:`~workbench.sensors.Measurement` at each sample instead of the state: the
 simulator reads the sensors on the plant, ``h(x, u_prev, p)`` with the run's true
 parameters at that instant (after a ``param_change`` the new ones) and the set's seeded
-noise, bias and quantization, and records the readings (signal ``"measurement"``).
+noise, bias and quantization, and records the readings (signal ``"measurement"``); where
+the estimator and the inner law have C steps this too runs in the compiled loop
+(:mod:`workbench.estimators.cstep`), with the same readings and estimates.
 :class:`ProcessNoise` adds seeded random accelerations to the true plant at each sample
 (a plant no model captures exactly, for testing a filter's consistency). The
 run's outputs are evaluated by one compiled call. :func:`simulate_batch` runs many true
@@ -181,8 +183,12 @@ def simulate(
         Sampled-data runs only. None (default): the whole loop (controller step,
         zero-order hold, integration between samples) runs in C when the integrator is
         DOPRI5 or RODAS3, the controller's step compiles (:meth:`Controller.step_function` or
-        :meth:`Controller.compiled_step`), there is no measurement noise and the
-        controller reads no sensors; otherwise the controller is called from Python once
+        :meth:`Controller.compiled_step`), there is no measurement noise and no process
+        noise; a controller with sensors (output feedback) runs in C when its estimator
+        has a C step and its inner controller's step compiles (the sensors' readings with
+        a pre-generated seeded noise table, the estimator's update and prediction and the
+        inner step as one C step per sample, :mod:`workbench.estimators.cstep`; not the
+        UKF). Otherwise the controller is called from Python once
         per sample. False: always the Python
         loop. True: the compiled loop or a ``ConfigurationError`` saying why not. Both
         loops give the same result (``stats["compiled_loop"]`` tells which ran).
