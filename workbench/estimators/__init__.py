@@ -5,7 +5,9 @@ state, unscented Kalman filter and steady-state Kalman.
 ``"ekf-load"``, ``"ukf"``, ``"kf"``); the output-feedback wrapper
 (:class:`workbench.controllers.output_feedback.OutputFeedback`) runs it.
 :mod:`.consistency` measures whether a filter's covariance tells the truth (NEES, NIS
-and their chi-square bounds).
+and their chi-square bounds). :mod:`.cstep` generates the C of an estimator's update and
+prediction (:func:`.cstep.estimator_c_step`) and the measured step of the compiled
+sampled loop.
 """
 
 from ..params import ConfigurationError
