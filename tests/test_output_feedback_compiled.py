@@ -165,7 +165,11 @@ def test_estimators_without_a_c_step_keep_the_python_loop_and_say_why():
     )
     with pytest.raises(ConfigurationError, match="compiled_steps=False"):
         design.run(t_final=0.01, compiled_loop=True)
-    assert "unscented" in cstep.unsupported_config(make_estimator("ukf"))
+    ukf = wb.compose("paper", "backstepping", sensors="encoders", estimator="ukf")
+    with pytest.raises(ValueError, match="unscented"):
+        cstep.estimator_c_step(ukf.controller.bound)
+    with pytest.raises(ConfigurationError, match="'ukf' has no C step"):
+        ukf.run(t_final=0.01, compiled_loop=True)
     assert cstep.unsupported_config(make_estimator("ekf", discretization="zoh")) is not None
     assert cstep.unsupported_config(make_estimator("ekf-load")) is None
 

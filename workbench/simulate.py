@@ -1001,10 +1001,14 @@ def _native_step(controller, reference, period: float, nx: int, noise_fn=None):
 @dataclass(frozen=True)
 class _MeasuredBuild:
     """The compiled measured step of an output-feedback controller (:mod:`.estimators.cstep`):
-    its library, the estimator's C, and how the inner controller's step is built."""
+    the step's library, the estimator's matrices, the layout and C functions ``wb_of_new``
+    takes (and the libraries they live in), how the inner controller's step is built."""
 
     library: object
     estimator: object
+    layout: np.ndarray
+    functions: tuple
+    keepalive: tuple
     inner_period: float
     nx_nominal: int
 
@@ -1017,7 +1021,7 @@ def _measured_build(plant, controller, reference, period):
     C step of the compiled loop; ``(None, why)`` where that is not possible."""
     from .controllers.output_feedback import OutputFeedback
     from .estimators import cstep
-    from .integrators.cache import compile_library, load_library
+    from .integrators.cache import load_library
 
     if not isinstance(controller, OutputFeedback):
         return None, f"{controller.name!r} reads sensors, which only the Python loop evaluates"
@@ -1032,30 +1036,29 @@ def _measured_build(plant, controller, reference, period):
     if _native_step(inner, reference, inner_period, nxn) is None:
         return None, f"the step of {inner.name!r} does not compile"
     key = _build_key(plant.variant, controller, reference, float(period))
-    lib = _MEASURED_CACHE.get(key) if key is not None else None
-    pattern_of, patterns = cstep.channel_patterns(controller.sensors)
-    est = cstep.estimator_c_step(controller.bound, patterns)
+    build = _MEASURED_CACHE.get(key) if key is not None else None
+    if build is not None:
+        return build, None
+    lib = load_library(cstep.measured_step_source(), "measured_step", cstep.MeasuredStepLibrary)
     if lib is None:
-        h = controller.sensors.measurement_function(plant)
-        src = cstep.measured_step_source(
-            est, h, pattern_of, nx=plant.n_states, nu=plant.n_inputs,
-            nz_inner=inner.n_states, nx_nominal=nxn, hold=controller.hold,
-        )  # fmt: skip
-        name = f"{inner.name.replace('-', '_')}_{controller.estimator.name.replace('-', '_')}"
-        what = (
-            f"workbench: compiling the output-feedback step of {inner.name!r} on "
-            f"{controller.estimator.name!r} ({len(src) // 1000} kB of C, once; cached)"
-        )
-        # said on stderr only when the compiler runs (then the load below takes it cached)
-        compile_library(src, f"{name}_measured", flags=cstep.FLAGS, announce=what)
-        lib = load_library(src, f"{name}_measured", cstep.MeasuredStepLibrary, flags=cstep.FLAGS)
-        if lib is None:
-            return None, "the measured step does not compile (no C compiler)"
-        if key is not None:
-            if len(_MEASURED_CACHE) >= _BUILD_CACHE_SIZE:
-                _MEASURED_CACHE.pop(next(iter(_MEASURED_CACHE)))
-            _MEASURED_CACHE[key] = lib
-    return _MeasuredBuild(lib, est, inner_period, nxn), None
+        return None, "the measured step does not compile (no C compiler)"
+    pattern_of, patterns = cstep.channel_patterns(controller.sensors)
+    est = cstep.estimator_c_step(controller.bound, patterns, with_source=False)
+    h = controller.sensors.measurement_function(plant)
+    try:  # the libraries of the Python path's functions: the same machine code
+        functions, keepalive = cstep.step_libraries(controller.bound, h, patterns)
+    except OSError as err:
+        return None, str(err)
+    layout = cstep.step_layout(
+        est, pattern_of, nu=plant.n_inputs, ny=controller.sensors.n_outputs,
+        nz_inner=inner.n_states, hold=controller.hold,
+    )  # fmt: skip
+    build = _MeasuredBuild(lib, est, layout, tuple(functions), keepalive, inner_period, nxn)
+    if key is not None:
+        if len(_MEASURED_CACHE) >= _BUILD_CACHE_SIZE:
+            _MEASURED_CACHE.pop(next(iter(_MEASURED_CACHE)))
+        _MEASURED_CACHE[key] = build
+    return build, None
 
 
 def _run_measured(setup: _SampledSetup, controller, spec: _RunSpec, z0, p_true) -> _LoopRun:
@@ -1086,9 +1089,10 @@ def _run_measured(setup: _SampledSetup, controller, spec: _RunSpec, z0, p_true) 
         "Y": np.zeros((n, sensors.n_outputs)),
     }
     t_change = float(p_extra[nt]) if p_extra.size else float("inf")
-    ctx = m.library.new_context(arrays, inner, [t_change, float(p_extra.size > 0), n, k0])
+    scal = [t_change, float(p_extra.size > 0), n, k0]
+    ctx = m.library.new_context(m.layout, m.functions, arrays, inner, scal)
     step = CompiledStep(
-        m.library.address, ctx.address, inner.status_text, keepalive=(m.library, ctx, inner)
+        m.library.address, ctx.address, inner.status_text, keepalive=(m, ctx, inner)
     )
     run = _run_native(setup, step, controller, spec, z0, p_true, measured=ctx)
     Y = list(ctx.Y[: len(run.X)])

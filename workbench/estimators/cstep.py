@@ -49,16 +49,11 @@ __all__ = [
     "MeasuredStepLibrary",
     "matrix_block",
     "packed_matrices",
+    "step_layout",
+    "step_libraries",
     "ESTIMATOR_FAILED",
     "INPUT_NOT_FINITE",
-    "FLAGS",
 ]
-
-FLAGS = ("-O3", "-fno-semantic-interposition")
-"""gcc flags of the measured step's library: -O3 runs the ``ekf-load`` step on the paper's
-boom in 38 us instead of 46 us at the cache's -O1 (median per sample in the compiled loop,
-benchmarks/README.md); no flag that reassociates floating point, so the same bits as the
-Python path's -O1 functions (tests/test_output_feedback_compiled.py)."""
 
 ESTIMATOR_FAILED = -1001
 """Return code of ``wb_of_step``: the estimate or its covariance is no longer finite."""
@@ -172,7 +167,9 @@ def _kf_functions(bound) -> list:
     return [update, predict]
 
 
-def estimator_c_step(bound, patterns=None, prefix: str = "wb_est") -> EstimatorCStep:
+def estimator_c_step(
+    bound, patterns=None, prefix: str = "wb_est", with_source: bool = True
+) -> EstimatorCStep:
     """The C of ``bound``'s update (one per channel set) and prediction.
 
     Parameters
@@ -184,6 +181,8 @@ def estimator_c_step(bound, patterns=None, prefix: str = "wb_est") -> EstimatorC
         :func:`channel_patterns`).
     prefix : str
         Prefix of the C names (``{prefix}_update_{i}``, ``{prefix}_predict``).
+    with_source : bool
+        Generate the C (False: only the names, matrices and functions).
 
     Raises
     ------
@@ -228,7 +227,7 @@ def estimator_c_step(bound, patterns=None, prefix: str = "wb_est") -> EstimatorC
     gen.add(pfn)
     fns.append(pfn)
     return EstimatorCStep(
-        gen.dump(), tuple(names), pname, patterns, tuple(mats),
+        gen.dump() if with_source else "", tuple(names), pname, patterns, tuple(mats),
         np.ascontiguousarray(bound.Q), np.asarray(bound.model.p, float).copy(), bound.n,
         tuple(fns),
     )  # fmt: skip
@@ -239,15 +238,21 @@ _WRAPPER = r"""
 #include <stdlib.h>
 #include <string.h>
 
+/* CasADi's calling convention (casadi_real double, casadi_int long long int) */
+typedef long long int wb_int;
 typedef int (*wb_ctrl_fn)(void*, double, const double*, const double*, double*, double*);
-typedef int (*wb_casadi_fn)(const casadi_real**, casadi_real**, casadi_int*, casadi_real*, int);
-typedef int (*wb_work_fn)(casadi_int*, casadi_int*, casadi_int*, casadi_int*);
+typedef int (*wb_casadi_fn)(const double**, double**, wb_int*, double*, int);
+typedef int (*wb_work_fn)(wb_int*, wb_int*, wb_int*, wb_int*);
 
-/* NX plant states, NU inputs, NY channels, NA estimator states, NZI inner controller
-   states, NXN nominal states, HOLD samples per inner step, NPAT channel sets, PATLEN
-   length of the schedule; WB_UPD, WB_UPD_WORK, WB_PAT_OF, WB_PAT_N, WB_PAT_IDX below */
+#define ESTIMATOR_FAILED (@ESTIMATOR_FAILED@)
+#define INPUT_NOT_FINITE (@INPUT_NOT_FINITE@)
 
 typedef struct {
+  /* sizes: plant inputs, channels, estimator states, inner states, samples per inner
+     step, channel sets, schedule length, doubles per matrix block */
+  long nu, ny, na, nzi, hold, npat, patlen, mblk;
+  const long *pat_of, *pat_n, *pat_idx; /* schedule; channels per set; their indices */
+  wb_casadi_fn h, pred, *upd;
   const double *p_true, *p_new, *noise, *bias, *quantum, *M, *Q, *p_nom, *lim;
   double *Y, *u_prev;
   double t_change;
@@ -255,16 +260,15 @@ typedef struct {
   long k, k0, n_rows;
   wb_ctrl_fn inner;
   void* inner_ctx;
-  const casadi_real** arg;
-  casadi_real** res;
-  casadi_int* iw;
-  casadi_real* w;
-  double *y, *ys, *xa, *P;
+  long* ints;
+  const double** arg;
+  double** res;
+  wb_int* iw;
+  double *w, *y, *ys, *xa, *P;
 } wb_of_ctx;
 
-static void wb_of_work(wb_work_fn f, casadi_int* a, casadi_int* r, casadi_int* i,
-                       casadi_int* w) {
-  casadi_int sa, sr, si, sw;
+static void wb_of_grow(wb_work_fn f, wb_int* a, wb_int* r, wb_int* i, wb_int* w) {
+  wb_int sa, sr, si, sw;
   f(&sa, &sr, &si, &sw);
   if (sa > *a) *a = sa;
   if (sr > *r) *r = sr;
@@ -272,107 +276,127 @@ static void wb_of_work(wb_work_fn f, casadi_int* a, casadi_int* r, casadi_int* i
   if (sw > *w) *w = sw;
 }
 
-/* ptrs: p_true, p_new, noise (n_rows x NY), bias, quantum, M (NPAT blocks of MBLK
-   doubles, column-major), Q, p_nom, lim (or NULL), u_prev (NU, the input before the start), Y
-   (n_rows x NY, written), inner step, inner context. scal: t_change, has_change,
-   n_rows, k0 (the first sample's index). */
-void* wb_of_new(void** ptrs, const double* scal) {
+void wb_of_free(void* vc) {
+  wb_of_ctx* c = vc;
+  if (!c) return;
+  free(c->ints); free(c->upd); free(c->arg); free(c->res); free(c->iw); free(c->w);
+  free(c->y); free(c->ys); free(c->xa); free(c->P); free(c);
+}
+
+/* ints: nu, ny, na, nzi, hold, npat, patlen, mblk, then pat_of (patlen), pat_n (npat),
+   pat_idx (npat x ny). fns: h, h_work, predict, predict_work, then update_i and
+   update_i_work per channel set (NULL: no update). ptrs: p_true, p_new, noise (n_rows x
+   ny), bias, quantum, M (npat blocks of mblk doubles, column-major), Q, p_nom, lim (or
+   NULL), u_prev (nu, the input before the start), Y (n_rows x ny, written), inner
+   step, inner context. scal: t_change, has_change, n_rows, k0 (the first sample). */
+void* wb_of_new(const long* ints, void** fns, void** ptrs, const double* scal) {
   wb_of_ctx* c = calloc(1, sizeof(wb_of_ctx));
   if (!c) return 0;
+  c->nu = ints[0]; c->ny = ints[1]; c->na = ints[2]; c->nzi = ints[3]; c->hold = ints[4];
+  c->npat = ints[5]; c->patlen = ints[6]; c->mblk = ints[7];
+  long n_ints = 8 + c->patlen + c->npat + c->npat * c->ny;
+  c->ints = malloc(sizeof(long) * n_ints);
+  c->upd = calloc(c->npat > 0 ? c->npat : 1, sizeof(wb_casadi_fn));
+  if (!c->ints || !c->upd) { wb_of_free(c); return 0; }
+  memcpy(c->ints, ints, sizeof(long) * n_ints);
+  c->pat_of = c->ints + 8;
+  c->pat_n = c->pat_of + c->patlen;
+  c->pat_idx = c->pat_n + c->npat;
+  wb_int a = 6, r = 2, i = 1, w = 1;
+  long j;
+  c->h = (wb_casadi_fn)fns[0];
+  wb_of_grow((wb_work_fn)fns[1], &a, &r, &i, &w);
+  c->pred = (wb_casadi_fn)fns[2];
+  wb_of_grow((wb_work_fn)fns[3], &a, &r, &i, &w);
+  for (j = 0; j < c->npat; j++) {
+    c->upd[j] = (wb_casadi_fn)fns[4 + 2 * j];
+    if (fns[5 + 2 * j]) wb_of_grow((wb_work_fn)fns[5 + 2 * j], &a, &r, &i, &w);
+  }
   c->p_true = ptrs[0]; c->p_new = ptrs[1]; c->noise = ptrs[2]; c->bias = ptrs[3];
   c->quantum = ptrs[4]; c->M = ptrs[5]; c->Q = ptrs[6]; c->p_nom = ptrs[7];
   c->lim = ptrs[8]; c->u_prev = ptrs[9]; c->Y = ptrs[10];
   c->inner = (wb_ctrl_fn)ptrs[11]; c->inner_ctx = ptrs[12];
   c->t_change = scal[0]; c->has_change = scal[1] != 0.0;
   c->n_rows = (long)scal[2]; c->k0 = (long)scal[3]; c->k = 0;
-  casadi_int a = 6, r = 2, i = 1, w = 1;
-  int j;
-  wb_of_work(wb_h_work, &a, &r, &i, &w);
-  wb_of_work(WB_PREDICT_WORK, &a, &r, &i, &w);
-  for (j = 0; j < NPAT; j++) if (WB_UPD_WORK[j]) wb_of_work(WB_UPD_WORK[j], &a, &r, &i, &w);
-  c->arg = malloc(sizeof(casadi_real*) * a);
-  c->res = malloc(sizeof(casadi_real*) * r);
-  c->iw = malloc(sizeof(casadi_int) * i);
-  c->w = malloc(sizeof(casadi_real) * w);
-  c->y = malloc(sizeof(double) * (NY + 1));
-  c->ys = malloc(sizeof(double) * (NY + 1));
-  c->xa = malloc(sizeof(double) * NA);
-  c->P = malloc(sizeof(double) * NA * NA);
+  c->arg = malloc(sizeof(double*) * a);
+  c->res = malloc(sizeof(double*) * r);
+  c->iw = malloc(sizeof(wb_int) * i);
+  c->w = malloc(sizeof(double) * w);
+  c->y = malloc(sizeof(double) * (c->ny + 1));
+  c->ys = malloc(sizeof(double) * (c->ny + 1));
+  c->xa = malloc(sizeof(double) * c->na);
+  c->P = malloc(sizeof(double) * c->na * c->na);
   if (!c->arg || !c->res || !c->iw || !c->w || !c->y || !c->ys || !c->xa || !c->P) {
-    free(c->arg); free(c->res); free(c->iw); free(c->w); free(c->y); free(c->ys);
-    free(c->xa); free(c->P); free(c);
+    wb_of_free(c);
     return 0;
   }
   return c;
-}
-
-void wb_of_free(void* vc) {
-  wb_of_ctx* c = vc;
-  if (!c) return;
-  free(c->arg); free(c->res); free(c->iw); free(c->w); free(c->y); free(c->ys);
-  free(c->xa); free(c->P); free(c);
 }
 
 long wb_of_rows(void* vc) { return ((wb_of_ctx*)vc)->k; }
 
 int wb_of_step(void* vc, double t, const double* x, const double* z, double* u, double* zn) {
   wb_of_ctx* c = vc;
-  const long k = c->k;
-  int i, code = 0;
+  const long k = c->k, nu = c->nu, ny = c->ny, na = c->na, nzi = c->nzi;
+  long i;
+  int code = 0;
   if (k >= c->n_rows) return -1;
   const double* p = (c->has_change && t >= c->t_change) ? c->p_new : c->p_true;
   /* the readings: h on the true plant with the input held over the last period */
   c->arg[0] = x; c->arg[1] = c->u_prev; c->arg[2] = p; c->res[0] = c->y;
-  if (wb_h(c->arg, c->res, c->iw, c->w, 0)) return -1;
-  const double* nk = c->noise + (size_t)k * NY;
-  for (i = 0; i < NY; i++) {
+  if (c->h(c->arg, c->res, c->iw, c->w, 0)) return -1;
+  const double* nk = c->noise + (size_t)k * ny;
+  for (i = 0; i < ny; i++) {
     double yi = (c->y[i] + c->bias[i]) + nk[i];
     double q = c->quantum[i];
     c->y[i] = q > 0 ? nearbyint(yi / q) * q : yi;
   }
-  memcpy(c->Y + (size_t)k * NY, c->y, sizeof(double) * NY);
+  memcpy(c->Y + (size_t)k * ny, c->y, sizeof(double) * ny);
   c->k = k + 1;
   /* the update with the channels that report at sample k0 + k */
-  const double* xa = z + NZI;
-  const double* P = xa + NA;
-  const double kz = z[NZI + NA + NA * NA + NU];
-  const int pat = WB_PAT_OF[(c->k0 + k) % PATLEN];
-  if (WB_UPD[pat]) {
-    const int m = WB_PAT_N[pat];
-    for (i = 0; i < m; i++) c->ys[i] = c->y[WB_PAT_IDX[pat][i]];
+  const double* xa = z + nzi;
+  const double* P = xa + na;
+  const double kz = z[nzi + na + na * na + nu];
+  const long pat = c->pat_of[(c->k0 + k) % c->patlen];
+  if (c->upd[pat]) {
+    const long m = c->pat_n[pat];
+    const long* idx = c->pat_idx + pat * ny;
+    for (i = 0; i < m; i++) c->ys[i] = c->y[idx[i]];
     c->arg[0] = xa; c->arg[1] = P; c->arg[2] = c->ys; c->arg[3] = c->u_prev;
-    c->arg[4] = c->p_nom; c->arg[5] = c->M + (size_t)pat * MBLK;
+    c->arg[4] = c->p_nom; c->arg[5] = c->M + (size_t)pat * c->mblk;
     c->res[0] = c->xa; c->res[1] = c->P;
-    if (WB_UPD[pat](c->arg, c->res, c->iw, c->w, 0)) return ESTIMATOR_FAILED;
+    if (c->upd[pat](c->arg, c->res, c->iw, c->w, 0)) return ESTIMATOR_FAILED;
   } else {
-    memcpy(c->xa, xa, sizeof(double) * NA);
-    memcpy(c->P, P, sizeof(double) * NA * NA);
+    memcpy(c->xa, xa, sizeof(double) * na);
+    memcpy(c->P, P, sizeof(double) * na * na);
   }
-  for (i = 0; i < NA; i++) if (!isfinite(c->xa[i])) return ESTIMATOR_FAILED;
-  for (i = 0; i < NA * NA; i++) if (!isfinite(c->P[i])) return ESTIMATOR_FAILED;
-  /* the inner law on the estimate (every HOLD-th sample; the held input otherwise) */
+  for (i = 0; i < na; i++) if (!isfinite(c->xa[i])) return ESTIMATOR_FAILED;
+  for (i = 0; i < na * na; i++) if (!isfinite(c->P[i])) return ESTIMATOR_FAILED;
+  /* the inner law on the estimate (every hold-th sample; the held input otherwise) */
   const long kk = lround(kz);
-  if (HOLD == 1 || kk % HOLD == 0) {
+  if (c->hold == 1 || kk % c->hold == 0) {
     code = c->inner(c->inner_ctx, t, c->xa, z, u, zn);
     if (code < 0) return code;
   } else {
-    memcpy(u, c->u_prev, sizeof(double) * NU);
-    if (NZI) memcpy(zn, z, sizeof(double) * NZI);
+    memcpy(u, c->u_prev, sizeof(double) * nu);
+    if (nzi) memcpy(zn, z, sizeof(double) * nzi);
   }
-  for (i = 0; i < NU; i++) if (!isfinite(u[i])) return INPUT_NOT_FINITE - code;
+  for (i = 0; i < nu; i++) if (!isfinite(u[i])) return INPUT_NOT_FINITE - code;
   if (c->lim)
-    for (i = 0; i < NU; i++) u[i] = fmin(fmax(u[i], -c->lim[i]), c->lim[i]);
+    for (i = 0; i < nu; i++) u[i] = fmin(fmax(u[i], -c->lim[i]), c->lim[i]);
   /* the prediction with the input the plant receives */
   c->arg[0] = c->xa; c->arg[1] = c->P; c->arg[2] = u; c->arg[3] = c->p_nom;
   c->arg[4] = c->Q;
-  c->res[0] = zn + NZI; c->res[1] = zn + NZI + NA;
-  if (WB_PREDICT(c->arg, c->res, c->iw, c->w, 0)) return ESTIMATOR_FAILED;
-  memcpy(zn + NZI + NA + NA * NA, u, sizeof(double) * NU);
-  zn[NZI + NA + NA * NA + NU] = kz + 1.0;
-  memcpy(c->u_prev, u, sizeof(double) * NU);
+  c->res[0] = zn + nzi; c->res[1] = zn + nzi + na;
+  if (c->pred(c->arg, c->res, c->iw, c->w, 0)) return ESTIMATOR_FAILED;
+  memcpy(zn + nzi + na + na * na, u, sizeof(double) * nu);
+  zn[nzi + na + na * na + nu] = kz + 1.0;
+  memcpy(c->u_prev, u, sizeof(double) * nu);
   return code;
 }
-"""
+""".replace("@ESTIMATOR_FAILED@", str(ESTIMATOR_FAILED)).replace(
+    "@INPUT_NOT_FINITE@", str(INPUT_NOT_FINITE)
+)
 
 
 def matrix_block(est: EstimatorCStep) -> int:
@@ -390,57 +414,87 @@ def packed_matrices(est: EstimatorCStep) -> np.ndarray:
     return out
 
 
-def measured_step_source(
-    est: EstimatorCStep, h: ca.Function, pattern_of, *, nx, nu, nz_inner, nx_nominal, hold
-) -> str:
-    """The C source of ``wb_of_step`` (module docstring) for the estimator's C ``est``,
-    the sensors' ``h(x, u, p)`` on the true plant, the schedule ``pattern_of`` (pattern
-    index of each sample modulo its length), the plant's ``nx`` states and ``nu``
-    inputs, the inner controller's ``nz_inner`` states and ``nx_nominal`` measured
-    states, and ``hold`` samples per inner step."""
-    ny = h.size1_out(0)
-    gen = ca.CodeGenerator("wb_of.c", {"with_header": False})
-    for fn in est.functions:
-        gen.add(fn)
-    gen.add(_renamed(h, "wb_h"))
-    npat = len(est.patterns)
-    upd = ", ".join(n if n else "0" for n in est.update)
-    work = ", ".join(f"{n}_work" if n else "0" for n in est.update)
-    idx = ", ".join(
-        "{" + ", ".join(str(i) for i in (p or (0,))) + (", 0" * (ny - len(p or (0,)))) + "}"
-        for p in est.patterns
-    )
-    defs = "\n".join(
-        [
-            f"#define NX {int(nx)}",
-            f"#define NU {int(nu)}",
-            f"#define NY {int(ny)}",
-            f"#define NA {int(est.n)}",
-            f"#define NZI {int(nz_inner)}",
-            f"#define NXN {int(nx_nominal)}",
-            f"#define HOLD {int(hold)}",
-            f"#define NPAT {npat}",
-            f"#define PATLEN {len(pattern_of)}",
-            f"#define MBLK {matrix_block(est)}",
-            f"#define ESTIMATOR_FAILED ({ESTIMATOR_FAILED})",
-            f"#define INPUT_NOT_FINITE ({INPUT_NOT_FINITE})",
-            f"#define WB_PREDICT {est.predict}",
-            f"#define WB_PREDICT_WORK {est.predict}_work",
-            f"static const wb_casadi_fn WB_UPD[NPAT] = {{{upd}}};",
-            f"static const wb_work_fn WB_UPD_WORK[NPAT] = {{{work}}};",
-            "static const int WB_PAT_OF[PATLEN] = {" + ", ".join(map(str, pattern_of)) + "};",
-            "static const int WB_PAT_N[NPAT] = {"
-            + ", ".join(str(len(p)) for p in est.patterns)
-            + "};",
-            f"static const int WB_PAT_IDX[NPAT][NY] = {{{idx}}};",
-        ]
-    )
-    head, body = _WRAPPER.split("/* NX plant states", 1)
-    return gen.dump() + "\n" + head + defs + "\n/* NX plant states" + body
+def step_layout(est: EstimatorCStep, pattern_of, *, nu, ny, nz_inner, hold) -> np.ndarray:
+    """The ``ints`` of ``wb_of_new``: the sizes, the schedule ``pattern_of`` (the channel
+    set of each sample modulo its length) and the channels of every set."""
+    idx = np.zeros((len(est.patterns), ny), dtype=np.int64)
+    for i, p in enumerate(est.patterns):
+        idx[i, : len(p)] = p
+    head = [nu, ny, est.n, nz_inner, hold, len(est.patterns), len(pattern_of), matrix_block(est)]
+    return np.concatenate(
+        [head, list(pattern_of), [len(p) for p in est.patterns], idx.ravel()]
+    ).astype(np.int64)
+
+
+def measured_step_source() -> str:
+    """The C source of ``wb_of_step`` (module docstring): one library for every
+    configuration, the sizes, the schedule and the functions it calls given to
+    ``wb_of_new`` at run time."""
+    return _WRAPPER
+
+
+class _Functions:
+    """CasADi functions compiled as :func:`~workbench.integrators.cache.compiled_functions`
+    compiles them (the same source and library name: the Python path's library, from
+    the cache), loaded by ``ctypes``: the C addresses of each function and its ``_work``."""
+
+    def __init__(self, functions, name: str, announce: str | None = None) -> None:
+        import hashlib
+
+        from ..integrators.cache import compile_library, load_library
+
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        for f in functions:
+            gen.add(f)
+        src = gen.dump()
+        tag = hashlib.sha256(src.encode()).hexdigest()[:8]
+        if announce is not None:
+            announce = f"workbench: compiling {announce} ({len(src) // 1000} kB of C, once; cached)"
+        # said only when the compiler runs; the load takes the verified library
+        compile_library(src, f"{name}_{tag}", announce=announce)
+        self.lib = load_library(src, f"{name}_{tag}", ctypes.CDLL)
+        if self.lib is None:
+            raise OSError(f"the library of {[f.name() for f in functions]} did not compile")
+
+    def address(self, symbol: str) -> int:
+        return int(ctypes.cast(getattr(self.lib, symbol), ctypes.c_void_p).value)
+
+
+def step_libraries(bound, h: ca.Function, patterns) -> tuple[list, list]:
+    """``(addresses, keepalive)``: the C addresses ``wb_of_new`` takes as ``fns`` (``h``,
+    the prediction and one update per channel set, each with its ``_work``), from the
+    libraries the Python path compiles (:func:`workbench.estimators.ekf._compiled_steps`,
+    :meth:`workbench.sensors.SensorSet.compiled_measurement`), so that both run the same
+    machine code."""
+    from .ekf import ExtendedKalmanFilter, step_functions
+
+    ekf = isinstance(bound.config, ExtendedKalmanFilter)
+    full = tuple(range(bound.sensors.n_outputs))
+    libs = {}
+
+    def lib(idx):
+        if idx not in libs:
+            if ekf:
+                libs[idx] = _Functions(step_functions(bound, idx), "ekf_steps", "the EKF's steps")
+            else:
+                libs[idx] = _Functions(_kf_functions(bound), "kf_steps", "the kf's steps")
+        return libs[idx]
+
+    hl = _Functions([h], "sensors")
+    name = "ekf" if ekf else "kf"
+    addresses = [hl.address(h.name()), hl.address(f"{h.name()}_work")]
+    addresses += [lib(full).address(f"{name}_predict"), lib(full).address(f"{name}_predict_work")]
+    for idx in patterns:
+        if idx:
+            lb = lib(tuple(idx) if ekf else full)
+            addresses += [lb.address(f"{name}_update"), lb.address(f"{name}_update_work")]
+        else:
+            addresses += [0, 0]
+    return addresses, (hl, *libs.values())
 
 
 class MeasuredStepLibrary:
-    """A loaded library of :func:`measured_step_source`: :attr:`address` of
+    """The loaded library of :func:`measured_step_source`: :attr:`address` of
     ``wb_of_step`` and :meth:`new_context` for one run."""
 
     def __init__(self, path: str) -> None:
@@ -451,7 +505,7 @@ class MeasuredStepLibrary:
             raise OSError(f"compiled library {path} {why}")
         lib = ctypes.CDLL(path)
         lib.wb_of_new.restype = ctypes.c_void_p
-        lib.wb_of_new.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        lib.wb_of_new.argtypes = [ctypes.c_void_p] * 4
         lib.wb_of_free.argtypes = [ctypes.c_void_p]
         lib.wb_of_free.restype = None
         lib.wb_of_rows.argtypes = [ctypes.c_void_p]
@@ -459,9 +513,12 @@ class MeasuredStepLibrary:
         self.path, self._lib = str(path), lib
         self.address = int(ctypes.cast(lib.wb_of_step, ctypes.c_void_p).value)
 
-    def new_context(self, arrays: dict, inner, scal) -> MeasuredStepContext:
-        """The context of one run (module docstring of the C: ``wb_of_new``)."""
-        return MeasuredStepContext(self._lib, arrays, inner, scal)
+    def new_context(self, layout, functions, arrays: dict, inner, scal) -> MeasuredStepContext:
+        """The context of one run (``wb_of_new`` of :func:`measured_step_source`):
+        ``layout`` its ``ints`` (:func:`step_layout`), ``functions`` its ``fns``
+        (:func:`step_libraries`), ``arrays`` the data by name, ``inner`` the inner
+        controller's :class:`~workbench.controllers.base.CompiledStep`, ``scal``."""
+        return MeasuredStepContext(self._lib, layout, functions, arrays, inner, scal)
 
 
 _ORDER = ("p_true", "p_new", "noise", "bias", "quantum", "M", "Q", "p_nom", "lim", "u_prev", "Y")
@@ -471,7 +528,7 @@ class MeasuredStepContext:
     """One run's context of ``wb_of_step``: keeps its arrays alive; :attr:`Y` holds the
     readings of the samples stepped (:attr:`rows`)."""
 
-    def __init__(self, lib, arrays: dict, inner, scal) -> None:
+    def __init__(self, lib, layout, functions, arrays: dict, inner, scal) -> None:
         self._arrays = {
             k: None if v is None else np.ascontiguousarray(v, dtype=float)
             for k, v in arrays.items()
@@ -484,7 +541,9 @@ class MeasuredStepContext:
         ptrs[11] = inner.address
         ptrs[12] = inner.context or None
         self._scal = np.ascontiguousarray(scal, dtype=float)
-        ctx = lib.wb_of_new(ptrs, self._scal.ctypes.data)
+        self._ints = np.ascontiguousarray(layout, dtype=np.int64)
+        fns = (ctypes.c_void_p * len(functions))(*[f or None for f in functions])
+        ctx = lib.wb_of_new(self._ints.ctypes.data, fns, ptrs, self._scal.ctypes.data)
         if not ctx:
             raise MemoryError("cannot allocate the workspace of the compiled measured step")
         self._lib, self.address = lib, int(ctx)
