@@ -14,9 +14,12 @@ They are the functions the Python path calls (:func:`workbench.estimators.ekf.st
 so the C gives the same numbers. :func:`unsupported` says why an estimator has none (the
 UKF: its update and prediction are NumPy algebra around mapped sigma-point calls).
 
-:func:`measured_step_source` wraps them, with the sensors' ``h`` on the true plant, into
-the C step of the compiled sampled loop (``wb_of_step``, the signature of
-:class:`workbench.controllers.base.CompiledStep`): at each sample the readings
+:func:`measured_step_source` is the C step of the compiled sampled loop that calls them
+(``wb_of_step``, the signature of :class:`workbench.controllers.base.CompiledStep`): one
+small generic library for every configuration, given at run time the sizes, the
+schedule (:func:`step_layout`) and the addresses of the functions in the libraries the
+Python path compiles (:func:`step_libraries`: the same machine code). At each sample the
+readings
 ``quantize(h(x, u_prev, p) + bias + noise_k)`` from a noise table pre-generated with the
 sensors' own seeded generator (:meth:`workbench.sensors.SensorSet.noise_table`), the
 update with the channels that report, the inner controller's C step on the estimate
