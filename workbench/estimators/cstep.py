@@ -1,32 +1,27 @@
 """The estimator's step as generated C, and the measured step of the compiled loop.
 
 :func:`estimator_c_step` generates C (CasADi's code generator) of a bound estimator's
-measurement update, one function per set of reporting channels, and of its prediction,
-with one signature for every estimator that has them (the EKF, the iterated and the
-load-augmented EKF with ``compiled_steps`` and the RK4 discretization, and the
-steady-state Kalman filter)::
+update, one per set of reporting channels, and prediction, in one signature for the
+EKF (plain, iterated, load-augmented; ``compiled_steps`` and RK4) and the kf::
 
-    update_i(xa, P, y_i, u_prev, p, M_i) -> (xa+, P+)   # M_i: R of the channels (EKF)
-                                                         #      or the gain K (kf)
+    update_i(xa, P, y_i, u_prev, p, M_i) -> (xa+, P+)   # M_i: R of the channels, or K
     predict(xa, P, u, p, Q) -> (xa+, P+)
 
-They are the functions the Python path calls (:func:`workbench.estimators.ekf.step_functions`),
-so the C gives the same numbers. :func:`unsupported` says why an estimator has none (the
-UKF: its update and prediction are NumPy algebra around mapped sigma-point calls).
+They are the functions the Python path calls (:func:`workbench.estimators.ekf.step_functions`).
+:func:`unsupported` says why an estimator has none (the UKF: NumPy algebra around
+mapped sigma-point calls).
 
 :func:`measured_step_source` is the C step of the compiled sampled loop that calls them
 (``wb_of_step``, the signature of :class:`workbench.controllers.base.CompiledStep`): one
-small generic library for every configuration, given at run time the sizes, the
-schedule (:func:`step_layout`) and the addresses of the functions in the libraries the
-Python path compiles (:func:`step_libraries`: the same machine code). At each sample the
-readings
-``quantize(h(x, u_prev, p) + bias + noise_k)`` from a noise table pre-generated with the
-sensors' own seeded generator (:meth:`workbench.sensors.SensorSet.noise_table`), the
-update with the channels that report, the inner controller's C step on the estimate
-(every ``hold``-th sample), the input clipped to the run's limits and the prediction,
-in the controller-state layout of
-:class:`workbench.controllers.output_feedback.OutputFeedback`. The simulator
-(:mod:`workbench.simulate`) builds and runs it; the Python loop stays the reference.
+small generic library, given at run time the sizes, the schedule (:func:`step_layout`)
+and the addresses of the functions in the libraries the Python path compiles
+(:func:`step_libraries`: the same machine code). Each sample: the readings
+``quantize(h(x, u_prev, p) + bias + noise_k)`` with a noise table drawn before the run
+(:meth:`workbench.sensors.SensorSet.noise_table`), the update with the channels that
+report, the inner controller's C step on the estimate (every ``hold``-th sample), the
+input clipped to the run's limits, the prediction, in the state layout of
+:class:`workbench.controllers.output_feedback.OutputFeedback`. :mod:`workbench.simulate`
+runs it; the Python loop stays the reference (docs/design/output_feedback.md).
 
 >>> from workbench.estimators import UnscentedKalmanFilter
 >>> "unscented" in unsupported_config(UnscentedKalmanFilter())
