@@ -321,7 +321,8 @@ def test_other_sensors_or_the_full_state_loader_are_refused(standard, copy):
 # ---------------------------------------------------------------------- command line
 def _one_line_error(code, err, *needles):
     assert code == 2, err
-    lines = err.strip().splitlines()
+    # a cold compile cache first says what it compiles (one notice line each)
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("workbench: compiling ")]
     assert len(lines) == 1, err
     assert lines[0].startswith("workbench: error: ")
     for n in needles:
@@ -337,10 +338,6 @@ def _one_line_error(code, err, *needles):
         (["--sensors", "standard", "--estimator", "pf"], ("--estimator", "'pf'")),
         (["--sensors", "cylinder"], ("sensors 'cylinder'", "paper")),
         (["--sensors", "standard", "--period", "0.002"], ("--period", "0.002")),
-        (
-            ["--sensors", "encoders", "--estimator", "kf", "--controller", "nmpc-offset-free"],
-            ("controller 'nmpc-offset-free'", "not exported"),
-        ),
     ],
 )
 def test_cli_bad_input_is_one_line_and_exit_2(extra, needles, tmp_path, capsys):
@@ -382,3 +379,16 @@ def test_cli_export_with_sensors_on_a_three_section_boom(tmp_path, capsys, monke
     assert m["measurement_names"] == ["theta1", "theta2", "theta3"]
     assert m["n_estimate"] == m["n_x0"] == n_x and m["n_output"] == 9
     assert m["replay_checked"] is True
+
+
+def test_cli_refuses_an_nmpc_with_limits_on_estimates(tmp_path, capsys):
+    # the constrained kernel (DAQP, set up at init) is exported with the full state only;
+    # a cold compile cache may first print the estimator's compile notice
+    out = tmp_path / "o"
+    code = main(["export", "controller", "--controller", "nmpc", "--scenario", "saturation",
+                 "--sensors", "encoders", "--period", "0.001", "--out", str(out)])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if line.startswith("workbench: error: ")]
+    assert code == 2 and len(errors) == 1 and errors[0] == err[-1], err
+    assert "controller 'nmpc' with input_limits" in errors[0] and "full state only" in errors[0]
+    assert not out.exists()

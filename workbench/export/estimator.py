@@ -37,6 +37,7 @@ import casadi as ca
 import numpy as np
 
 from .._version import __version__
+from ..controllers.nmpc import NMPC
 from ..controllers.output_feedback import OutputFeedback
 from ..estimators.ekf import ExtendedKalmanFilter, step_functions
 from ..estimators.kalman import SteadyStateKalman
@@ -166,6 +167,17 @@ def _refuse(controller: OutputFeedback) -> None:
             "estimator",
             est.name,
         )
+    inner = controller.inner
+    for field in ("input_limits", "rate_limits", "angle_limits"):
+        value = getattr(inner, field, None) if isinstance(inner, NMPC) else None
+        if value is not None:  # an NMPC whose QP is DAQP's: its workspace is set up at init
+            raise configuration_error(
+                f"controller {inner.name!r} with {field} on estimates: the export with "
+                "sensors drives the NMPC's unconstrained step; its constrained kernel (DAQP, "
+                "a workspace set up at init) is exported with the full state only",
+                field,
+                value,
+            )
     if est.discretization != "rk4":
         raise configuration_error(
             f"{type(est).__name__}.discretization {est.discretization!r}: the export "
@@ -592,6 +604,9 @@ def export_output_feedback(
             SZ_IW_INIT=one(init_c.sz_iw()),
             SZ_W_INIT=one(init_c.sz_w()),
             **_sampled_values(info, inner_name, input_limits),
+            EXTRA_DEFS="",  # the shared Makefile's hooks for extra objects (DAQP's): none
+            EXTRA_OBJS="",
+            EXTRA_RULES="",
         )
         source, makefile = (
             ("output_feedback_sampled.c.in", "output_feedback_sampled.mk.in")
