@@ -55,6 +55,7 @@ from . import build
 from . import constraints as c_constraints
 from . import hydraulic as c_hydraulic
 from . import kernel as c_kernel
+from . import strokes as c_strokes
 
 __all__ = [
     "NMPC",
@@ -302,6 +303,11 @@ class NMPC(Controller):
     angle_limits : sequence of (lower, upper) per joint or None
         Soft bounds on the predicted joint angles (rad), with the exact penalty
         ``soft_weight``; constrained kernel only.
+    stroke_limits : sequence of (lower, upper) per cylinder or None
+        Pin-to-pin lengths (m) of a plant's cylinders, mapped exactly on the rigid
+        geometry to joint-angle intervals and intersected with ``angle_limits``, which
+        then holds the result (:mod:`.strokes`); only a cylinder whose length depends
+        on one joint can be limited (``(-inf, inf)`` leaves a cylinder free).
     soft_weight : float
         Exact (L1) penalty per unit of a soft bound's violation (rad of an angle bound,
         MPa of a pressure bound; default 1e7).
@@ -370,6 +376,7 @@ class NMPC(Controller):
     soft_weight: float = 1e7
     prediction: str = "mechanical"
     pressure_limits: tuple | None = None
+    stroke_limits: tuple | None = None
     name = "nmpc"
     #: tunable parameters (:mod:`.tunable`): the horizon and the weights
     TUNABLES = (
@@ -403,6 +410,7 @@ class NMPC(Controller):
         if self.qp_solver not in QP_SOLVERS:
             raise ValueError(f"{own}.qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         plant = build_nominal_boom(own, self.nominal, self.variant)
+        mechanical = plant
         hydraulic = c_hydraulic.check_prediction(self, plant)
         if hydraulic:
             plant = c_hydraulic.HydraulicPrediction(plant)
@@ -423,6 +431,7 @@ class NMPC(Controller):
             set_(self, "input_scales", default_input_scales(nu, plant.actuation, plant.n_joints))
         set_(self, "input_scales", _vector(own, "input_scales", self.input_scales, nu))
         c_constraints.validate_options(self, plant)
+        c_strokes.apply_stroke_limits(self, mechanical)
         set_(self, "terminal_weight", _number(own, "terminal_weight", self.terminal_weight))
         set_(self, "max_iterations", _number(own, "max_iterations", self.max_iterations, True))
         set_(self, "tolerance", _number(own, "tolerance", self.tolerance))
@@ -508,9 +517,12 @@ class NMPC(Controller):
         if solver == "kernel":
             ckernel = c_constraints.kernel_for(self)
             if ckernel is None:
+                c_strokes.require_kernel(self)
                 c_constraints.require_kernel(self)  # raises for what only the kernel imposes
                 solver = "daqp"
         only_kernel = (self.rate_limits, self.angle_limits, self.pressure_limits)
+        if solver != "kernel" and self.stroke_limits is not None:
+            c_strokes.require_kernel(self)
         if solver != "kernel" and any(v is not None for v in only_kernel):
             c_constraints.require_kernel(self)
 
