@@ -24,7 +24,8 @@ HI = 2.1976
 # the plant's one-sample overshoot of the predicted bound under the unknown 200 kg load
 # (measured 2.9e-5 m at N = 10, 4.0e-5 m at N = 20 over 10 s)
 MODEL_ERROR = 5e-5
-# the pins' modal motion on this run (measured 2.3e-4 m on the lift cylinder)
+# the pins' modal motion on this run (measured 2.3e-4 m on the lift cylinder; up to
+# 9.8 mm where the folded boom rings at 4-6.5 s, docs/design/nmpc_constraints.md)
 MODAL = 3e-4
 
 
@@ -165,3 +166,20 @@ def test_compose_passes_stroke_limits():
     d = compose("realistic", "nmpc", stroke_limits=((-math.inf, HI), FREE))
     assert d.controller.stroke_limits == ((-math.inf, HI), FREE)
     assert math.isfinite(d.controller.angle_limits[0][0])
+
+
+def test_a_boom_file_maps_its_first_cylinder_and_refuses_the_others():
+    boom = os.path.join(os.path.dirname(__file__), "..", "booms", "three-section.toml")
+    c = compose("realistic", "nmpc", boom=boom).controller
+    # a section's cylinder depends on its own and the previous section's angle only
+    assert strokes.cylinder_joints(c._plant, c._p) == ((0,), (0, 1), (1, 2))
+    d = compose("realistic", "nmpc", boom=boom, stroke_limits=((3.0, 3.3), FREE, FREE))
+    lo, hi = d.controller.angle_limits[0]
+    fn = strokes.rigid_lengths(c._plant, c._p)
+    got = sorted(float(fn([phi, 0.0, 0.0])[0]) for phi in (lo, hi))
+    assert got == pytest.approx([3.0, 3.3], abs=1e-9)
+    with pytest.raises(ConfigurationError, match="theta3 - theta2") as err:
+        _ = compose(
+            "realistic", "nmpc", boom=boom, stroke_limits=(FREE, FREE, (1.0, 2.0))
+        ).controller
+    assert err.value.field == "stroke_limits"

@@ -60,12 +60,21 @@ def rigid_lengths(plant, p) -> ca.Function:
 
 
 def cylinder_joints(plant, p) -> tuple[tuple[int, ...], ...]:
-    """For each cylinder, the joints its rigid length depends on (symbolically)."""
+    """For each cylinder, the joints its rigid length depends on.
+
+    From the length's gradient at five seeded random poses (a structural dependence that
+    cancels, as a section root's angle in the distance of two pins outboard of it, is
+    not one).
+    """
     nj = plant.n_joints
     th = ca.SX.sym("theta", nj)
     L = rigid_lengths(plant, p)(th)
+    grad = ca.Function("grad", [th], [ca.jacobian(L, th)])
+    rng = np.random.default_rng(0)
+    J = np.max([np.abs(np.asarray(grad(rng.uniform(-3, 3, nj)))) for _ in range(5)], axis=0)
     return tuple(
-        tuple(j for j in range(nj) if ca.depends_on(L[c], th[j])) for c in range(L.shape[0])
+        tuple(j for j in range(nj) if J[c, j] > 1e-9 * max(1.0, J[c].max()))
+        for c in range(L.shape[0])
     )
 
 
