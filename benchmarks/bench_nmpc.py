@@ -595,6 +595,8 @@ def constrained(scenarios, t_final: float, nlpsol_t_final: float, multistage_t_f
         n = min(len(ker["u"]), len(ref["u"]))
         lim = np.asarray(ker["input_limits"])
         same[scn] = float(np.max(np.abs(ker["u"][:n] - ref["u"][:n]) / lim))
+    dompc = constrained_dompc(rows, scenarios, t_final, nlpsol_t_final)
+    print(f"  done: do-mpc ({dompc['status']})", file=sys.stderr, flush=True)
     for r in rows:
         r.pop("u")
     goals = []
@@ -708,7 +710,216 @@ def constrained(scenarios, t_final: float, nlpsol_t_final: float, multistage_t_f
         "kernel_vs_casadi_daqp_max_input_difference_rel": same,
         "multistage": [ms, ms_py],
         "goals": goals,
+        "do_mpc": dompc,
     }
+
+
+# ---------------------------------------------------------------------- constrained: do-mpc
+DOMPC_CONSTRAINED_SCENARIO = "saturation@0.8"
+"""The constrained case do-mpc is run on: the input bounds are reached there."""
+
+
+def _constrained_nmpc(scenario_name: str, **opts):
+    """The NMPC with the scenario's input limits (``name@f``: times ``f``), as in
+    :func:`constrained_run`."""
+    import dataclasses
+
+    name, _, factor = scenario_name.partition("@")
+    sc = get_scenario(name)
+    base = wb.scenario_controller(sc, "nmpc")
+    if factor:
+        base = dataclasses.replace(
+            base, input_limits=tuple(float(factor) * v for v in base.input_limits)
+        )
+    return sc, dataclasses.replace(base, **opts)
+
+
+@dataclass(eq=False)
+class DoMPCConstrained(Controller):
+    """The constrained NMPC's problem in do-mpc, with the workbench's own discretization.
+
+    A *discrete* ``do_mpc.model.Model``: ``x+ = x + Psi_k f(x, u)``, the workbench NMPC's
+    exponential scheme (:func:`workbench.controllers.nmpc.build.step_residual`), with
+    ``Psi_k`` (the Jacobian frozen along the reference), the reference states and the
+    feedforward as time-varying parameters taken from the NMPC itself (its reference
+    function and its memoized ``Psi``, computed inside ``make_step``'s ``tvp_fun`` and so
+    inside the timed step). Same N, Ts, weights (``lterm`` on k = 1..N-1, x_0 being fixed,
+    the terminal weight in ``mterm``), the NMPC's variable scaling, the input bounds as
+    ``mpc.bounds``. do-mpc builds the multiple-shooting NLP (states and inputs decision
+    variables) and solves it to convergence with IPOPT (its default), warm started by
+    do-mpc from its previous solution.
+    """
+
+    nmpc: NMPC
+    reference: object
+    name = "do-mpc"
+    sample_period: float = 0.01
+
+    def __post_init__(self):
+        import do_mpc
+
+        t0 = time.perf_counter()
+        nm = self.nmpc
+        nm.build()  # for Psi (the kernel's) and the reference function
+        self.sample_period = nm.sample_period
+        N, h = nm.horizon, nm.sample_period
+        plant, p = nm._plant, ca.DM(nm._p)
+        nx, nu = plant.n_states, plant.n_inputs
+        model = do_mpc.model.Model("discrete", "SX")
+        x = model.set_variable("_x", "x", (nx, 1))
+        u = model.set_variable("_u", "u", (nu, 1))
+        xref = model.set_variable("_tvp", "xref", (nx, 1))
+        uref = model.set_variable("_tvp", "uref", (nu, 1))
+        psi = model.set_variable("_tvp", "psi", (nx * nx, 1))
+        model.set_rhs("x", x + ca.mtimes(ca.reshape(psi, nx, nx), plant.dynamics(x, u, p)))
+        model.setup()
+        mpc = do_mpc.controller.MPC(model)
+        mpc.settings.n_horizon = N
+        mpc.settings.t_step = h
+        mpc.settings.store_full_solution = False
+        mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0}
+        wx, us = ca.DM(nm._wx), ca.DM(nm._us)
+        state_cost = 0.5 * ca.sumsqr(wx * (x - xref))
+        mpc.set_objective(
+            lterm=state_cost + 0.5 * ca.sumsqr((u - uref) / us),
+            mterm=nm.terminal_weight * state_cost,
+        )
+        mpc.set_rterm(u=0.0)
+        mpc.bounds["lower", "_u", "u"] = nm._lbu
+        mpc.bounds["upper", "_u", "u"] = nm._ubu
+        mpc.scaling["_x", "x"] = np.asarray(nm.state_scales)
+        mpc.scaling["_u", "u"] = np.asarray(nm.input_scales)
+        ref = nm._reference_fn(self.reference)
+        template = mpc.get_tvp_template()
+        self._t_now = 0.0
+
+        def tvp_fun(_t):
+            Xr, Ur = (np.asarray(a) for a in ref(self._t_now))
+            P = nm._psi(self.reference, self._t_now, Xr, Ur)
+            for k in range(N + 1):
+                j = min(k, N - 1)
+                template["_tvp", k, "xref"] = Xr[:, k]
+                template["_tvp", k, "uref"] = Ur[:, j]
+                template["_tvp", k, "psi"] = P[:, nx * j : nx * (j + 1)].ravel(order="F")
+            return template
+
+        mpc.set_tvp_fun(tvp_fun)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mpc.setup()
+        self._mpc = mpc
+        self._initialized = False
+        self.setup_time_s = time.perf_counter() - t0
+
+    def discrete_step(self, t, x, z, reference, period):
+        if reference is not self.reference:
+            raise ValueError("DoMPCConstrained was set up for another reference")
+        mpc, nm = self._mpc, self.nmpc
+        start = time.perf_counter()
+        self._t_now = float(t)
+        x = nm._measured(x)
+        if not self._initialized:
+            mpc.x0 = x
+            rest = np.array(x, dtype=float)
+            nc = nm._plant.n_coordinates
+            rest[nc:] = 0.0
+            u0 = np.asarray(nm._inverse_dynamics(ca.DM(rest), ca.DM.zeros(nc), ca.DM(nm._p)))
+            mpc.u0 = np.clip(u0.ravel(), nm._lbu, nm._ubu)
+            mpc.set_initial_guess()
+            self._initialized = True
+        u = np.asarray(mpc.make_step(x.reshape(-1, 1))).ravel()
+        ok = bool(mpc.solver_stats.get("success", False))
+        status = mpc.solver_stats.get("return_status", "")
+        return u, z, StepInfo(ok, time.perf_counter() - start, status)
+
+
+def constrained_dompc(rows, scenarios, t_final: float, short_t_final: float) -> dict:
+    """do-mpc on the constrained case beside the kernel and ``nlpsol`` rows of the same
+    process (:func:`constrained`), over the kernel's ``t_final``: per-step times, ratios
+    kernel / do-mpc, the largest input differences in closed loop (over the first
+    ``short_t_final`` s, the ``nlpsol`` run's length, and over the whole run), and the bound
+    violation. ``rows`` still hold ``u``."""
+    scn = DOMPC_CONSTRAINED_SCENARIO
+    if scn not in scenarios:
+        return {"status": "skipped", "reason": f"{scn} is not among the scenarios run"}
+    try:
+        import do_mpc
+    except ImportError as err:
+        return {"status": "skipped", "reason": f"do-mpc is not importable: {err}"}
+    sc, nm = _constrained_nmpc(scn)
+    t0 = time.perf_counter()
+    inner = DoMPCConstrained(nm, sc.reference)
+    setup = time.perf_counter() - t0
+    rec = Recorder(inner)
+    res = run_scenario(sc, rec, t_final=t_final)
+    times = np.array([i.solve_time_s for i in rec.infos])
+    rest = times[1:] if times.size > 1 else times
+    lim = np.asarray(nm.input_limits)
+    u = np.asarray(res.u)
+    m = tracking_metrics(res) if len(res.t) else {}
+    row = {
+        "formulation": "do-mpc",
+        "scenario": scn,
+        "status": res.status.value,
+        "do_mpc_version": getattr(do_mpc, "__version__", "?"),
+        "solver": "ipopt (do-mpc default), converged NLP each step",
+        "problem": "discrete model x+ = x + Psi_k f(x, u) (the workbench's exponential "
+        "scheme), multiple shooting; N, Ts, weights, scaling and input bounds of the NMPC",
+        "input_limits": list(nm.input_limits),
+        "setup_s": setup,
+        "steps": int(times.size),
+        "first_step_s": float(times[0]) if times.size else math.nan,
+        "median_s": float(np.median(rest)) if rest.size else math.nan,
+        "p99_s": float(np.percentile(rest, 99)) if rest.size else math.nan,
+        "max_s": float(np.max(rest)) if rest.size else math.nan,
+        "failed_steps": int(sum(not i.success for i in rec.infos)),
+        "max_bound_violation_rel": _violation(u, lim),
+        "saturated_fraction": float(np.mean(np.any(np.abs(u) >= lim * (1 - 1e-6), axis=1))),
+        "max_platform_error_m": m.get("max_platform_error_m", math.nan),
+    }
+    out = {"status": "ok", "scenario": scn, "t_final_s": t_final, "result": row}
+    ratios, diff = {}, {}
+    for f in ("kernel", "casadi-nlpsol"):
+        other = next(r for r in rows if r["scenario"] == scn and r["formulation"] == f)
+        ratios[f"{f}/do-mpc"] = {
+            k: other[f"{k}_s"] / row[f"{k}_s"] for k in ("median", "p99", "max")
+        }
+        windows = {"first": min(int(round(short_t_final / nm.sample_period)), len(u))}
+        if f == "kernel":
+            windows["whole run"] = len(u)
+        for w, n in windows.items():
+            n = min(n, len(other["u"]))
+            key = f"{f} vs do-mpc, {w} {n * nm.sample_period:g} s"
+            diff[key] = float(np.max(np.abs(other["u"][:n] - u[:n]) / lim))
+    out["ratios"] = ratios
+    out["max_input_difference_rel_to_limit"] = diff
+    short = int(round(short_t_final / nm.sample_period))
+    out["saturated_fraction_first_s"] = {
+        "t_s": short_t_final,
+        "fraction": float(np.mean(np.any(np.abs(u[:short]) >= lim * (1 - 1e-6), axis=1))),
+    }
+    out["load_average_1min"] = os.getloadavg()[0]
+    return out
+
+
+def dompc_table(d: dict) -> str:
+    """The do-mpc section of ``--constrained`` as text."""
+    if d["status"] != "ok":
+        return f"do-mpc: {d['status']} ({d['reason']})"
+    r = d["result"]
+    lines = [
+        f"do-mpc on {d['scenario']} ({r['solver']}; {d['t_final_s']:g} s):",
+        f"  median {_fmt_ms(r['median_s'])} ms  p99 {_fmt_ms(r['p99_s'])} ms  max "
+        f"{_fmt_ms(r['max_s'])} ms  failed {r['failed_steps']}/{r['steps']}  violation "
+        f"{r['max_bound_violation_rel']:.1e}  saturated {r['saturated_fraction']:.0%}",
+    ]
+    for k, v in d["ratios"].items():
+        lines.append(f"  {k}: median {v['median']:.4f}, p99 {v['p99']:.4f}")
+    for k, v in d["max_input_difference_rel_to_limit"].items():
+        lines.append(f"  max |du| / limit, {k} (each its own closed loop): {v:.1e}")
+    s = d["saturated_fraction_first_s"]
+    lines.append(f"  saturated in the first {s['t_s']:g} s: {s['fraction']:.0%}")
+    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------- hydraulic
@@ -1140,6 +1351,7 @@ def main(argv=None) -> int:
             for gl in out["goals"]:
                 state = "met" if gl["met"] else f"MISSED ({gl['reason']})"
                 print(f"goal {gl['goal']}: {state}; measured {gl['measured']}")
+            print(dompc_table(out["do_mpc"]))
         return 0
     skip = {s for s in args.skip.split(",") if s}
     only = {s for s in args.only.split(",") if s}
