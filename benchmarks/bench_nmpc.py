@@ -63,6 +63,12 @@ same process: the constrained C kernel, the same condensed QP from Python throug
 ``casadi.conic`` (DAQP, the baseline of the ratios; qpOASES), and ``nlpsol`` (IPOPT, 1 s);
 per run the median, p99 and max step, the largest input-bound violation (relative), the
 saturated fraction of samples, and the goals of :data:`GOALS` met or missed with the reason.
+Under the JSON key ``do_mpc`` (:func:`constrained_dompc`, on ``saturation@0.8``): do-mpc on
+the same problem (:class:`DoMPCConstrained`: a discrete do-mpc model that is the NMPC's own
+exponential-scheme step, its N, Ts, weights, scaling and input bounds, IPOPT to convergence
+each step, warm started), its per-step times, the ratios kernel / do-mpc, and its applied
+inputs against the kernel's and ``nlpsol``'s closed loops; ``status: "skipped"`` with the
+reason when do-mpc is not importable.
 
 **Hydraulic** (``--hydraulic``): ``nmpc`` on the hydraulic scenarios (``hydraulic-*``)
 with the hydraulic prediction model (``prediction="hydraulic"``: pressures and spools as
