@@ -899,6 +899,7 @@ def constrained_dompc(rows, scenarios, t_final: float, short_t_final: float) -> 
             diff[key] = float(np.max(np.abs(other["u"][:n] - u[:n]) / lim))
     out["ratios"] = ratios
     out["max_input_difference_rel_to_limit"] = diff
+    out["replay_on_kernel_states"] = _dompc_replay(scn, t_final, lim)
     short = int(round(short_t_final / nm.sample_period))
     out["saturated_fraction_first_s"] = {
         "t_s": short_t_final,
@@ -906,6 +907,44 @@ def constrained_dompc(rows, scenarios, t_final: float, short_t_final: float) -> 
     }
     out["load_average_1min"] = os.getloadavg()[0]
     return out
+
+
+def _dompc_replay(scn: str, t_final: float, lim) -> dict:
+    """do-mpc fed the measured states of the kernel's closed loop, step by step (its own
+    warm start carried along): the inputs of the two on identical states, where the
+    closed loops themselves part once the bounds are reached (bang-bang inputs)."""
+
+    class _Inputs(Recorder):
+        def __init__(self, inner):
+            super().__init__(inner)
+            self.u: list = []
+
+        def discrete_step(self, t, x, z, reference, period):
+            u, zn, info = super().discrete_step(t, x, z, reference, period)
+            self.u.append(np.array(u, dtype=float))
+            return u, zn, info
+
+    sc, ker = _constrained_nmpc(scn, qp_solver="kernel")
+    ker.build()
+    rec = _Inputs(ker)
+    run_scenario(sc, rec, t_final=t_final)
+    _, nm = _constrained_nmpc(scn)
+    dm = DoMPCConstrained(nm, sc.reference)
+    du, sat = [], []
+    for (t, x, _z), uk in zip(rec.inputs, rec.u, strict=True):
+        ud, _, _ = dm.discrete_step(t, x, None, sc.reference, dm.sample_period)
+        du.append(float(np.max(np.abs(ud - uk) / lim)))
+        sat.append(bool(np.any(np.abs(uk) >= lim * (1 - 1e-9))))
+    du, sat = np.asarray(du), np.asarray(sat)
+    return {
+        "steps": int(du.size),
+        "kernel_saturated_fraction": float(np.mean(sat)),
+        "max_du_rel_to_limit": float(np.max(du)),
+        "median_du_rel_to_limit": float(np.median(du)),
+        "p99_du_rel_to_limit": float(np.percentile(du, 99)),
+        "max_du_rel_to_limit_saturated_steps": float(np.max(du[sat])) if sat.any() else 0.0,
+        "steps_du_over_1e-3": int(np.sum(du > 1e-3)),
+    }
 
 
 def dompc_table(d: dict) -> str:
@@ -923,6 +962,14 @@ def dompc_table(d: dict) -> str:
         lines.append(f"  {k}: median {v['median']:.4f}, p99 {v['p99']:.4f}")
     for k, v in d["max_input_difference_rel_to_limit"].items():
         lines.append(f"  max |du| / limit, {k} (each its own closed loop): {v:.1e}")
+    rp = d["replay_on_kernel_states"]
+    lines.append(
+        f"  replay on the kernel's states ({rp['steps']} steps, kernel saturated "
+        f"{rp['kernel_saturated_fraction']:.0%}): max |du| / limit {rp['max_du_rel_to_limit']:.1e}"
+        f" (median {rp['median_du_rel_to_limit']:.1e}, p99 {rp['p99_du_rel_to_limit']:.1e}, "
+        f"saturated steps {rp['max_du_rel_to_limit_saturated_steps']:.1e}, "
+        f"{rp['steps_du_over_1e-3']} steps over 1e-3)"
+    )
     s = d["saturated_fraction_first_s"]
     lines.append(f"  saturated in the first {s['t_s']:g} s: {s['fraction']:.0%}")
     return "\n".join(lines)
