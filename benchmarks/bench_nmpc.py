@@ -930,21 +930,39 @@ def _dompc_replay(scn: str, t_final: float, lim) -> dict:
     run_scenario(sc, rec, t_final=t_final)
     _, nm = _constrained_nmpc(scn)
     dm = DoMPCConstrained(nm, sc.reference)
-    du, sat = [], []
+    # the same NLP converged by the workbench itself: IPOPT (nlpsol) and Gauss-Newton SQP
+    others = {"casadi-nlpsol": {"mode": "ipopt"}, "kernel-sqp": {"mode": "sqp"}}
+    conv = {}
+    for k, opts in others.items():
+        c = _constrained_nmpc(scn, **opts)[1]
+        c.build()
+        conv[k] = [c, c.initial_state(rec.inputs[0][1])]
+    du, sat = {k: [] for k in ("kernel", *others)}, []
+    dconv = {k: [] for k in others}
     for (t, x, _z), uk in zip(rec.inputs, rec.u, strict=True):
         ud, _, _ = dm.discrete_step(t, x, None, sc.reference, dm.sample_period)
-        du.append(float(np.max(np.abs(ud - uk) / lim)))
+        du["kernel"].append(float(np.max(np.abs(ud - uk) / lim)))
+        for k, cz in conv.items():
+            uc, cz[1], _ = cz[0].discrete_step(t, x, cz[1], sc.reference, dm.sample_period)
+            du[k].append(float(np.max(np.abs(ud - uc) / lim)))
+            dconv[k].append(float(np.max(np.abs(uk - uc) / lim)))
         sat.append(bool(np.any(np.abs(uk) >= lim * (1 - 1e-9))))
-    du, sat = np.asarray(du), np.asarray(sat)
-    return {
-        "steps": int(du.size),
-        "kernel_saturated_fraction": float(np.mean(sat)),
-        "max_du_rel_to_limit": float(np.max(du)),
-        "median_du_rel_to_limit": float(np.median(du)),
-        "p99_du_rel_to_limit": float(np.percentile(du, 99)),
-        "max_du_rel_to_limit_saturated_steps": float(np.max(du[sat])) if sat.any() else 0.0,
-        "steps_du_over_1e-3": int(np.sum(du > 1e-3)),
-    }
+    sat = np.asarray(sat)
+
+    def summary(d):
+        d = np.asarray(d)
+        return {
+            "max": float(np.max(d)),
+            "median": float(np.median(d)),
+            "p99": float(np.percentile(d, 99)),
+            "max_saturated_steps": float(np.max(d[sat])) if sat.any() else 0.0,
+            "steps_over_1e-3": int(np.sum(d > 1e-3)),
+        }
+
+    out = {"steps": int(sat.size), "kernel_saturated_fraction": float(np.mean(sat))}
+    out["du_rel_to_limit"] = {f"{k} vs do-mpc": summary(v) for k, v in du.items()}
+    out["du_rel_to_limit"].update({f"kernel vs {k}": summary(v) for k, v in dconv.items()})
+    return out
 
 
 def dompc_table(d: dict) -> str:
@@ -965,11 +983,14 @@ def dompc_table(d: dict) -> str:
     rp = d["replay_on_kernel_states"]
     lines.append(
         f"  replay on the kernel's states ({rp['steps']} steps, kernel saturated "
-        f"{rp['kernel_saturated_fraction']:.0%}): max |du| / limit {rp['max_du_rel_to_limit']:.1e}"
-        f" (median {rp['median_du_rel_to_limit']:.1e}, p99 {rp['p99_du_rel_to_limit']:.1e}, "
-        f"saturated steps {rp['max_du_rel_to_limit_saturated_steps']:.1e}, "
-        f"{rp['steps_du_over_1e-3']} steps over 1e-3)"
+        f"{rp['kernel_saturated_fraction']:.0%}), |du| / limit:"
     )
+    for k, v in rp["du_rel_to_limit"].items():
+        lines.append(
+            f"    {k:<28} max {v['max']:.1e}  median {v['median']:.1e}  p99 {v['p99']:.1e}"
+            f"  saturated steps {v['max_saturated_steps']:.1e}  over 1e-3: "
+            f"{v['steps_over_1e-3']}"
+        )
     s = d["saturated_fraction_first_s"]
     lines.append(f"  saturated in the first {s['t_s']:g} s: {s['fraction']:.0%}")
     return "\n".join(lines)
