@@ -900,6 +900,7 @@ def constrained_dompc(rows, scenarios, t_final: float, short_t_final: float) -> 
     out["ratios"] = ratios
     out["max_input_difference_rel_to_limit"] = diff
     out["replay_on_kernel_states"] = _dompc_replay(scn, t_final, lim)
+    out["agreement"] = _dompc_agreement(out)
     short = int(round(short_t_final / nm.sample_period))
     out["saturated_fraction_first_s"] = {
         "t_s": short_t_final,
@@ -965,6 +966,36 @@ def _dompc_replay(scn: str, t_final: float, lim) -> dict:
     return out
 
 
+DOMPC_TOLERANCE = 1e-3
+"""Agreement of two controllers' applied inputs: ``|du| <= 1e-3`` of the limits."""
+
+
+def _dompc_agreement(d: dict) -> dict:
+    """The replay's verdict at :data:`DOMPC_TOLERANCE`: the converged SQP mode against
+    do-mpc (the same NLP), and the RTI kernel against both (RTI against a converged NLP)."""
+    rp = d["replay_on_kernel_states"]
+    n = rp["steps"]
+    du = rp["du_rel_to_limit"]
+    within = {k: 1.0 - v["steps_over_1e-3"] / n for k, v in du.items()}
+    same = within["kernel-sqp vs do-mpc"] >= 0.99
+    head = (
+        "do-mpc and the NMPC's SQP mode reach the same solution of the same discrete NLP"
+        if same
+        else "do-mpc and the NMPC's SQP mode differ on more than 1 % of the steps"
+    )
+    return {
+        "tolerance_rel_to_limit": DOMPC_TOLERANCE,
+        "fraction_of_steps_within": within,
+        "same_nlp_solution": same,
+        "explanation": (
+            f"{head}; the RTI kernel does one Gauss-Newton iteration per sample: steps over "
+            f"the tolerance {du['kernel vs do-mpc']['steps_over_1e-3']} vs do-mpc, "
+            f"{du['kernel vs kernel-sqp']['steps_over_1e-3']} vs its own SQP mode "
+            f"(the kernel saturated on {rp['kernel_saturated_fraction']:.0%} of the steps)"
+        ),
+    }
+
+
 def dompc_table(d: dict) -> str:
     """The do-mpc section of ``--constrained`` as text."""
     if d["status"] != "ok":
@@ -991,6 +1022,12 @@ def dompc_table(d: dict) -> str:
             f"  saturated steps {v['max_saturated_steps']:.1e}  over 1e-3: "
             f"{v['steps_over_1e-3']}"
         )
+    ag = d["agreement"]
+    lines.append(
+        f"  within {ag['tolerance_rel_to_limit']:g} of the limits: "
+        + ", ".join(f"{k} {v:.1%}" for k, v in ag["fraction_of_steps_within"].items())
+    )
+    lines.append(f"  {ag['explanation']}")
     s = d["saturated_fraction_first_s"]
     lines.append(f"  saturated in the first {s['t_s']:g} s: {s['fraction']:.0%}")
     return "\n".join(lines)
