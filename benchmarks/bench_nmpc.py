@@ -52,7 +52,8 @@ Usage::
                                     [--skip do-mpc] [--only workbench-multistage,...]
                                     [--multistage-t-final 1] [--replay-repeats 3]
                                     [--no-replay] [--json]
-    python benchmarks/bench_nmpc.py --constrained [--constrained-t-final 10] [--json]
+    python benchmarks/bench_nmpc.py --constrained [--constrained-t-final 10] [--no-dompc]
+                                    [--json]
     python benchmarks/bench_nmpc.py --hydraulic [--scenarios hydraulic-point-to-point,...]
                                     [--json]
 
@@ -581,7 +582,9 @@ def constrained_run(formulation: str, scenario_name: str, t_final: float) -> dic
     }
 
 
-def constrained(scenarios, t_final: float, nlpsol_t_final: float, multistage_t_final: float):
+def constrained(
+    scenarios, t_final: float, nlpsol_t_final: float, multistage_t_final: float, dompc=True
+):
     """The constrained NMPC side by side, the goals met or missed (one process)."""
     rows = []
     for scn in scenarios:
@@ -601,7 +604,10 @@ def constrained(scenarios, t_final: float, nlpsol_t_final: float, multistage_t_f
         n = min(len(ker["u"]), len(ref["u"]))
         lim = np.asarray(ker["input_limits"])
         same[scn] = float(np.max(np.abs(ker["u"][:n] - ref["u"][:n]) / lim))
-    dompc = constrained_dompc(rows, scenarios, t_final, nlpsol_t_final)
+    if dompc:
+        dompc = constrained_dompc(rows, scenarios, t_final, nlpsol_t_final)
+    else:
+        dompc = {"status": "skipped", "reason": "--no-dompc"}
     print(f"  done: do-mpc ({dompc['status']})", file=sys.stderr, flush=True)
     for r in rows:
         r.pop("u")
@@ -1415,6 +1421,9 @@ def main(argv=None) -> int:
         "--constrained-t-final", type=float, default=10.0, help="s per constrained run (10)"
     )
     ap.add_argument(
+        "--no-dompc", action="store_true", help="--constrained without do-mpc (key do_mpc)"
+    )
+    ap.add_argument(
         "--hydraulic",
         action="store_true",
         help="only nmpc on the hydraulic scenarios, hydraulic and force prediction models",
@@ -1446,7 +1455,7 @@ def main(argv=None) -> int:
             scns = ["saturation", "saturation@0.8", "realistic"]
         out = constrained(
             scns, args.constrained_t_final, min(args.constrained_t_final, 1.0),
-            args.multistage_t_final,
+            args.multistage_t_final, dompc=not args.no_dompc,
         )  # fmt: skip
         if args.json:
             print(json.dumps(out, indent=2, default=float))
