@@ -1386,6 +1386,23 @@ def table(rows, ratios, compile_s, replays=None) -> str:
     return "\n".join(lines)
 
 
+_JSON_OUT = None
+
+
+def _json_only_on_stdout() -> None:
+    """With ``--json`` standard output carries the JSON alone: what the solvers' C
+    libraries print there (qpOASES's banner) goes to standard error instead."""
+    global _JSON_OUT
+    sys.stdout.flush()
+    _JSON_OUT = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
+
+
+def _emit_json(text: str) -> None:
+    out = _JSON_OUT or sys.stdout
+    print(text, file=out, flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--t-final", type=float, default=2.0, help="simulated s per run (2)")
@@ -1429,13 +1446,15 @@ def main(argv=None) -> int:
         help="only nmpc on the hydraulic scenarios, hydraulic and force prediction models",
     )
     args = ap.parse_args(argv)
+    if args.json:
+        _json_only_on_stdout()
     if args.hydraulic:
         scns = [s for s in args.scenarios.split(",") if s]
         if scns == ["paper-exact", "paper"]:
             scns = list(HYDRAULIC_SCENARIOS)
         out = hydraulic(scns)
         if args.json:
-            print(json.dumps({"hydraulic": out}, indent=2, default=float))
+            _emit_json(json.dumps({"hydraulic": out}, indent=2, default=float))
         else:
             for r in out["results"]:
                 print(
@@ -1458,7 +1477,7 @@ def main(argv=None) -> int:
             args.multistage_t_final, dompc=not args.no_dompc,
         )  # fmt: skip
         if args.json:
-            print(json.dumps(out, indent=2, default=float))
+            _emit_json(json.dumps(out, indent=2, default=float))
         else:
             for r in out["results"]:
                 print(
@@ -1539,7 +1558,7 @@ def main(argv=None) -> int:
         "whole_run": run10,
     }
     if args.json:
-        print(json.dumps(out, indent=2, default=float))
+        _emit_json(json.dumps(out, indent=2, default=float))
     else:
         print(table(rows, ratios, compile_s, replays))
         if run10 is not None:
