@@ -49,7 +49,8 @@ def _parallel(rest: list[str]) -> list[str]:
         sys.exit(f"tasks.py: WORKBENCH_TEST_WORKERS must be a whole number, not {raw!r}")
     if n <= 1:
         return []
-    return ["-n", str(n), "--dist", "loadfile"]
+    # the files in the order tests/conftest.py gives them (longest first), not by size
+    return ["-n", str(n), "--dist", "loadfile", "--no-loadscope-reorder"]
 
 
 def _venv_python() -> Path:

@@ -71,12 +71,12 @@ def test_private_import_is_caught(tmp_path):
 
 
 @pytest.mark.slow
-def test_every_notebook_executes_in_quick_mode(tmp_path):
-    pages = build_report(tmp_path, quick=True)
-    assert len(pages) == len(NOTEBOOKS)
-    for p in pages:
-        assert p.ok, f"{p.notebook}: {p.error}"
-        text = (tmp_path / p.html).read_text()
-        assert "data:image/png;base64" in text, f"{p.notebook} has no embedded figure"
-    index = (tmp_path / "index.html").read_text()
-    assert all(p.html in index for p in pages)
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_executes_in_quick_mode(path, tmp_path):
+    # one notebook per test, so parallel test workers share them out (tests/conftest.py)
+    pages = build_report(tmp_path, quick=True, notebooks=[path], progress=False)
+    (p,) = pages
+    assert p.ok, f"{p.notebook}: {p.error}"
+    text = (tmp_path / p.html).read_text()
+    assert "data:image/png;base64" in text, f"{p.notebook} has no embedded figure"
+    assert p.html in (tmp_path / "index.html").read_text()
