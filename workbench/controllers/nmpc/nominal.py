@@ -79,7 +79,7 @@ limits, the constrained kernel with them (the CasADi DAQP path if it cannot be b
 
 PREDICTIONS = c_hydraulic.PREDICTIONS
 """Prediction models (``NMPC.prediction``): ``"mechanical"`` (the variant's mechanical
-model) or ``"hydraulic"`` (the valve-driven boom, :mod:`.hydraulic`)."""
+model) or ``"hydraulic"`` (the valve-driven boom, :mod:`~workbench.controllers.nmpc.hydraulic`)."""
 
 ANGLE_SCALE = 1e-3
 """Default angle error scale (rad): the cost of 1 mrad equals that of one input scale."""
@@ -316,9 +316,9 @@ class NMPC(Controller):
         variant's mechanical model (under hydraulic actuation
         :func:`~workbench.controllers.make_controller` puts the force-driven NMPC under
         the inner force loop). ``"hydraulic"``: a hydraulic ``variant``'s valve-driven
-        boom itself (:mod:`.hydraulic`): pressures and spools are states, the spool
-        commands the inputs with ``|u| <= 1`` as hard bounds, ``pressure_limits`` soft
-        bounds; the nominal NMPC only, in the constrained kernel.
+        boom itself (:mod:`~workbench.controllers.nmpc.hydraulic`): pressures and spools are
+        states, the spool commands the inputs with ``|u| <= 1`` as hard bounds,
+        ``pressure_limits`` soft bounds; the nominal NMPC only, in the constrained kernel.
     pressure_limits : (float, float) or None
         ``prediction="hydraulic"``: soft bounds ``(lower, upper)`` on the four chamber
         pressures in Pa (default :func:`.hydraulic.default_pressure_limits`: the tank
