@@ -1033,12 +1033,12 @@ def _measured_build(plant, controller, reference, period):
     nxn = controller.nominal_boom.n_states
     if plant.n_inputs != controller.nominal_boom.n_inputs:
         return None, "the plant and the controller's model have different inputs"
-    if _native_step(inner, reference, inner_period, nxn) is None:
-        return None, f"the step of {inner.name!r} does not compile"
     key = _build_key(plant.variant, controller, reference, float(period))
     build = _MEASURED_CACHE.get(key) if key is not None else None
-    if build is not None:
+    if build is not None:  # its inner step compiled when it was built
         return build, None
+    if _native_step(inner, reference, inner_period, nxn) is None:
+        return None, f"the step of {inner.name!r} does not compile"
     lib = load_library(cstep.measured_step_source(), "measured_step", cstep.MeasuredStepLibrary)
     if lib is None:
         return None, "the measured step does not compile (no C compiler)"

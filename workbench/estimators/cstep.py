@@ -437,20 +437,11 @@ class _Functions:
     the cache), loaded by ``ctypes``: the C addresses of each function and its ``_work``."""
 
     def __init__(self, functions, name: str, announce: str | None = None) -> None:
-        import hashlib
+        from ..integrators.cache import functions_source, load_library
 
-        from ..integrators.cache import compile_library, load_library
-
-        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        for f in functions:
-            gen.add(f)
-        src = gen.dump()
-        tag = hashlib.sha256(src.encode()).hexdigest()[:8]
-        if announce is not None:
-            announce = f"workbench: compiling {announce} ({len(src) // 1000} kB of C, once; cached)"
-        # said only when the compiler runs; the load takes the verified library
-        compile_library(src, f"{name}_{tag}", announce=announce)
-        self.lib = load_library(src, f"{name}_{tag}", ctypes.CDLL)
+        src, lib_name, notice = functions_source(functions, name, announce)
+        # the notice is said only when the compiler runs
+        self.lib = load_library(src, lib_name, ctypes.CDLL, announce=notice)
         if self.lib is None:
             raise OSError(f"the library of {[f.name() for f in functions]} did not compile")
 

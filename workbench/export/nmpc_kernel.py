@@ -34,7 +34,7 @@ from ..controllers.base import ReferenceSignals, coordinate_reference
 from ..controllers.nmpc import NMPC, NMPCMultistage, NMPCOffsetFree
 from ..model.operating_point import reference_size
 from .errors import configuration_error
-from .step import StepFunctions
+from .step import StepFunctions, preview_layout
 
 __all__ = ["kernel_step", "daqp_files", "uses_kernel_export"]
 
@@ -438,15 +438,7 @@ def kernel_step(ctrl, period: float) -> StepFunctions:
     return StepFunctions(
         step=step,
         initial=initial,
-        reference_layout=(
-            f"the reference preview: x_d ({nr}), dx_d/dt ({nr}), d2x_d/dt2 ({nr}) at t + j "
-            f"Ts/2 for j = 0..{2 * N} ({n_prev} x {3 * nr} values, Ts = {h!r} s), coordinates "
-            + (
-                "[theta1, theta2, delta11, delta12, delta21, delta22]"
-                if nr == 6
-                else "[" + ", ".join(plant.coordinate_names) + "]"
-            )
-        ),
+        reference_layout=preview_layout(plant, nr, N, h),
         kind=(
             f"one sample of {what} (horizon {N}, mode {ctrl.mode!r}{limits}) by the "
             f"workbench's compiled kernel {step_fn}, its source included"

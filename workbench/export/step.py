@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 
-__all__ = ["StepFunctions"]
+__all__ = ["StepFunctions", "preview_layout"]
 
 
 @dataclass
@@ -53,3 +53,20 @@ class StepFunctions:
     substitutions: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)
     manifest: dict = field(default_factory=dict)
+
+
+def preview_layout(plant, nr: int, horizon: int, period: float) -> str:
+    """What an NMPC's reference vector holds (for the header): the preview of ``x_d`` and
+    its first two derivatives at the half samples of the horizon, in ``plant``'s
+    coordinates."""
+    names = (
+        "[theta1, theta2, delta11, delta12, delta21, delta22]"
+        if nr == 6
+        else "[" + ", ".join(plant.coordinate_names) + "]"
+    )
+    n_prev = 2 * horizon + 1
+    return (
+        f"the reference preview: x_d ({nr}), dx_d/dt ({nr}), d2x_d/dt2 ({nr}) at t + j "
+        f"Ts/2 for j = 0..{2 * horizon} ({n_prev} x {3 * nr} values, Ts = {period!r} s), "
+        f"coordinates {names}"
+    )

@@ -506,7 +506,14 @@ def _build(src: str, so: Path, key: str, cc: str, flags) -> Path | None:
     return so
 
 
-def load_library(src: str, name: str, load: Callable[[str], object], flags=FLAGS, folder=None):
+def load_library(
+    src: str,
+    name: str,
+    load: Callable[[str], object],
+    flags=FLAGS,
+    folder=None,
+    announce: str | None = None,
+):
     """Compile (or take from the cache) and load a library: ``load(path)``, or None.
 
     ``load`` (``ctypes.CDLL``, ``casadi.external`` ...) only ever sees a library that
@@ -515,7 +522,7 @@ def load_library(src: str, name: str, load: Callable[[str], object], flags=FLAGS
     warning naming the file.
     """
     for attempt in (1, 2):
-        so = compile_library(src, name, flags=flags, folder=folder)
+        so = compile_library(src, name, flags=flags, folder=folder, announce=announce)
         if so is None:
             return None
         try:
@@ -533,12 +540,13 @@ def load_library(src: str, name: str, load: Callable[[str], object], flags=FLAGS
     return None
 
 
-def compiled_functions(functions, name: str, announce: str | None = None):
-    """CasADi ``functions`` compiled to C in one library through the cache (the same
-    functions, uncompiled, when no compiler is available: same results, slower).
+def functions_source(functions, name: str, announce: str | None = None):
+    """``(src, library_name, notice)``: the C source of CasADi ``functions`` in one
+    library, its name in the cache (``name`` and a hash of the source) and the stderr
+    notice for ``announce`` (what is compiled, with the source's size), or None.
 
-    ``announce``: what is compiled, said on stderr (with the size of the C source) when
-    the library is not in the cache yet and the compiler runs."""
+    :func:`compiled_functions` and any caller that needs the same library (its C
+    addresses, :mod:`workbench.estimators.cstep`) name it alike, so it is compiled once."""
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in functions:
         gen.add(f)
@@ -546,7 +554,17 @@ def compiled_functions(functions, name: str, announce: str | None = None):
     tag = hashlib.sha256(src.encode()).hexdigest()[:8]
     if announce is not None:
         announce = f"workbench: compiling {announce} ({len(src) // 1000} kB of C, once; cached)"
-    lib = compile_library(src, f"{name}_{tag}", announce=announce)
+    return src, f"{name}_{tag}", announce
+
+
+def compiled_functions(functions, name: str, announce: str | None = None):
+    """CasADi ``functions`` compiled to C in one library through the cache (the same
+    functions, uncompiled, when no compiler is available: same results, slower).
+
+    ``announce``: what is compiled, said on stderr (with the size of the C source) when
+    the library is not in the cache yet and the compiler runs."""
+    src, lib_name, notice = functions_source(functions, name, announce)
+    lib = compile_library(src, lib_name, announce=notice)
     if lib is None:
         return list(functions)
     return [ca.external(f.name(), str(lib)) for f in functions]
